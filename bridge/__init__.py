@@ -1,0 +1,1 @@
+"""CAN <-> Zenoh bridge: ODrive CAN Simple frames in, ROS 2 messages out, and wheel commands back."""

@@ -1,0 +1,1 @@
+"""Pure, deterministic math of the stack (chapter 11). Never imports zenoh, can, mcap or rerun."""

@@ -1,0 +1,32 @@
+"""Planar poses and twists (REP-103: x forward, y left, theta counter-clockwise) and the one angle-wrapping helper."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap to (-pi, pi]."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)  # in [-pi, pi]
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class Pose2D(NamedTuple):
+    x: float  # [m]
+    y: float  # [m]
+    theta: float  # [rad]
+
+    def relative_to(self, frame: Pose2D) -> Pose2D:
+        """This pose expressed in the frame attached to `frame`."""
+        dx, dy = self.x - frame.x, self.y - frame.y
+        c, s = math.cos(frame.theta), math.sin(frame.theta)
+        return Pose2D(c * dx + s * dy, -s * dx + c * dy, wrap_angle(self.theta - frame.theta))
+
+    def distance_to(self, other: Pose2D) -> float:
+        return math.hypot(other.x - self.x, other.y - self.y)
+
+
+class Twist2D(NamedTuple):
+    v: float  # driving velocity [m/s]
+    omega: float  # steering velocity [rad/s]

@@ -1,0 +1,85 @@
+"""Odometric localization (section 11.7 of the chapter, restated in the spec notes).
+
+Over each interval the inputs are taken constant; the increments ds = v_k T_s and dtheta = omega_k T_s come straight
+from wheel rotations through (11.14), so odometry never needs the sampling time itself.
+- Euler: x += ds cos(theta_k), y += ds sin(theta_k), theta += dtheta.
+- Second-order Runge-Kutta: cos/sin at theta_k + dtheta / 2.
+- Exact: x += (ds/dtheta)(sin(theta_k+1) - sin(theta_k)), y -= (ds/dtheta)(cos(theta_k+1) - cos(theta_k)).
+  Written as ds * sinc(dtheta/2) at the mid angle, which is the same identity and has no division blow-up as
+  dtheta -> 0: it goes smoothly to Runge-Kutta.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from stack.core.diff_drive import DiffDrive
+from stack.core.geometry import Pose2D, wrap_angle
+
+INT32_MOD = 1 << 32
+
+
+def _sinc_half(dtheta: float) -> float:
+    """sin(dtheta/2) / (dtheta/2), series near 0 (error < 1e-18 for |dtheta| < 1e-4)."""
+    h = dtheta / 2.0
+    if abs(h) < 1e-4:
+        return 1.0 - h * h / 6.0
+    return math.sin(h) / h
+
+
+def step_euler(pose: Pose2D, ds: float, dtheta: float) -> Pose2D:
+    return Pose2D(pose.x + ds * math.cos(pose.theta), pose.y + ds * math.sin(pose.theta),
+                  wrap_angle(pose.theta + dtheta))
+
+
+def step_rk2(pose: Pose2D, ds: float, dtheta: float) -> Pose2D:
+    mid = pose.theta + dtheta / 2.0
+    return Pose2D(pose.x + ds * math.cos(mid), pose.y + ds * math.sin(mid), wrap_angle(pose.theta + dtheta))
+
+
+def step_exact(pose: Pose2D, ds: float, dtheta: float) -> Pose2D:
+    # (ds/dtheta)(sin(th+dth) - sin(th)) = ds sinc(dth/2) cos(th + dth/2), likewise for y.
+    mid = pose.theta + dtheta / 2.0
+    chord = ds * _sinc_half(dtheta)
+    return Pose2D(pose.x + chord * math.cos(mid), pose.y + chord * math.sin(mid), wrap_angle(pose.theta + dtheta))
+
+
+STEPS: dict[str, Callable[[Pose2D, float, float], Pose2D]] = {
+    "euler": step_euler,
+    "rk2": step_rk2,
+    "exact": step_exact,
+}
+
+
+def tick_delta(new: int, old: int) -> int:
+    """Difference of two int32 encoder counts, correct across wrap-around."""
+    d = (new - old) % INT32_MOD
+    return d - INT32_MOD if d >= INT32_MOD // 2 else d
+
+
+class TickOdometry:
+    """Integrates the pose from successive (left, right) encoder counts; pure and deterministic."""
+
+    def __init__(self, drive: DiffDrive, counts_per_wheel_turn: float, method: str = "exact",
+                 pose: Pose2D = Pose2D(0.0, 0.0, 0.0)) -> None:
+        if method not in STEPS:
+            raise ValueError(f"odometry method must be one of {sorted(STEPS)}, got '{method}'")
+        self.drive = drive
+        self.rad_per_count = 2.0 * math.pi / counts_per_wheel_turn
+        self.step = STEPS[method]
+        self.pose = pose
+        self._last: tuple[int, int] | None = None
+        self.last_increment = (0.0, 0.0)  # (ds, dtheta) of the last update
+
+    def update(self, left_count: int, right_count: int) -> Pose2D:
+        if self._last is None:
+            self._last = (left_count, right_count)
+            return self.pose
+        dphi_l = tick_delta(left_count, self._last[0]) * self.rad_per_count
+        dphi_r = tick_delta(right_count, self._last[1]) * self.rad_per_count
+        self._last = (left_count, right_count)
+        ds, dtheta = self.drive.increments(dphi_l, dphi_r)
+        self.last_increment = (ds, dtheta)
+        self.pose = self.step(self.pose, ds, dtheta)
+        return self.pose

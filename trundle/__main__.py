@@ -1,0 +1,5 @@
+import sys
+
+from trundle.cli import main
+
+sys.exit(main())

@@ -1,0 +1,45 @@
+"""`trundle`: one console script, one subcommand per component or tool.
+
+Each component runs as its own OS process: `trundle run` starts them as `trundle <component>` children.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("tools.launcher", "launch the whole stack against the emulator, drive a scenario, record and view it"),
+    "emu": ("firmware_emu.node", "two-axis ODrive motor controller emulator with the vehicle plant"),
+    "bridge": ("bridge.node", "CAN <-> Zenoh bridge for the two ODrive axes"),
+    "localization": ("stack.localization", "wheel odometry from encoder ticks -> nav_msgs/Odometry"),
+    "planning": ("stack.planning", "goal -> cubic Cartesian path (section 11.5.3)"),
+    "control": ("stack.control", "posture regulation (11.81)(11.82) -> wheel speed commands"),
+    "record": ("tools.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
+    "view": ("tools.viewer", "log the run to Rerun (.rrd file, optional web viewer on 127.0.0.1)"),
+    "topics": ("trundle.topics_cli", "print the table of topics"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: trundle COMMAND [--help] [options]", "", "commands:"]
+    lines += [f"  {name:<13} {text}" for name, (_, text) in COMMANDS.items()]
+    lines += ["", "Every command takes --config FILE and --set SECTION.KEY=VALUE; see `trundle COMMAND --help`."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"trundle: unknown command '{name}'\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""The thin shell every process shares: CLI options, logging, signals, Zenoh session, liveliness, diagnostics.
+
+A component is a short loop: read inputs (subscriber callbacks store the latest messages), call the pure core, publish,
+sleep to the next absolute deadline. `Component` owns everything around that loop so each process module stays short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from typing import Any
+
+from trundle import msgs, topics
+from trundle.config import Config, ConfigError, load_config
+from trundle.rate import FixedRate
+from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+
+log = logging.getLogger(__name__)
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="TOML file overriding the embedded defaults")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override one config value, e.g. --set control.k1=0.8 (repeatable)")
+    parser.add_argument("--zenoh", metavar="ENDPOINT", help="Zenoh rendezvous endpoint (default tcp/127.0.0.1:7447)")
+    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    overrides = list(args.overrides)
+    if getattr(args, "zenoh", None):
+        overrides.append(f'zenoh.endpoint="{args.zenoh}"')
+    return load_config(args.config, overrides)
+
+
+def setup_logging(level: str, name: str) -> None:
+    logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(message)s")
+
+
+class Component:
+    """Session, stop flag, counters and the 1 Hz diagnostics of one process."""
+
+    def __init__(self, name: str, cfg: Config) -> None:
+        self.name = name
+        self.cfg = cfg
+        self.ns = cfg.robot.namespace
+        self.counters = Counter()
+        self.stop = threading.Event()
+        self.session = open_session(cfg.zenoh)
+        self._diag = self.publisher(topics.DIAGNOSTICS)
+        self._last_diag = 0.0
+        self._token: Any = None
+        self._subs: list[Any] = []
+        self.loops: list[FixedRate] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        log.info("%s: received %s, stopping", self.name, signal.Signals(signum).name)
+        self.stop.set()
+
+    def key(self, topic: topics.Topic) -> str:
+        return topics.robot_key(self.ns, topic)
+
+    def publisher(self, topic: topics.Topic, sim: bool = False) -> Publisher:
+        key = topics.sim_key(topic) if sim else self.key(topic)
+        return Publisher(self.session, key, topic.type)
+
+    def subscribe(self, topic: topics.Topic, callback: Any) -> None:
+        self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters))
+
+    def rate(self, rate_hz: float) -> FixedRate:
+        loop = FixedRate(rate_hz)
+        self.loops.append(loop)
+        return loop
+
+    def ready(self) -> None:
+        """Announce readiness: the launcher waits for this liveliness token."""
+        self._token = self.session.liveliness().declare_token(alive_key(self.ns, self.name))
+        log.info("%s ready", self.name)
+
+    def diagnostics(self, extra: dict[str, Any] | None = None, level: int = msgs.OK, message: str = "running",
+                    force: bool = False) -> None:
+        """Publish loop and error counters, at most once per second unless forced."""
+        now = time.monotonic()
+        if not force and now - self._last_diag < 1.0:
+            return
+        self._last_diag = now
+        values: dict[str, Any] = {
+            "loops": sum(loop.ticks for loop in self.loops),
+            "overruns": sum(loop.overruns for loop in self.loops),
+            "missed_deadlines": sum(loop.missed for loop in self.loops),
+        }
+        values.update(self.counters.snapshot())
+        if extra:
+            values.update(extra)
+        self._diag.put(msgs.diagnostic_array(time.time(), [(level, self.name, message, self.name, values)]))
+
+    def close(self) -> None:
+        try:
+            self.diagnostics(force=True, message="stopped")
+        except Exception:  # the session may already be gone
+            log.debug("final diagnostics not sent", exc_info=True)
+        for sub in self._subs:
+            sub.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
+        self.session.close()
+
+
+def run_main(name: str, build: Any, argv: list[str] | None, description: str, extra_args: Any = None) -> int:
+    """Parse args, build the component's runner and run it; config errors exit 2 with the reason."""
+    parser = argparse.ArgumentParser(prog=f"trundle {name}", description=description)
+    add_common_args(parser)
+    if extra_args is not None:
+        extra_args(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, name)
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    return int(build(cfg, args) or 0)

@@ -1,0 +1,278 @@
+"""Configuration of every component: typed defaults, TOML overrides, `--set section.key=value` overrides.
+
+The defaults embedded here are the ones `make run` uses. A TOML file (``--config FILE``) overrides any subset, with the
+same section and key names; ``--set`` overrides single keys on the command line. Every quantity is SI (metres,
+radians, seconds) unless its name says otherwise (``*_hz``, ``*_turns_s``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range; the message says which and what to do."""
+
+
+@dataclass
+class ZenohConfig:
+    # Rendezvous endpoint: the first process to start listens here, every later one connects to it.
+    # Loopback by default, so nothing leaves the machine; set e.g. "tcp/0.0.0.0:7447" only on purpose.
+    endpoint: str = "tcp/127.0.0.1:7447"
+    # Extra endpoints to connect to (other machines' stacks, a zenohd router).
+    connect: list[str] = field(default_factory=list)
+
+
+@dataclass
+class CanConfig:
+    # Any python-can interface: "zenoh" (the default virtual bus on loopback), "socketcan" (channel "can0"), ...
+    interface: str = "zenoh"
+    channel: str = "vcan0"
+    bitrate: int = 1_000_000
+    # Extra keyword arguments passed to can.Bus (interface specific), e.g. {receive_own_messages = false}.
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class WheelConfig:
+    node_id: int
+    # +1 if positive motor turns drive the robot forward, -1 for a mirrored mount.
+    direction: int = 1
+
+
+@dataclass
+class RobotConfig:
+    namespace: str = "robot"
+    wheel_radius: float = 0.05  # r in (11.14) [m]
+    wheel_separation: float = 0.30  # d in (11.14) [m]
+    gear_ratio: float = 10.0  # motor turns per wheel turn
+    encoder_cpr: int = 8192  # encoder counts per motor turn
+    max_wheel_speed: float = 10.0  # |omega_R|, |omega_L| bound used by control [rad/s at the wheel]
+    max_linear_speed: float = 0.5  # |v| bound [m/s]
+    max_angular_speed: float = 2.0  # |omega| bound [rad/s]
+    left: WheelConfig = field(default_factory=lambda: WheelConfig(node_id=0))
+    right: WheelConfig = field(default_factory=lambda: WheelConfig(node_id=1))
+
+    @property
+    def counts_per_wheel_turn(self) -> float:
+        return self.encoder_cpr * self.gear_ratio
+
+
+@dataclass
+class EmulatorConfig:
+    rate_hz: float = 1000.0  # firmware loop and plant integration rate
+    heartbeat_period: float = 0.1
+    encoder_period: float = 0.01  # Get_Encoder_Estimates and Get_Encoder_Count cycle
+    ground_truth_rate_hz: float = 100.0
+    watchdog_timeout: float = 0.2
+    # Motor and drive train, per wheel. Inertia is the rotor plus half the robot mass reflected through the gear.
+    rotor_inertia: float = 1.0e-4  # [kg m^2]
+    robot_mass: float = 10.0  # [kg]
+    torque_constant: float = 0.04  # [Nm/A]
+    viscous_friction: float = 1.0e-5  # [Nm/(rad/s)] at the motor
+    coulomb_friction: float = 5.0e-3  # [Nm] at the motor
+    current_limit: float = 5.0  # [A]
+    vel_limit_turns_s: float = 20.0  # [motor turns/s]
+    vel_gain: float = 0.8  # velocity PI proportional gain [A/(rad/s)]
+    vel_integrator_gain: float = 25.0  # velocity PI integral gain [A/rad]
+    vel_ramp_rate_turns_s2: float = 50.0  # used in VEL_RAMP input mode [motor turns/s^2]
+    encoder_bandwidth: float = 1000.0  # encoder PLL bandwidth [rad/s]
+    bus_voltage: float = 24.0  # [V]
+    # Initial ground-truth pose [x m, y m, theta rad].
+    initial_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclass
+class BridgeConfig:
+    command_rate_hz: float = 100.0  # Set_Input_Vel rate; zeros are sent when commands are stale
+    command_timeout: float = 0.1  # a wheel command older than this is replaced by zero [s]
+    startup_timeout: float = 3.0  # time for both axes to report CLOSED_LOOP_CONTROL [s]
+    input_mode: str = "PASSTHROUGH"  # or "VEL_RAMP"
+
+
+@dataclass
+class LocalizationConfig:
+    rate_hz: float = 100.0
+    method: str = "exact"  # "euler", "rk2" or "exact" (spec notes, section 11.7)
+
+
+@dataclass
+class PlanningConfig:
+    rate_hz: float = 2.0  # republish rate of the goal and path
+    k: float = 3.0  # k_i = k_f of the cubic Cartesian path (section 11.5.3); > 0 forward, < 0 backward
+    samples: int = 101
+
+
+@dataclass
+class ControlConfig:
+    rate_hz: float = 50.0
+    # Posture regulation (11.81)(11.82), the chapter's Fig. 11.20 gains.
+    k1: float = 1.0
+    k2: float = 2.5
+    k3: float = 3.0
+    goal_tolerance: float = 0.01  # [m] position tolerance at which the goal counts as reached
+    heading_tolerance: float = math.radians(1.0)  # [rad]
+    stale_periods: int = 3  # commands go to zero after this many periods without odometry
+
+
+@dataclass
+class ScenarioConfig:
+    goal: list[float] = field(default_factory=lambda: [2.0, 1.0, math.pi / 2])  # [x m, y m, theta rad]
+    timeout: float = 40.0  # give up after this long [s]
+    settle_time: float = 0.5  # stay reached this long before stopping [s]
+
+
+@dataclass
+class Config:
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    can: CanConfig = field(default_factory=CanConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
+    bridge: BridgeConfig = field(default_factory=BridgeConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _merge(obj: Any, values: dict[str, Any], where: str) -> Any:
+    """Return a copy of dataclass `obj` with `values` applied, type-checked against the defaults."""
+    known = {f.name: f for f in dataclasses.fields(obj)}
+    changes: dict[str, Any] = {}
+    for key, value in values.items():
+        path = f"{where}.{key}" if where else key
+        if key not in known:
+            raise ConfigError(f"unknown config key '{path}'; known keys here: {', '.join(sorted(known))}")
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config '{path}' is a section; give a table, not {value!r}")
+            changes[key] = _merge(current, value, path)
+        else:
+            changes[key] = _coerce(current, value, path)
+    return dataclasses.replace(obj, **changes)
+
+
+def _coerce(current: Any, value: Any, path: str) -> Any:
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"config '{path}' must be true or false, got {value!r}")
+        return value
+    if isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config '{path}' must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"config '{path}' must be finite, got {value!r}")
+        return float(value)
+    if isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config '{path}' must be an integer, got {value!r}")
+        return value
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"config '{path}' must be a string, got {value!r}")
+        return value
+    if isinstance(current, list):
+        if not isinstance(value, list):
+            raise ConfigError(f"config '{path}' must be a list, got {value!r}")
+        return value
+    if isinstance(current, dict):
+        if not isinstance(value, dict):
+            raise ConfigError(f"config '{path}' must be a table, got {value!r}")
+        return value
+    return value
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError(f"--set expects section.key=value, got '{text}'")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # bare strings need no quotes on the command line
+    return key.strip().split("."), value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Defaults, then the TOML file at `path` (if any), then each `section.key=value` override."""
+    cfg = Config()
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file '{p}' not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file '{p}' is not valid TOML: {exc}") from None
+        cfg = _merge(cfg, data, "")
+    for text in overrides:
+        keys, value = _parse_override(text)
+        nested: dict[str, Any] = {keys[-1]: value}
+        for k in reversed(keys[:-1]):
+            nested = {k: nested}
+        cfg = _merge(cfg, nested, "")
+    validate(cfg)
+    return cfg
+
+
+def config_from_dict(data: dict[str, Any]) -> Config:
+    cfg = _merge(Config(), data, "")
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: Config) -> None:
+    positive = {
+        "robot.wheel_radius": cfg.robot.wheel_radius,
+        "robot.wheel_separation": cfg.robot.wheel_separation,
+        "robot.gear_ratio": cfg.robot.gear_ratio,
+        "robot.encoder_cpr": cfg.robot.encoder_cpr,
+        "robot.max_wheel_speed": cfg.robot.max_wheel_speed,
+        "robot.max_linear_speed": cfg.robot.max_linear_speed,
+        "robot.max_angular_speed": cfg.robot.max_angular_speed,
+        "emulator.rate_hz": cfg.emulator.rate_hz,
+        "emulator.watchdog_timeout": cfg.emulator.watchdog_timeout,
+        "bridge.command_rate_hz": cfg.bridge.command_rate_hz,
+        "localization.rate_hz": cfg.localization.rate_hz,
+        "planning.rate_hz": cfg.planning.rate_hz,
+        "control.rate_hz": cfg.control.rate_hz,
+        "control.k1": cfg.control.k1,
+        "control.k2": cfg.control.k2,
+    }
+    for name, value in positive.items():
+        if not value > 0:
+            raise ConfigError(f"config '{name}' must be > 0, got {value}")
+    if cfg.robot.left.node_id == cfg.robot.right.node_id:
+        raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
+    for side in (cfg.robot.left, cfg.robot.right):
+        if not 0 <= side.node_id <= 0x3F:
+            raise ConfigError(f"CAN node id {side.node_id} out of range 0..63")
+        if side.direction not in (1, -1):
+            raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
+    if cfg.localization.method not in ("euler", "rk2", "exact"):
+        raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
+    if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
+        raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
+    if cfg.planning.k == 0:
+        raise ConfigError("planning.k must be nonzero (> 0 forward, < 0 backward), section 11.5.3")
+    for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose)):
+        if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
+            raise ConfigError(f"config '{name}' must be [x, y, theta] (m, m, rad), got {pose!r}")

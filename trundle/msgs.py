@@ -1,0 +1,196 @@
+"""ROS 2 message types in CDR: the one schema of every Zenoh payload and every MCAP channel.
+
+Standard types come from rosbags' ROS 2 Humble type store. Two non-standard types are registered here:
+``can_msgs/msg/Frame`` (as defined by ros2_socketcan's can_msgs, for raw CAN frames) and ``trundle_msgs/msg/WheelTicks``
+(raw integer encoder counts, kept exactly). Their definitions go into every MCAP file, so viewers decode them.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+CAN_FRAME_MSG = """\
+std_msgs/Header header
+uint32 id
+bool is_rtr
+bool is_extended
+bool is_error
+uint8 dlc
+uint8[8] data
+"""
+
+WHEEL_TICKS_MSG = """\
+# Raw encoder counts of the drive wheels, exactly as the motor controllers report them (Get_Encoder_Count).
+std_msgs/Header header
+string[] name
+int32[] shadow_count
+int32[] count_in_cpr
+float64[] counts_per_wheel_turn
+"""
+
+ODOMETRY = "nav_msgs/msg/Odometry"
+PATH = "nav_msgs/msg/Path"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+CAN_FRAME = "can_msgs/msg/Frame"
+WHEEL_TICKS = "trundle_msgs/msg/WheelTicks"
+
+CDR_ENCODING_PREFIX = "application/cdr;"
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Any:
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(CAN_FRAME_MSG, CAN_FRAME))
+    store.register(get_types_from_msg(WHEEL_TICKS_MSG, WHEEL_TICKS))
+    return store
+
+
+def msg_class(typename: str) -> Any:
+    return typestore().types[typename]
+
+
+def encode(msg: Any, typename: str) -> bytes:
+    return bytes(typestore().serialize_cdr(msg, typename))
+
+
+def decode(data: bytes | bytearray | memoryview, typename: str) -> Any:
+    return typestore().deserialize_cdr(bytes(data), typename)
+
+
+def msgdef(typename: str) -> str:
+    """The ros2msg schema text (with dependencies) that MCAP channels carry."""
+    return typestore().generate_msgdef(typename, ros_version=2)[0]
+
+
+# ---- builders for the messages the stack uses -------------------------------------------------------------------
+
+
+def stamp(t: float) -> Any:
+    """builtin_interfaces/Time from seconds since the epoch."""
+    sec = math.floor(t)
+    nanosec = int(round((t - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return msg_class("builtin_interfaces/msg/Time")(sec=int(sec), nanosec=nanosec)
+
+
+def to_seconds(time_msg: Any) -> float:
+    return time_msg.sec + time_msg.nanosec * 1e-9
+
+
+def header(t: float, frame_id: str = "") -> Any:
+    return msg_class("std_msgs/msg/Header")(stamp=stamp(t), frame_id=frame_id)
+
+
+def quaternion_from_yaw(theta: float) -> Any:
+    return msg_class("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
+
+
+def yaw_from_quaternion(q: Any) -> float:
+    # Planar robot: yaw of a rotation about z (REP-103, counter-clockwise positive).
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def pose(x: float, y: float, theta: float) -> Any:
+    point = msg_class("geometry_msgs/msg/Point")(x=float(x), y=float(y), z=0.0)
+    return msg_class("geometry_msgs/msg/Pose")(position=point, orientation=quaternion_from_yaw(theta))
+
+
+def pose_stamped(t: float, frame_id: str, x: float, y: float, theta: float) -> Any:
+    return msg_class(POSE_STAMPED)(header=header(t, frame_id), pose=pose(x, y, theta))
+
+
+def pose_xytheta(p: Any) -> tuple[float, float, float]:
+    return p.position.x, p.position.y, yaw_from_quaternion(p.orientation)
+
+
+def twist(v: float, omega: float) -> Any:
+    vec = msg_class("geometry_msgs/msg/Vector3")
+    return msg_class("geometry_msgs/msg/Twist")(linear=vec(x=float(v), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=float(omega)))
+
+
+def twist_stamped(t: float, frame_id: str, v: float, omega: float) -> Any:
+    return msg_class(TWIST_STAMPED)(header=header(t, frame_id), twist=twist(v, omega))
+
+
+def odometry(
+    t: float, frame_id: str, child_frame_id: str, x: float, y: float, theta: float, v: float, omega: float
+) -> Any:
+    cov = np.zeros(36, dtype=np.float64)
+    pwc = msg_class("geometry_msgs/msg/PoseWithCovariance")(pose=pose(x, y, theta), covariance=cov)
+    twc = msg_class("geometry_msgs/msg/TwistWithCovariance")(twist=twist(v, omega), covariance=cov.copy())
+    return msg_class(ODOMETRY)(header=header(t, frame_id), child_frame_id=child_frame_id, pose=pwc, twist=twc)
+
+
+def joint_state(
+    t: float, names: list[str], position: list[float] | None = None, velocity: list[float] | None = None
+) -> Any:
+    empty = np.zeros(0, dtype=np.float64)
+    return msg_class(JOINT_STATE)(
+        header=header(t),
+        name=list(names),
+        position=np.asarray(position, dtype=np.float64) if position is not None else empty,
+        velocity=np.asarray(velocity, dtype=np.float64) if velocity is not None else empty,
+        effort=empty.copy(),
+    )
+
+
+def wheel_ticks(
+    t: float, names: list[str], shadow_count: list[int], count_in_cpr: list[int], counts_per_wheel_turn: list[float]
+) -> Any:
+    return msg_class(WHEEL_TICKS)(
+        header=header(t),
+        name=list(names),
+        shadow_count=np.asarray(shadow_count, dtype=np.int32),
+        count_in_cpr=np.asarray(count_in_cpr, dtype=np.int32),
+        counts_per_wheel_turn=np.asarray(counts_per_wheel_turn, dtype=np.float64),
+    )
+
+
+def path(t: float, frame_id: str, poses: list[tuple[float, float, float]]) -> Any:
+    return msg_class(PATH)(header=header(t, frame_id), poses=[pose_stamped(t, frame_id, *p) for p in poses])
+
+
+def can_frame(t: float, arbitration_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False,
+              is_error: bool = False, dlc: int | None = None) -> Any:
+    payload = np.zeros(8, dtype=np.uint8)
+    payload[: len(data)] = np.frombuffer(bytes(data[:8]), dtype=np.uint8)
+    return msg_class(CAN_FRAME)(
+        header=header(t),
+        id=int(arbitration_id),
+        is_rtr=bool(is_rtr),
+        is_extended=bool(is_extended),
+        is_error=bool(is_error),
+        dlc=int(len(data) if dlc is None else dlc),
+        data=payload,
+    )
+
+
+# diagnostic_msgs/DiagnosticStatus levels
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+def diagnostic_array(t: float, statuses: list[tuple[int, str, str, str, dict[str, Any]]]) -> Any:
+    """statuses: (level, name, message, hardware_id, key/values)."""
+    kv = msg_class("diagnostic_msgs/msg/KeyValue")
+    status = msg_class("diagnostic_msgs/msg/DiagnosticStatus")
+    return msg_class(DIAGNOSTIC_ARRAY)(
+        header=header(t),
+        status=[
+            status(level=int(level), name=name, message=message, hardware_id=hw,
+                   values=[kv(key=str(k), value=str(v)) for k, v in values.items()])
+            for level, name, message, hw, values in statuses
+        ],
+    )
+
+
+def diagnostic_values(status: Any) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}

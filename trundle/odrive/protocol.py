@@ -1,0 +1,120 @@
+"""ODrive CAN Simple: arbitration ids, enums, and encode/decode through the DBC (cantools).
+
+The DBC (`odrive_can_simple.dbc`) defines each command for node 0 with frame id = cmd_id; on the bus the arbitration
+id is (node_id << 5) | cmd_id, standard 11-bit, little-endian payloads (spec notes). This module is pure: it works on
+(arbitration_id, payload bytes) and knows nothing of python-can buses.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from typing import Any
+
+import cantools
+
+NODE_SHIFT = 5
+CMD_MASK = 0x1F
+MAX_NODE_ID = 0x3F
+
+
+class Cmd(enum.IntEnum):
+    HEARTBEAT = 0x001
+    ESTOP = 0x002
+    SET_AXIS_STATE = 0x007
+    GET_ENCODER_ESTIMATES = 0x009
+    GET_ENCODER_COUNT = 0x00A
+    SET_CONTROLLER_MODE = 0x00B
+    SET_INPUT_VEL = 0x00D
+    SET_LIMITS = 0x00F
+    REBOOT = 0x016
+    GET_BUS_VOLTAGE_CURRENT = 0x017
+    CLEAR_ERRORS = 0x018
+
+
+class AxisState(enum.IntEnum):
+    UNDEFINED = 0
+    IDLE = 1
+    CLOSED_LOOP_CONTROL = 8
+
+
+class AxisError(enum.IntFlag):
+    NONE = 0
+    INVALID_STATE = 0x1
+    WATCHDOG_TIMER_EXPIRED = 0x800
+    ESTOP_REQUESTED = 0x4000
+
+
+class ControlMode(enum.IntEnum):
+    VOLTAGE_CONTROL = 0
+    TORQUE_CONTROL = 1
+    VELOCITY_CONTROL = 2
+    POSITION_CONTROL = 3
+
+
+class InputMode(enum.IntEnum):
+    INACTIVE = 0
+    PASSTHROUGH = 1
+    VEL_RAMP = 2
+
+
+class ProtocolError(ValueError):
+    """A frame that is not a valid CAN Simple message of our subset."""
+
+
+@dataclass(frozen=True)
+class Decoded:
+    node_id: int
+    cmd: Cmd
+    signals: dict[str, Any]
+    is_rtr: bool = False
+
+
+@lru_cache(maxsize=1)
+def database() -> cantools.database.can.Database:
+    text = resources.files("trundle.odrive").joinpath("odrive_can_simple.dbc").read_text()
+    return cantools.database.load_string(text, database_format="dbc")
+
+
+def arbitration_id(node_id: int, cmd: Cmd) -> int:
+    if not 0 <= node_id <= MAX_NODE_ID:
+        raise ProtocolError(f"node id {node_id} out of range 0..{MAX_NODE_ID}")
+    return (node_id << NODE_SHIFT) | int(cmd)
+
+
+def split_id(arb_id: int) -> tuple[int, int]:
+    return arb_id >> NODE_SHIFT, arb_id & CMD_MASK
+
+
+def encode(node_id: int, cmd: Cmd, **signals: Any) -> tuple[int, bytes]:
+    """(arbitration id, payload) for `cmd` to/from `node_id`, signal values in DBC units."""
+    msg = database().get_message_by_frame_id(int(cmd))
+    return arbitration_id(node_id, cmd), bytes(msg.encode(signals, scaling=True, strict=True))
+
+
+def decode(arb_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False) -> Decoded:
+    """Decode one frame; raises ProtocolError (never anything else) for frames outside the protocol."""
+    if is_extended or arb_id > 0x7FF:
+        raise ProtocolError(f"extended id 0x{arb_id:X}: CAN Simple uses 11-bit ids")
+    node_id, cmd_id = split_id(arb_id)
+    try:
+        cmd = Cmd(cmd_id)
+    except ValueError:
+        raise ProtocolError(f"unknown cmd_id 0x{cmd_id:03X} from node {node_id}") from None
+    if is_rtr:
+        return Decoded(node_id, cmd, {}, is_rtr=True)
+    msg = database().get_message_by_frame_id(cmd_id)
+    if len(data) < msg.length:
+        raise ProtocolError(f"{msg.name} from node {node_id}: {len(data)} bytes, expected {msg.length}")
+    try:
+        signals = msg.decode(bytes(data[: msg.length]), decode_choices=False, scaling=True)
+    except Exception as exc:
+        raise ProtocolError(f"{msg.name} from node {node_id}: {exc}") from None
+    return Decoded(node_id, cmd, dict(signals))
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)

@@ -1,0 +1,67 @@
+"""Every topic of the stack: key (relative to the robot namespace), ROS 2 type, nominal rate and publisher.
+
+Keys are plain topic names; on Zenoh they are prefixed with the robot namespace (``robot/odom``). Ground truth lives
+under ``sim/``, apart from the robot's own topics: the stack never subscribes to it. The README's topic table is
+generated from this list (``trundle topics``), so the two cannot disagree.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from trundle import msgs
+
+
+class Topic(NamedTuple):
+    key: str
+    type: str
+    rate: str
+    publisher: str
+    description: str
+
+
+SIM_NAMESPACE = "sim"
+
+WHEEL_STATE = Topic("wheels/state", msgs.JOINT_STATE, "100 Hz", "bridge",
+                    "wheel angle [rad] and speed [rad/s] from Get_Encoder_Estimates, left then right")
+WHEEL_TICKS = Topic("wheels/ticks", msgs.WHEEL_TICKS, "100 Hz", "bridge",
+                    "raw integer encoder counts (Get_Encoder_Count), kept exactly")
+WHEEL_CMD = Topic("wheels/cmd", msgs.JOINT_STATE, "50 Hz", "control",
+                  "wheel speed command [rad/s] in velocity[], left then right (inverse of (11.14))")
+MOTOR_STATUS = Topic("motors/status", msgs.DIAGNOSTIC_ARRAY, "10 Hz per axis", "bridge",
+                     "axis state and error flags from each Heartbeat")
+CAN_RX = Topic("can/rx", msgs.CAN_FRAME, "~400 Hz", "bridge", "every raw frame received from the bus")
+CAN_TX = Topic("can/tx", msgs.CAN_FRAME, "~200 Hz", "bridge", "every raw frame sent to the bus")
+ODOM = Topic("odom", msgs.ODOMETRY, "100 Hz", "localization", "odometric pose in frame odom, exact integration")
+GOAL_POSE = Topic("goal_pose", msgs.POSE_STAMPED, "on demand", "user / launcher", "goal request (frame odom)")
+PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "2 Hz", "planning", "the goal being planned for")
+PLAN = Topic("planning/path", msgs.PATH, "2 Hz", "planning", "cubic Cartesian path to the goal (section 11.5.3)")
+CMD_VEL = Topic("cmd_vel", msgs.TWIST_STAMPED, "50 Hz", "control", "body twist command v [m/s], omega [rad/s]")
+CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "control",
+                       "regulation state, rho/gamma/delta (11.80), goal reached flag")
+DIAGNOSTICS = Topic("diagnostics", msgs.DIAGNOSTIC_ARRAY, "1 Hz per process", "every component",
+                    "loop count, overruns, bad-input counters")
+GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",
+                     "plant pose in frame world (under sim/, never read by the stack)")
+
+ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, PLANNED_GOAL,
+                PLAN, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
+SIM_TOPICS = (GROUND_TRUTH,)
+
+
+def robot_key(namespace: str, topic: Topic) -> str:
+    return f"{namespace}/{topic.key}"
+
+
+def sim_key(topic: Topic) -> str:
+    return f"{SIM_NAMESPACE}/{topic.key}"
+
+
+def markdown_table(namespace: str = "robot") -> str:
+    rows = ["| key | type | rate | publisher | content |", "|---|---|---|---|---|"]
+    for topic in ROBOT_TOPICS:
+        rows.append(f"| `{robot_key(namespace, topic)}` | {topic.type} | {topic.rate} | {topic.publisher} | "
+                    f"{topic.description} |")
+    for topic in SIM_TOPICS:
+        rows.append(f"| `{sim_key(topic)}` | {topic.type} | {topic.rate} | {topic.publisher} | {topic.description} |")
+    return "\n".join(rows)

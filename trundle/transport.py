@@ -1,0 +1,143 @@
+"""Zenoh transport: sessions bound to loopback, typed CDR publishers and subscribers, liveliness.
+
+Discovery without multicast: the first process listens on the rendezvous endpoint (default tcp/127.0.0.1:7447), every
+later process listens on an ephemeral loopback port and connects to it; Zenoh's gossip then meshes the peers, so the
+rendezvous process may leave. Multicast scouting is off, so nothing is sent on the LAN.
+
+Every payload is a ROS 2 message in CDR; the Zenoh encoding names its type (``application/cdr;nav_msgs/msg/Odometry``),
+so a recorder joining a running stack knows every schema without a table.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from trundle import msgs
+from trundle.config import ZenohConfig
+
+log = logging.getLogger(__name__)
+
+ALIVE_PREFIX = "_alive"
+
+
+def _host_of(endpoint: str) -> str:
+    # "tcp/127.0.0.1:7447" -> "127.0.0.1"; "tcp/[::1]:7447" -> "[::1]"
+    addr = endpoint.split("/", 1)[1] if "/" in endpoint else endpoint
+    return addr.rsplit(":", 1)[0]
+
+
+def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    # Samples carry the publisher's HLC time: the recorder logs it as the MCAP publish time.
+    conf.insert_json5("timestamping/enabled", "true")
+    return conf
+
+
+_log_initialised = False
+
+
+def open_session(cfg: ZenohConfig, rendezvous: bool = True) -> zenoh.Session:
+    """Open a peer session; listen on the rendezvous endpoint if it is free, otherwise connect to it."""
+    global _log_initialised
+    if not _log_initialised:
+        zenoh.init_log_from_env_or("error")
+        _log_initialised = True
+    proto = cfg.endpoint.split("/", 1)[0]
+    ephemeral = f"{proto}/{_host_of(cfg.endpoint)}:0"
+    if rendezvous:
+        try:
+            return zenoh.open(_zenoh_config([cfg.endpoint], list(cfg.connect)))
+        except zenoh.ZError as exc:
+            if "in use" not in str(exc):
+                raise
+    return zenoh.open(_zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect]))
+
+
+def encoding_for(typename: str) -> zenoh.Encoding:
+    return zenoh.Encoding.APPLICATION_CDR.with_schema(typename)
+
+
+def typename_of(sample: zenoh.Sample) -> str | None:
+    """ROS 2 type name from a sample's encoding, or None if it is not a CDR message."""
+    enc = str(sample.encoding)
+    if not enc.startswith(msgs.CDR_ENCODING_PREFIX):
+        return None
+    return enc[len(msgs.CDR_ENCODING_PREFIX):]
+
+
+def publish_time_ns(sample: zenoh.Sample) -> int | None:
+    ts = sample.timestamp
+    if ts is None:
+        return None
+    return int(round(ts.get_time().timestamp() * 1e6)) * 1000
+
+
+class Counter:
+    """Thread-safe named counters: messages, bad inputs, overruns."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class Publisher:
+    """Publishes one ROS 2 type on one key, CDR encoded."""
+
+    def __init__(self, session: zenoh.Session, key: str, typename: str) -> None:
+        self.key = key
+        self.typename = typename
+        self._pub = session.declare_publisher(key, encoding=encoding_for(typename))
+
+    def put(self, msg: Any) -> None:
+        self._pub.put(msgs.encode(msg, self.typename))
+
+
+def subscribe(
+    session: zenoh.Session,
+    key: str,
+    typename: str,
+    callback: Callable[[Any], None],
+    counters: Counter,
+) -> zenoh.Subscriber:
+    """Subscribe and decode; a payload that does not decode is logged and counted, never raised."""
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            msg = msgs.decode(sample.payload.to_bytes(), typename)
+        except Exception as exc:  # malformed payloads must not kill the process
+            counters.inc("bad_payload")
+            log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
+            return
+        try:
+            callback(msg)
+        except Exception:
+            counters.inc("callback_error")
+            log.exception("handler for %s failed", key)
+
+    return session.declare_subscriber(key, on_sample)
+
+
+def alive_key(namespace: str, component: str) -> str:
+    return f"{namespace}/{ALIVE_PREFIX}/{component}"
