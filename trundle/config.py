@@ -99,6 +99,8 @@ class BridgeConfig:
     command_timeout: float = 0.1  # a wheel command older than this is replaced by zero [s]
     startup_timeout: float = 3.0  # time for both axes to report CLOSED_LOOP_CONTROL [s]
     input_mode: str = "PASSTHROUGH"  # or "VEL_RAMP"
+    # Left and right encoder frames closer than this in time are one sample [s]; keep below the encoder period.
+    pair_window: float = 0.005
 
 
 @dataclass
@@ -109,7 +111,7 @@ class LocalizationConfig:
 
 @dataclass
 class PlanningConfig:
-    rate_hz: float = 2.0  # republish rate of the goal and path
+    rate_hz: float = 5.0  # goal intake and republish rate of the goal and path
     k: float = 3.0  # k_i = k_f of the cubic Cartesian path (section 11.5.3); > 0 forward, < 0 backward
     samples: int = 101
 

@@ -12,7 +12,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 CAN_FRAME_MSG = """\
 std_msgs/Header header
@@ -76,7 +76,7 @@ def msgdef(typename: str) -> str:
 def stamp(t: float) -> Any:
     """builtin_interfaces/Time from seconds since the epoch."""
     sec = math.floor(t)
-    nanosec = int(round((t - sec) * 1e9))
+    nanosec = round((t - sec) * 1e9)
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
     return msg_class("builtin_interfaces/msg/Time")(sec=int(sec), nanosec=nanosec)
@@ -114,7 +114,9 @@ def pose_xytheta(p: Any) -> tuple[float, float, float]:
 
 def twist(v: float, omega: float) -> Any:
     vec = msg_class("geometry_msgs/msg/Vector3")
-    return msg_class("geometry_msgs/msg/Twist")(linear=vec(x=float(v), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=float(omega)))
+    return msg_class("geometry_msgs/msg/Twist")(
+        linear=vec(x=float(v), y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=float(omega))
+    )
 
 
 def twist_stamped(t: float, frame_id: str, v: float, omega: float) -> Any:

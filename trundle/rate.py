@@ -41,7 +41,7 @@ class FixedRate:
         deadline = self.next_deadline
         skipped = 0
         if now >= deadline:
-            skipped = int(math.floor((now - deadline) / self.period)) + 1
+            skipped = math.floor((now - deadline) / self.period) + 1
             self.overruns += 1
             self.missed += skipped
             self._k += skipped

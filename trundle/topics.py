@@ -21,6 +21,8 @@ class Topic(NamedTuple):
 
 
 SIM_NAMESPACE = "sim"
+# Joint names of the drive wheels in every JointState, left then right.
+WHEEL_JOINTS = ("left_wheel_joint", "right_wheel_joint")
 
 WHEEL_STATE = Topic("wheels/state", msgs.JOINT_STATE, "100 Hz", "bridge",
                     "wheel angle [rad] and speed [rad/s] from Get_Encoder_Estimates, left then right")
@@ -34,8 +36,8 @@ CAN_RX = Topic("can/rx", msgs.CAN_FRAME, "~400 Hz", "bridge", "every raw frame r
 CAN_TX = Topic("can/tx", msgs.CAN_FRAME, "~200 Hz", "bridge", "every raw frame sent to the bus")
 ODOM = Topic("odom", msgs.ODOMETRY, "100 Hz", "localization", "odometric pose in frame odom, exact integration")
 GOAL_POSE = Topic("goal_pose", msgs.POSE_STAMPED, "on demand", "user / launcher", "goal request (frame odom)")
-PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "2 Hz", "planning", "the goal being planned for")
-PLAN = Topic("planning/path", msgs.PATH, "2 Hz", "planning", "cubic Cartesian path to the goal (section 11.5.3)")
+PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "5 Hz", "planning", "the goal being planned for")
+PLAN = Topic("planning/path", msgs.PATH, "5 Hz", "planning", "cubic Cartesian path to the goal (section 11.5.3)")
 CMD_VEL = Topic("cmd_vel", msgs.TWIST_STAMPED, "50 Hz", "control", "body twist command v [m/s], omega [rad/s]")
 CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "control",
                        "regulation state, rho/gamma/delta (11.80), goal reached flag")

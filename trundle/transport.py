@@ -46,8 +46,15 @@ def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
 _log_initialised = False
 
 
-def open_session(cfg: ZenohConfig, rendezvous: bool = True) -> zenoh.Session:
-    """Open a peer session; listen on the rendezvous endpoint if it is free, otherwise connect to it."""
+class EndpointInUseError(RuntimeError):
+    """The rendezvous endpoint is taken, and this session had to own it."""
+
+
+def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = False) -> zenoh.Session:
+    """Open a peer session; listen on the rendezvous endpoint if it is free, otherwise connect to it.
+
+    With `must_own` the endpoint must be free (the launcher: two stacks must never mix on one endpoint).
+    """
     global _log_initialised
     if not _log_initialised:
         zenoh.init_log_from_env_or("error")
@@ -60,6 +67,11 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True) -> zenoh.Session:
         except zenoh.ZError as exc:
             if "in use" not in str(exc):
                 raise
+            if must_own:
+                raise EndpointInUseError(
+                    f"{cfg.endpoint} is already in use (another stack running?); stop it or choose another endpoint, "
+                    "e.g. --zenoh tcp/127.0.0.1:7450"
+                ) from None
     return zenoh.open(_zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect]))
 
 
@@ -79,7 +91,7 @@ def publish_time_ns(sample: zenoh.Sample) -> int | None:
     ts = sample.timestamp
     if ts is None:
         return None
-    return int(round(ts.get_time().timestamp() * 1e6)) * 1000
+    return round(ts.get_time().timestamp() * 1e6) * 1000
 
 
 class Counter:

@@ -15,7 +15,7 @@ import math
 from collections.abc import Callable
 
 from stack.core.diff_drive import DiffDrive
-from stack.core.geometry import Pose2D, wrap_angle
+from stack.core.geometry import Pose2D, Twist2D, wrap_angle
 
 INT32_MOD = 1 << 32
 
@@ -62,24 +62,28 @@ class TickOdometry:
     """Integrates the pose from successive (left, right) encoder counts; pure and deterministic."""
 
     def __init__(self, drive: DiffDrive, counts_per_wheel_turn: float, method: str = "exact",
-                 pose: Pose2D = Pose2D(0.0, 0.0, 0.0)) -> None:
+                 pose: Pose2D | None = None) -> None:
         if method not in STEPS:
             raise ValueError(f"odometry method must be one of {sorted(STEPS)}, got '{method}'")
         self.drive = drive
         self.rad_per_count = 2.0 * math.pi / counts_per_wheel_turn
         self.step = STEPS[method]
-        self.pose = pose
+        self.pose = pose if pose is not None else Pose2D(0.0, 0.0, 0.0)
         self._last: tuple[int, int] | None = None
-        self.last_increment = (0.0, 0.0)  # (ds, dtheta) of the last update
+        self.stamp: float | None = None  # stamp of the last accepted counts [s]
+        self.twist = Twist2D(0.0, 0.0)  # mean (v, omega) over the last interval, from stamps
 
-    def update(self, left_count: int, right_count: int) -> Pose2D:
-        if self._last is None:
-            self._last = (left_count, right_count)
-            return self.pose
-        dphi_l = tick_delta(left_count, self._last[0]) * self.rad_per_count
-        dphi_r = tick_delta(right_count, self._last[1]) * self.rad_per_count
+    def update(self, left_count: int, right_count: int, stamp: float) -> bool:
+        """Integrate one pair of counts; returns False (and changes nothing) for a stamp not after the last one."""
+        if self.stamp is not None and not stamp > self.stamp:
+            return False
+        if self._last is not None and self.stamp is not None:
+            dphi_l = tick_delta(left_count, self._last[0]) * self.rad_per_count
+            dphi_r = tick_delta(right_count, self._last[1]) * self.rad_per_count
+            ds, dtheta = self.drive.increments(dphi_l, dphi_r)
+            self.pose = self.step(self.pose, ds, dtheta)
+            dt = stamp - self.stamp
+            self.twist = Twist2D(ds / dt, dtheta / dt)
         self._last = (left_count, right_count)
-        ds, dtheta = self.drive.increments(dphi_l, dphi_r)
-        self.last_increment = (ds, dtheta)
-        self.pose = self.step(self.pose, ds, dtheta)
-        return self.pose
+        self.stamp = stamp
+        return True

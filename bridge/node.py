@@ -1,0 +1,268 @@
+"""Bridge process: ODrive CAN Simple on the CAN bus <-> ROS 2 messages on Zenoh.
+
+From the bus: per-wheel JointState (rad, rad/s) from Get_Encoder_Estimates, raw WheelTicks from Get_Encoder_Count,
+motor status (DiagnosticArray) from each Heartbeat, and every raw frame (can/rx). To the bus: Set_Input_Vel at a fixed
+rate from the latest `wheels/cmd` (zeros once it is older than bridge.command_timeout), every frame also on can/tx.
+On start it brings both axes to velocity control and CLOSED_LOOP_CONTROL and exits non-zero, naming the axis and its
+errors, if they do not come up. On stop it commands zero and puts both axes in IDLE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from typing import Any
+
+import can
+
+from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
+from trundle import msgs, topics
+from trundle.canbus import open_bus
+from trundle.component import Component, run_main
+from trundle.config import Config
+from trundle.odrive import protocol
+from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, InputMode, ProtocolError
+
+log = logging.getLogger("bridge")
+
+
+def describe_errors(axis_error: int) -> str:
+    if axis_error == 0:
+        return "no error"
+    names = [flag.name for flag in AxisError if flag and axis_error & flag and flag.name]
+    rest = axis_error & ~sum(int(f) for f in AxisError)
+    if rest:
+        names.append(f"0x{rest:X}")
+    return "|".join(names)
+
+
+class Bridge:
+    def __init__(self, cfg: Config, comp: Component, bus: can.BusABC) -> None:
+        self.cfg = cfg
+        self.comp = comp
+        self.bus = bus
+        robot = cfg.robot
+        self.nodes = (robot.left.node_id, robot.right.node_id)
+        self.units = (AxisUnits(robot.gear_ratio, robot.left.direction),
+                      AxisUnits(robot.gear_ratio, robot.right.direction))
+        window = cfg.bridge.pair_window
+        self.estimates: WheelPairer[tuple[float, float]] = WheelPairer(window)
+        self.counts: WheelPairer[tuple[int, int]] = WheelPairer(window)
+        self.axis_state = [AxisState.UNDEFINED, AxisState.UNDEFINED]
+        self.axis_error = [0, 0]
+        self._send_lock = threading.Lock()
+        self._cmd_lock = threading.Lock()
+        self._cmd: tuple[float, float, float] | None = None  # (left rad/s, right rad/s, monotonic receive time)
+        self.pub_state = comp.publisher(topics.WHEEL_STATE)
+        self.pub_ticks = comp.publisher(topics.WHEEL_TICKS)
+        self.pub_status = comp.publisher(topics.MOTOR_STATUS)
+        self.pub_rx = comp.publisher(topics.CAN_RX)
+        self.pub_tx = comp.publisher(topics.CAN_TX)
+        self.heartbeat_seen = threading.Event()
+
+    # ---- to the bus ----------------------------------------------------------------------------------------------
+    def send(self, node_id: int, cmd: Cmd, **signals: Any) -> None:
+        arb_id, data = protocol.encode(node_id, cmd, **signals)
+        message = can.Message(arbitration_id=arb_id, data=data, is_extended_id=False)
+        try:
+            with self._send_lock:
+                self.bus.send(message, timeout=0.01)
+        except can.CanError as exc:
+            self.comp.counters.inc("send_error")
+            log.error("CAN send of %s to node %d failed: %s", cmd.name, node_id, exc)
+            return
+        self.comp.counters.inc("tx_frames")
+        self.pub_tx.put(msgs.can_frame(time.time(), arb_id, data))
+
+    def enable(self) -> None:
+        mode = InputMode[self.cfg.bridge.input_mode]
+        for node in self.nodes:
+            self.send(node, Cmd.CLEAR_ERRORS)
+            self.send(node, Cmd.SET_CONTROLLER_MODE,
+                      Control_Mode=int(ControlMode.VELOCITY_CONTROL), Input_Mode=int(mode))
+            self.send(node, Cmd.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.CLOSED_LOOP_CONTROL))
+
+    def disable(self) -> None:
+        for node in self.nodes:
+            self.send(node, Cmd.SET_INPUT_VEL, Input_Vel=0.0, Input_Torque_FF=0.0)
+            self.send(node, Cmd.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.IDLE))
+
+    def on_wheel_cmd(self, msg: Any) -> None:
+        names = list(msg.name)
+        try:
+            idx = [names.index(n) for n in topics.WHEEL_JOINTS]
+            speeds = [float(msg.velocity[i]) for i in idx]
+        except (ValueError, IndexError):
+            self.comp.counters.inc("bad_command")
+            log.error("wheel command without velocities for %s/%s: names %s", *topics.WHEEL_JOINTS, names)
+            return
+        if not all(math.isfinite(s) for s in speeds):
+            self.comp.counters.inc("bad_command")
+            log.error("rejecting non-finite wheel command %s", speeds)
+            return
+        limit = self.cfg.robot.max_wheel_speed
+        if any(abs(s) > limit for s in speeds):
+            self.comp.counters.inc("clamped_command")
+            log.warning("wheel command %s exceeds robot.max_wheel_speed=%.3f rad/s: clamped", speeds, limit)
+            speeds = [max(-limit, min(limit, s)) for s in speeds]
+        with self._cmd_lock:
+            self._cmd = (speeds[0], speeds[1], time.monotonic())
+
+    def command_tick(self) -> None:
+        with self._cmd_lock:
+            cmd = self._cmd
+        if cmd is None or time.monotonic() - cmd[2] > self.cfg.bridge.command_timeout:
+            speeds = (0.0, 0.0)
+            if cmd is not None:
+                self.comp.counters.inc("stale_command_ticks")
+        else:
+            speeds = (cmd[0], cmd[1])
+        for side in (LEFT, RIGHT):
+            turns_s = self.units[side].motor_turns(speeds[side])
+            self.send(self.nodes[side], Cmd.SET_INPUT_VEL, Input_Vel=turns_s, Input_Torque_FF=0.0)
+
+    # ---- from the bus --------------------------------------------------------------------------------------------
+    def on_frame(self, frame: can.Message) -> None:
+        stamp = frame.timestamp or time.time()
+        self.comp.counters.inc("rx_frames")
+        self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
+                                       frame.is_extended_id, frame.is_error_frame, frame.dlc))
+        if frame.is_error_frame or frame.is_remote_frame:
+            return
+        try:
+            decoded = protocol.decode(frame.arbitration_id, bytes(frame.data), is_extended=frame.is_extended_id)
+        except ProtocolError as exc:
+            self.comp.counters.inc("bad_frame")
+            log.error("ignoring frame 0x%03X: %s", frame.arbitration_id, exc)
+            return
+        if decoded.node_id not in self.nodes:
+            return
+        side = self.nodes.index(decoded.node_id)
+        s = decoded.signals
+        if decoded.cmd == Cmd.HEARTBEAT:
+            self.on_heartbeat(side, stamp, int(s["Axis_Error"]), int(s["Axis_State"]), s)
+        elif decoded.cmd == Cmd.GET_ENCODER_ESTIMATES:
+            pos, vel = float(s["Pos_Estimate"]), float(s["Vel_Estimate"])
+            if not (math.isfinite(pos) and math.isfinite(vel)):
+                self.comp.counters.inc("bad_frame")
+                log.error("node %d sent non-finite encoder estimates %s, %s", decoded.node_id, pos, vel)
+                return
+            pair = self.estimates.add(side, stamp, (pos, vel))
+            if pair is not None:
+                u = self.units
+                self.pub_state.put(msgs.joint_state(
+                    pair.stamp, list(topics.WHEEL_JOINTS),
+                    position=[u[LEFT].wheel_rad(pair.left[0]), u[RIGHT].wheel_rad(pair.right[0])],
+                    velocity=[u[LEFT].wheel_rad(pair.left[1]), u[RIGHT].wheel_rad(pair.right[1])],
+                ))
+        elif decoded.cmd == Cmd.GET_ENCODER_COUNT:
+            pair = self.counts.add(side, stamp, (int(s["Shadow_Count"]), int(s["Count_In_CPR"])))
+            if pair is not None:
+                cpt = self.cfg.robot.counts_per_wheel_turn
+                self.pub_ticks.put(msgs.wheel_ticks(pair.stamp, list(topics.WHEEL_JOINTS),
+                                                    [pair.left[0], pair.right[0]], [pair.left[1], pair.right[1]],
+                                                    [cpt, cpt]))
+
+    def on_heartbeat(self, side: int, stamp: float, axis_error: int, axis_state: int, s: dict[str, Any]) -> None:
+        node = self.nodes[side]
+        changed = (axis_error, axis_state) != (self.axis_error[side], self.axis_state[side])
+        self.axis_error[side], self.axis_state[side] = axis_error, axis_state
+        self.heartbeat_seen.set()
+        closed = axis_state == AxisState.CLOSED_LOOP_CONTROL
+        level = msgs.ERROR if axis_error else (msgs.OK if closed else msgs.WARN)
+        state_name = AxisState(axis_state).name if axis_state in AxisState._value2member_map_ else str(axis_state)
+        if changed and axis_error:
+            self.comp.counters.inc("axis_faults")
+            log.error("%s (node %d) reports %s, state %s", topics.WHEEL_JOINTS[side], node,
+                      describe_errors(axis_error), state_name)
+        self.pub_status.put(msgs.diagnostic_array(stamp, [(
+            level, topics.WHEEL_JOINTS[side], f"{state_name}, {describe_errors(axis_error)}", f"odrive node {node}",
+            {"axis_state": axis_state, "axis_error": f"0x{axis_error:08X}",
+             "motor_error_flag": s["Motor_Error_Flag"], "encoder_error_flag": s["Encoder_Error_Flag"],
+             "controller_error_flag": s["Controller_Error_Flag"]},
+        )]))
+
+    def both_closed_loop(self) -> bool:
+        return all(st == AxisState.CLOSED_LOOP_CONTROL for st in self.axis_state)
+
+
+def run(cfg: Config, _args: argparse.Namespace) -> int:
+    comp = Component("bridge", cfg)
+    try:
+        bus = open_bus(cfg.can, cfg.zenoh)
+    except can.CanError as exc:
+        log.error("%s", exc)
+        comp.close()
+        return 1
+    log.info("CAN %s channel %s, axes: left node %d, right node %d", cfg.can.interface, cfg.can.channel,
+             cfg.robot.left.node_id, cfg.robot.right.node_id)
+    bridge = Bridge(cfg, comp, bus)
+
+    def reader() -> None:
+        while not comp.stop.is_set():
+            try:
+                frame = bus.recv(timeout=0.05)
+            except can.CanError as exc:
+                comp.counters.inc("recv_error")
+                log.error("CAN receive failed: %s", exc)
+                continue
+            if frame is not None:
+                try:
+                    bridge.on_frame(frame)
+                except Exception:  # one bad frame must not stop the bridge
+                    comp.counters.inc("frame_handler_error")
+                    log.exception("handling frame %s failed", frame)
+
+    thread = threading.Thread(target=reader, name="can-reader", daemon=True)
+    thread.start()
+    comp.subscribe(topics.WHEEL_CMD, bridge.on_wheel_cmd)
+    loop = comp.rate(cfg.bridge.command_rate_hz)
+    code = 0
+    try:
+        code = bring_up(bridge, cfg, loop)
+        if code == 0:
+            comp.ready()
+            while not comp.stop.is_set():
+                bridge.command_tick()
+                comp.diagnostics(extra={"left_state": int(bridge.axis_state[LEFT]),
+                                        "right_state": int(bridge.axis_state[RIGHT])})
+                loop.sleep()
+    finally:
+        bridge.disable()
+        comp.stop.set()
+        thread.join(timeout=1.0)
+        bus.shutdown()
+        comp.close()
+    return code
+
+
+def bring_up(bridge: Bridge, cfg: Config, loop: Any) -> int:
+    """Enable both axes, keep their watchdogs fed with zeros, and wait for CLOSED_LOOP_CONTROL in the heartbeats."""
+    deadline = time.monotonic() + cfg.bridge.startup_timeout
+    next_enable = 0.0
+    while not bridge.comp.stop.is_set():
+        now = time.monotonic()
+        if bridge.both_closed_loop():
+            log.info("both axes in CLOSED_LOOP_CONTROL")
+            return 0
+        if now > deadline:
+            for side in (LEFT, RIGHT):
+                log.error("%s (node %d) did not come up: state %s, %s", topics.WHEEL_JOINTS[side], bridge.nodes[side],
+                          int(bridge.axis_state[side]), describe_errors(bridge.axis_error[side]))
+            if not bridge.heartbeat_seen.is_set():
+                log.error("no heartbeat at all on %s/%s: is the controller powered and the bus configured "
+                          "(can.interface, can.channel, robot.*.node_id)?", cfg.can.interface, cfg.can.channel)
+            return 1
+        if now >= next_enable:  # re-send: the first frames may precede the controller's bus subscription
+            bridge.enable()
+            next_enable = now + 0.5
+        bridge.command_tick()
+        loop.sleep()
+    return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("bridge", run, argv, __doc__ or "")

@@ -1,0 +1,38 @@
+"""Velocity saturation that keeps the curvature: one common scale on v and omega.
+
+Bounds: |v| <= v_max, |omega| <= omega_max, and the wheel speeds through the inverse of (11.14) |omega_R|, |omega_L|
+<= omega_wheel_max (a diamond in the (v, omega) plane, chapter problem 11.9). Scaling v and omega by the same factor
+keeps omega / v, i.e. the path the robot follows; only the timing changes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from stack.core.diff_drive import DiffDrive, WheelSpeeds
+from stack.core.geometry import Twist2D
+
+
+class SpeedLimits(NamedTuple):
+    v_max: float  # [m/s]
+    omega_max: float  # [rad/s]
+    wheel_max: float  # [rad/s at the wheel]
+
+
+def limit(twist: Twist2D, drive: DiffDrive, limits: SpeedLimits) -> tuple[Twist2D, WheelSpeeds, float]:
+    """The saturated twist, its wheel speeds and the scale factor applied (1.0 when within bounds).
+
+    A non-finite twist is replaced by zero (scale 0.0): never command NaN to the wheels.
+    """
+    if not (math.isfinite(twist.v) and math.isfinite(twist.omega)):
+        return Twist2D(0.0, 0.0), WheelSpeeds(0.0, 0.0), 0.0
+    wheels = drive.wheel_speeds(twist)
+    ratios = [abs(twist.v) / limits.v_max, abs(twist.omega) / limits.omega_max,
+              max(abs(wheels.left), abs(wheels.right)) / limits.wheel_max]
+    worst = max(ratios)
+    if worst <= 1.0:
+        return twist, wheels, 1.0
+    scale = 1.0 / worst
+    return (Twist2D(twist.v * scale, twist.omega * scale),
+            WheelSpeeds(wheels.left * scale, wheels.right * scale), scale)

@@ -1,0 +1,84 @@
+"""Localization process: wheel odometry from encoder tick increments, published as nav_msgs/Odometry at 100 Hz.
+
+Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default, spec notes section 11.7). Poses and
+twists use the stamps of the tick messages; the clock only schedules the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+from collections import deque
+from typing import Any
+
+from stack.core.diff_drive import DiffDrive
+from stack.core.geometry import Pose2D
+from stack.core.odometry import TickOdometry
+from trundle import msgs, topics
+from trundle.component import Component, run_main
+from trundle.config import Config
+
+log = logging.getLogger("localization")
+
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+
+
+def wheel_indices(names: list[str]) -> tuple[int, int] | None:
+    try:
+        return names.index(topics.WHEEL_JOINTS[0]), names.index(topics.WHEEL_JOINTS[1])
+    except ValueError:
+        return None
+
+
+def run(cfg: Config, _args: argparse.Namespace) -> int:
+    comp = Component("localization", cfg)
+    odometry = TickOdometry(
+        DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation),
+        cfg.robot.counts_per_wheel_turn,
+        cfg.localization.method,
+        Pose2D(0.0, 0.0, 0.0),
+    )
+    inbox: deque[Any] = deque(maxlen=1000)
+    comp.subscribe(topics.WHEEL_TICKS, inbox.append)
+    pub = comp.publisher(topics.ODOM)
+    loop = comp.rate(cfg.localization.rate_hz)
+    comp.ready()
+    log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn", cfg.localization.method,
+             cfg.robot.wheel_radius, cfg.robot.wheel_separation, cfg.robot.counts_per_wheel_turn)
+    try:
+        while not comp.stop.is_set():
+            while inbox:
+                integrate(odometry, inbox.popleft(), comp)
+            if odometry.stamp is not None:
+                p, tw = odometry.pose, odometry.twist
+                pub.put(msgs.odometry(odometry.stamp, ODOM_FRAME, BASE_FRAME, p.x, p.y, p.theta, tw.v, tw.omega))
+                comp.counters.inc("published")
+            comp.diagnostics()
+            loop.sleep()
+    finally:
+        comp.close()
+    return 0
+
+
+def integrate(odometry: TickOdometry, ticks: Any, comp: Component) -> None:
+    idx = wheel_indices(list(ticks.name))
+    if idx is None or len(ticks.shadow_count) != len(ticks.name):
+        comp.counters.inc("bad_ticks")
+        log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, list(ticks.name))
+        return
+    cpt = [float(c) for c in ticks.counts_per_wheel_turn]
+    if cpt and any(not math.isclose(c, comp.cfg.robot.counts_per_wheel_turn) for c in cpt):
+        comp.counters.inc("cpr_mismatch")
+        log.error("ticks report %s counts per wheel turn, config says %.0f: fix robot.encoder_cpr/gear_ratio",
+                  cpt, comp.cfg.robot.counts_per_wheel_turn)
+    stamp = msgs.to_seconds(ticks.header.stamp)
+    left, right = int(ticks.shadow_count[idx[0]]), int(ticks.shadow_count[idx[1]])
+    if not odometry.update(left, right, stamp):
+        comp.counters.inc("out_of_order")
+        log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, odometry.stamp)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("localization", run, argv, __doc__ or "")

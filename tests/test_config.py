@@ -1,0 +1,35 @@
+"""Configuration: defaults, TOML files and --set overrides, with errors that say what to do."""
+
+import pytest
+
+from trundle.config import ConfigError, load_config
+
+
+def test_defaults_are_valid_and_loopback():
+    cfg = load_config()
+    assert cfg.zenoh.endpoint.startswith("tcp/127.0.0.1:")
+    assert cfg.can.interface == "zenoh"
+    assert (cfg.robot.left.node_id, cfg.robot.right.node_id) == (0, 1)
+
+
+def test_file_and_overrides(tmp_path):
+    f = tmp_path / "robot.toml"
+    f.write_text('[can]\ninterface = "socketcan"\nchannel = "can0"\n[control]\nk1 = 0.5\n')
+    cfg = load_config(f, ["control.k2=4", "robot.left.direction=-1", 'scenario.goal=[1.0, 2.0, 0.5]'])
+    assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "can0")
+    assert (cfg.control.k1, cfg.control.k2) == (0.5, 4.0)
+    assert cfg.robot.left.direction == -1
+    assert cfg.scenario.goal == [1.0, 2.0, 0.5]
+
+
+@pytest.mark.parametrize("override, message", [
+    ("control.k9=1", "unknown config key 'control.k9'"),
+    ("control.k1=-1", "must be > 0"),
+    ("control.k1=abc", "must be a number"),
+    ("robot.right.node_id=0", "must differ"),
+    ("localization.method=magic", "euler, rk2 or exact"),
+    ("scenario.goal=[1, 2]", "[x, y, theta]"),
+])
+def test_bad_values_are_refused_with_a_reason(override, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_config(None, [override])

@@ -1,0 +1,82 @@
+"""ODrive CAN Simple through the DBC: byte layout checked against `struct` and the spec notes, not against itself."""
+
+import math
+import struct
+
+import pytest
+
+from trundle.odrive import protocol
+from trundle.odrive.protocol import AxisError, AxisState, Cmd, ProtocolError
+
+
+def test_arbitration_id_is_node_shifted_by_5():
+    assert protocol.arbitration_id(0, Cmd.HEARTBEAT) == 0x001
+    assert protocol.arbitration_id(1, Cmd.SET_INPUT_VEL) == (1 << 5) | 0x00D == 0x02D
+    assert protocol.split_id(0x02D) == (1, 0x00D)
+    with pytest.raises(ProtocolError):
+        protocol.arbitration_id(64, Cmd.HEARTBEAT)
+
+
+def test_set_input_vel_layout():
+    arb, data = protocol.encode(1, Cmd.SET_INPUT_VEL, Input_Vel=-3.25, Input_Torque_FF=0.5)
+    assert arb == 0x02D
+    assert data == struct.pack("<ff", -3.25, 0.5)
+
+
+def test_heartbeat_layout():
+    arb, data = protocol.encode(0, Cmd.HEARTBEAT, Axis_Error=0x4800, Axis_State=8, Motor_Error_Flag=1,
+                                Encoder_Error_Flag=0, Controller_Error_Flag=1, Trajectory_Done_Flag=1)
+    assert arb == 0x001
+    assert struct.unpack_from("<I", data, 0)[0] == 0x4800  # bytes 0-3
+    assert data[4] == 8  # byte 4
+    assert data[5] == 0x01  # bit 40
+    assert data[6] == 0x00  # bit 48
+    assert data[7] == 0x81  # bits 56 and 63
+
+
+def test_heartbeat_decodes_from_struct_bytes():
+    raw = struct.pack("<IB", int(AxisError.WATCHDOG_TIMER_EXPIRED), int(AxisState.IDLE)) + b"\x00\x00\x00"
+    d = protocol.decode(0x021, raw)
+    assert (d.node_id, d.cmd) == (1, Cmd.HEARTBEAT)
+    assert d.signals["Axis_Error"] == 0x800
+    assert d.signals["Axis_State"] == 1
+
+
+def test_encoder_messages_layout():
+    raw = struct.pack("<ff", 12.5, -0.75)
+    d = protocol.decode(0x009, raw)
+    assert d.signals == {"Pos_Estimate": 12.5, "Vel_Estimate": -0.75}
+    arb, data = protocol.encode(1, Cmd.GET_ENCODER_COUNT, Shadow_Count=-123456, Count_In_CPR=4567)
+    assert arb == 0x02A and data == struct.pack("<ii", -123456, 4567)
+
+
+def test_set_axis_state_and_controller_mode_layout():
+    assert protocol.encode(0, Cmd.SET_AXIS_STATE, Axis_Requested_State=8)[1] == struct.pack("<I", 8) + bytes(4)
+    assert protocol.encode(0, Cmd.SET_CONTROLLER_MODE, Control_Mode=2, Input_Mode=2)[1] == struct.pack("<II", 2, 2)
+    assert protocol.encode(0, Cmd.SET_LIMITS, Velocity_Limit=20.0, Current_Limit=5.0)[1] == struct.pack("<ff", 20, 5)
+
+
+@pytest.mark.parametrize("cmd", [Cmd.ESTOP, Cmd.CLEAR_ERRORS, Cmd.REBOOT])
+def test_empty_commands(cmd):
+    arb, data = protocol.encode(1, cmd)
+    assert arb == (1 << 5) | cmd and data == b""
+
+
+def test_rtr_request_decodes_without_payload():
+    d = protocol.decode(0x029, b"", is_rtr=True)
+    assert d.is_rtr and d.cmd == Cmd.GET_ENCODER_ESTIMATES and d.node_id == 1
+
+
+@pytest.mark.parametrize("arb, data, extended", [
+    (0x003, bytes(8), False),  # unknown cmd id
+    (0x009, bytes(3), False),  # too short
+    (0x1FFFFFFF, bytes(8), True),  # extended id
+])
+def test_malformed_frames_raise_protocol_error_only(arb, data, extended):
+    with pytest.raises(ProtocolError):
+        protocol.decode(arb, data, is_extended=extended)
+
+
+def test_nan_passes_through_decode_for_the_caller_to_reject():
+    d = protocol.decode(0x00D, struct.pack("<ff", math.nan, 0.0))
+    assert math.isnan(d.signals["Input_Vel"])

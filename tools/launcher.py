@@ -1,0 +1,369 @@
+"""`trundle run`: launch every component as its own process, drive a scenario, stop cleanly, print a summary.
+
+Order: recorder and viewer first (so they see everything), then emulator, bridge, localization, planning, control. Each
+component announces readiness with a Zenoh liveliness token; the launcher waits for all of them, sends the goal, waits
+until control reports the goal reached (or the scenario times out), then stops the components in reverse data-flow
+order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and SIGTERM take the same path. Children get
+PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from mcap.reader import make_reader
+
+from stack.core.geometry import Pose2D, wrap_angle
+from trundle import msgs, topics
+from trundle.component import add_common_args, config_from_args, setup_logging
+from trundle.config import Config, ConfigError
+from trundle.transport import ALIVE_PREFIX, Counter, EndpointInUseError, Publisher, open_session, subscribe
+
+log = logging.getLogger("launcher")
+
+READY_TIMEOUT = 30.0  # [s] for every component to announce itself
+STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
+
+
+def _set_pdeathsig() -> None:
+    # Linux: the child gets SIGTERM if the launcher dies, whatever the cause.
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log_path, "wb") as out:
+            self.proc = subprocess.Popen(self.argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         preexec_fn=_set_pdeathsig, start_new_session=True)
+        log.info("started %-13s pid %d (log %s)", self.name, self.proc.pid, self.log_path)
+
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Observed:
+    """What the launcher watches on Zenoh: readiness, control state, diagnostics, ground truth and odometry."""
+
+    alive: set[str] = field(default_factory=set)
+    control_state: str = ""
+    planned_goal: Any = None
+    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
+    truth: deque[tuple[float, Pose2D]] = field(default_factory=lambda: deque(maxlen=400))
+    odom: tuple[float, Pose2D] | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Path) -> list[str]:
+    argv = [sys.executable, "-m", "trundle", name, "--zenoh", cfg.zenoh.endpoint, "--log-level", args.log_level]
+    if args.config:
+        argv += ["--config", args.config]
+    for o in args.overrides:
+        argv += ["--set", o]
+    if name == "record":
+        argv += ["--out", str(run_dir / "run.mcap")]
+    elif name == "view":
+        argv += ["--out", str(run_dir / "run.rrd"), "--viewer", args.viewer]
+    return argv
+
+
+def new_run_dir(base: Path) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for i in range(100):
+        run_dir = base / (stamp if i == 0 else f"{stamp}-{i}")
+        try:
+            run_dir.mkdir(parents=True)
+            return run_dir
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"cannot create a run directory under {base}")
+
+
+class Launcher:
+    def __init__(self, cfg: Config, args: argparse.Namespace) -> None:
+        self.cfg = cfg
+        self.args = args
+        self.ns = cfg.robot.namespace
+        self.stop = threading.Event()
+        self.observed = Observed()
+        self.counters = Counter()
+        self.run_dir = new_run_dir(Path(args.out_dir))
+        (self.run_dir / "config.json").write_text(cfg.to_json())
+        names = ["record", "view", "emu", "bridge", "localization", "planning", "control"]
+        self.children = {n: Child(n, component_argv(n, args, cfg, self.run_dir), self.run_dir / "logs" / f"{n}.log")
+                         for n in names}
+        # liveliness names of the components (the CLI name differs for record/view/emu)
+        self.alive_name = {"record": "recorder", "view": "viewer", "emu": "firmware_emu"}
+        self.session: Any = None
+        self._handles: list[Any] = []
+
+    # ---- zenoh -----------------------------------------------------------------------------------------------------
+    def open(self) -> None:
+        self.session = open_session(self.cfg.zenoh, must_own=True)
+        obs = self.observed
+        prefix = f"{self.ns}/{ALIVE_PREFIX}/"
+
+        def on_alive(sample: Any) -> None:
+            name = str(sample.key_expr)[len(prefix):]
+            with obs.lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    obs.alive.add(name)
+                else:
+                    obs.alive.discard(name)
+
+        def on_status(msg: Any) -> None:
+            with obs.lock:
+                obs.control_state = msg.status[0].message if msg.status else ""
+
+        def on_diag(msg: Any) -> None:
+            with obs.lock:
+                for st in msg.status:
+                    obs.diagnostics[st.name] = msgs.diagnostic_values(st)
+
+        def on_truth(msg: Any) -> None:
+            with obs.lock:
+                obs.truth.append((msgs.to_seconds(msg.header.stamp), Pose2D(*msgs.pose_xytheta(msg.pose.pose))))
+
+        def on_odom(msg: Any) -> None:
+            with obs.lock:
+                obs.odom = (msgs.to_seconds(msg.header.stamp), Pose2D(*msgs.pose_xytheta(msg.pose.pose)))
+
+        def on_goal(msg: Any) -> None:
+            with obs.lock:
+                obs.planned_goal = msg
+
+        self._handles.append(self.session.liveliness().declare_subscriber(f"{prefix}*", on_alive, history=True))
+        for topic, cb in ((topics.CONTROL_STATUS, on_status), (topics.DIAGNOSTICS, on_diag), (topics.ODOM, on_odom),
+                          (topics.PLANNED_GOAL, on_goal)):
+            self._handles.append(subscribe(self.session, topics.robot_key(self.ns, topic), topic.type, cb,
+                                           self.counters))
+        self._handles.append(subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
+                                       on_truth, self.counters))
+        self.goal_pub = Publisher(self.session, topics.robot_key(self.ns, topics.GOAL_POSE), topics.GOAL_POSE.type)
+
+    def close(self) -> None:
+        for h in self._handles:
+            with contextlib.suppress(Exception):
+                h.undeclare()
+        if self.session is not None:
+            self.session.close()
+
+    # ---- processes -------------------------------------------------------------------------------------------------
+    def start_and_wait(self, names: list[str]) -> bool:
+        for n in names:
+            self.children[n].start()
+        deadline = time.monotonic() + READY_TIMEOUT
+        wanted = {self.alive_name.get(n, n) for n in names}
+        while not self.stop.is_set():
+            with self.observed.lock:
+                missing = wanted - self.observed.alive
+            if not missing:
+                return True
+            for n in names:
+                child = self.children[n]
+                if not child.running():
+                    code = child.proc.returncode if child.proc else None
+                    log.error("%s exited with code %s before it was ready; its log ends:\n%s", n, code, child.tail())
+                    return False
+            if time.monotonic() > deadline:
+                log.error("not ready after %.0f s: %s (see %s)", READY_TIMEOUT, ", ".join(sorted(missing)),
+                          self.run_dir / "logs")
+                return False
+            time.sleep(0.05)  # polling the readiness set; nothing here depends on this being exact
+        return False
+
+    def dead_child(self) -> str | None:
+        for n, child in self.children.items():
+            if child.proc is not None and not child.running():
+                return n
+        return None
+
+    def stop_all(self) -> None:
+        order = ["control", "planning", "localization", "bridge", "emu", "view", "record"]
+        for n in order:
+            child = self.children[n]
+            if not child.running():
+                continue
+            assert child.proc is not None
+            child.proc.send_signal(signal.SIGINT)
+            try:
+                child.proc.wait(timeout=STOP_GRACE)
+            except subprocess.TimeoutExpired:
+                log.error("%s did not stop within %.0f s after SIGINT: killing it", n, STOP_GRACE)
+                child.proc.kill()
+                child.proc.wait()
+            if child.proc.returncode not in (0, -signal.SIGINT):
+                log.warning("%s exited with code %s; its log ends:\n%s", n, child.proc.returncode, child.tail())
+
+    # ---- scenario --------------------------------------------------------------------------------------------------
+    def drive(self, goal: Pose2D) -> bool:
+        """Send the goal until planning serves it, then wait for control to report it reached and settled."""
+        sc = self.cfg.scenario
+        start = time.monotonic()
+        last_send = -math.inf
+        arrived_since: float | None = None
+        while not self.stop.is_set():
+            now = time.monotonic()
+            with self.observed.lock:
+                planned = self.observed.planned_goal
+                state = self.observed.control_state
+            if planned is None and now - last_send > 1.0:
+                self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *goal))
+                log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *goal)
+                last_send = now
+            if state == "arrived":
+                arrived_since = arrived_since if arrived_since is not None else now
+                if now - arrived_since >= sc.settle_time:
+                    log.info("goal reached after %.1f s", now - start)
+                    return True
+            else:
+                arrived_since = None
+            dead = self.dead_child()
+            if dead is not None:
+                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
+                return False
+            if now - start > sc.timeout:
+                log.error("goal not reached within scenario.timeout=%.0f s (control state '%s')", sc.timeout, state)
+                return False
+            time.sleep(0.05)  # polling the observed state
+        return False
+
+    def summary(self, goal: Pose2D, reached: bool) -> dict[str, Any]:
+        with self.observed.lock:
+            truth = list(self.observed.truth)
+            odom = self.observed.odom
+            diags = dict(self.observed.diagnostics)
+        result: dict[str, Any] = {"run_dir": str(self.run_dir), "goal": list(goal), "reached": reached}
+        if truth:
+            final = truth[-1][1]
+            result["final_ground_truth"] = list(final)
+            result["goal_position_error_m"] = final.distance_to(goal)
+            result["goal_heading_error_rad"] = abs(wrap_angle(final.theta - goal.theta))
+        if truth and odom is not None:
+            stamp, pose = odom
+            nearest = min(truth, key=lambda item: abs(item[0] - stamp))[1]
+            result["odom_vs_truth_position_m"] = pose.distance_to(nearest)
+            result["odom_vs_truth_heading_rad"] = abs(wrap_angle(pose.theta - nearest.theta))
+        result["overruns"] = {name: int(v.get("overruns", 0)) for name, v in sorted(diags.items())}
+        result["message_counts"] = mcap_counts(self.run_dir / "run.mcap")
+        (self.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
+        return result
+
+
+def mcap_counts(path: Path) -> dict[str, int]:
+    """Messages per topic from the MCAP summary (what the file really holds)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception as exc:
+        log.error("cannot read %s: %s", path, exc)
+        return {}
+    if summary is None or summary.statistics is None:
+        return {}
+    counts = summary.statistics.channel_message_counts
+    return dict(sorted((summary.channels[cid].topic, n) for cid, n in counts.items()))
+
+
+def print_summary(result: dict[str, Any]) -> None:
+    print("\n=== trundle run summary ===")
+    print(f"run directory : {result['run_dir']}")
+    print(f"goal          : x={result['goal'][0]:.3f} m  y={result['goal'][1]:.3f} m  theta={result['goal'][2]:.3f} rad"
+          f"  ({'reached' if result['reached'] else 'NOT reached'})")
+    if "goal_position_error_m" in result:
+        print(f"final pose error vs ground truth: {100 * result['goal_position_error_m']:.2f} cm, "
+              f"{math.degrees(result['goal_heading_error_rad']):.2f} deg")
+    if "odom_vs_truth_position_m" in result:
+        print(f"odometry vs ground truth       : {100 * result['odom_vs_truth_position_m']:.2f} cm, "
+              f"{math.degrees(result['odom_vs_truth_heading_rad']):.2f} deg")
+    print("messages per topic (in run.mcap):")
+    for topic, n in result["message_counts"].items():
+        print(f"  {topic:<28} {n:>7}")
+    print("loop overruns per process:")
+    for name, n in result["overruns"].items():
+        print(f"  {name:<28} {n:>7}")
+
+
+def run(cfg: Config, args: argparse.Namespace) -> int:
+    goal = Pose2D(*cfg.scenario.goal)
+    launcher = Launcher(cfg, args)
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("received %s: stopping every component", signal.Signals(signum).name)
+        launcher.stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        launcher.open()
+    except EndpointInUseError as exc:
+        log.error("%s", exc)
+        return 2
+    reached = False
+    try:
+        ok = launcher.start_and_wait(["record", "view"]) and launcher.start_and_wait(
+            ["emu", "bridge", "localization", "planning", "control"])
+        if ok:
+            pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
+            log.info("all components ready (%s)", pids)
+            reached = launcher.drive(goal)
+    finally:
+        launcher.stop_all()
+        result = launcher.summary(goal, reached)
+        launcher.close()
+    print_summary(result)
+    return 0 if reached else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="trundle run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(parser)
+    parser.add_argument("--out-dir", default="runs", help="parent directory of the run directory (default: runs)")
+    parser.add_argument("--viewer", choices=["none", "web"], default="none",
+                        help="none: write run.rrd only; web: also serve the Rerun web viewer on 127.0.0.1")
+    parser.add_argument("--goal", metavar="X,Y,THETA", help="goal pose [m, m, rad] (default: scenario.goal)")
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, "launcher")
+    if args.goal:
+        try:
+            x, y, th = (float(v) for v in args.goal.split(","))
+        except ValueError:
+            parser.error(f"--goal expects X,Y,THETA in m, m, rad, got '{args.goal}'")
+        args.overrides.append(f"scenario.goal=[{x}, {y}, {th}]")
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    return run(cfg, args)
