@@ -1,0 +1,101 @@
+"""Incremental encoder of one motor and the ODrive-style PLL that estimates its position and speed (pure).
+
+Owns the integer count of the encoder and the PLL state. Equations:
+- counts = floor(theta / (2 pi) * CPR) - counts_at_power_on, kept as an unbounded Python int (exact forever).
+- Shadow_Count is that count as the firmware's int32 register, wrapping modulo 2^32 into [-2^31, 2^31).
+- Count_In_CPR = counts mod CPR, in [0, CPR).
+- PLL (ODrive encoder.cpp), on counts, with pll_kp = 2 bandwidth and pll_ki = pll_kp^2 / 4 (critically damped):
+    pos += h vel;  delta = counts - floor(pos);  pos += h pll_kp delta;  vel += h pll_ki delta;
+    vel snaps to 0 when |vel| < h pll_ki / 2.
+  Pos_Estimate = pos / CPR [turns], Vel_Estimate = vel / CPR [turns/s].
+- The discrete PLL is only stable for pll_kp h < ~1.66 (ODrive itself refuses pll_kp h >= 1). ODrive runs it at 8 kHz;
+  here it is sub-stepped inside each control step so that pll_kp h <= 0.5, with the shaft angle interpolated linearly
+  across the step (at 1 kHz and the default 1000 rad/s bandwidth: 4 sub-steps). The configured bandwidth is honoured.
+The PLL runs on the unwrapped count, so the int32 wrap of Shadow_Count never disturbs the estimates.
+"""
+
+from __future__ import annotations
+
+import math
+
+TAU = 2.0 * math.pi
+INT32_MOD = 1 << 32
+INT32_MIN = -(1 << 31)
+PLL_MAX_GAIN_STEP = 0.5  # largest pll_kp * h per PLL sub-step
+
+
+def wrap_int32(value: int) -> int:
+    """Two's-complement int32 of an unbounded int (what the firmware's int32 counter holds)."""
+    return (value - INT32_MIN) % INT32_MOD + INT32_MIN
+
+
+def angle_to_counts(angle: float, cpr: int) -> int:
+    """floor(theta / (2 pi) * CPR) as an exact int."""
+    return math.floor(angle / TAU * cpr)
+
+
+class Encoder:
+    __slots__ = ("_angle", "_offset", "_pos", "_substeps", "_vel", "counts", "cpr", "pll_ki", "pll_kp")
+
+    def __init__(self, cpr: int, bandwidth: float, angle: float = 0.0) -> None:
+        if cpr <= 0:
+            raise ValueError(f"encoder CPR must be > 0, got {cpr}")
+        if not bandwidth > 0:
+            raise ValueError(f"encoder PLL bandwidth must be > 0 rad/s, got {bandwidth}")
+        self.cpr = int(cpr)
+        self.pll_kp = 2.0 * bandwidth  # [1/s]
+        self.pll_ki = 0.25 * self.pll_kp**2  # [1/s^2]
+        self._substeps: dict[float, int] = {}
+        self.power_on(angle)
+
+    def power_on(self, angle: float) -> None:
+        """Counts restart at 0 at the current shaft angle; the PLL starts at rest (what a reboot does)."""
+        self._angle = angle
+        self._offset = angle_to_counts(angle, self.cpr)
+        self.counts = 0
+        self._pos = 0.0  # PLL position [counts]
+        self._vel = 0.0  # PLL velocity [counts/s]
+
+    def substeps(self, dt: float) -> int:
+        n = self._substeps.get(dt)
+        if n is None:
+            n = max(1, math.ceil(self.pll_kp * dt / PLL_MAX_GAIN_STEP))
+            self._substeps[dt] = n
+        return n
+
+    def update(self, angle: float, dt: float) -> None:
+        """Sample the shaft angle `angle` [rad] reached after dt [s] and advance the PLL."""
+        n = self.substeps(dt)
+        h = dt / n
+        kp_h, ki_h = self.pll_kp * h, self.pll_ki * h
+        snap = 0.5 * ki_h
+        start, span = self._angle, angle - self._angle
+        pos, vel, counts = self._pos, self._vel, self.counts
+        for i in range(1, n + 1):
+            sample = angle if i == n else start + span * (i / n)
+            counts = angle_to_counts(sample, self.cpr) - self._offset
+            pos += h * vel
+            delta = counts - math.floor(pos)
+            pos += kp_h * delta
+            vel += ki_h * delta
+            if abs(vel) < snap:
+                vel = 0.0
+        self._pos, self._vel, self.counts, self._angle = pos, vel, counts, angle
+
+    @property
+    def shadow_count(self) -> int:
+        return wrap_int32(self.counts)
+
+    @property
+    def count_in_cpr(self) -> int:
+        return self.counts % self.cpr
+
+    @property
+    def pos_estimate(self) -> float:
+        """[motor turns since power-on]"""
+        return self._pos / self.cpr
+
+    @property
+    def vel_estimate(self) -> float:
+        """[motor turns/s]"""
+        return self._vel / self.cpr

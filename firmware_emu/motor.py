@@ -1,0 +1,110 @@
+"""One wheel's DC motor and drive train, and the velocity PI loop that drives it (pure, deterministic).
+
+Owns the mechanical state of one motor shaft, speed omega [rad/s] and angle theta [rad], and the state of the velocity
+PI controller (its integrator [A]). Nothing here reads a clock or does I/O; time steps are passed in.
+
+Equations:
+- Effective inertia at the motor shaft (half the robot mass rides on each wheel, reflected through gear ratio N):
+  J_eff = J_rotor + (m / 2) r^2 / N^2.
+- Shaft dynamics: J_eff domega/dt = Kt I - b omega - tau_c sgn(omega), with Coulomb friction set-valued at omega = 0
+  (|tau_f| <= tau_c: the shaft sticks while |Kt I| <= tau_c and breaks away above it).
+- Integration at fixed dt, semi-implicit Euler: the viscous term is implicit,
+  omega_free = (omega_k + dt Kt I / J) / (1 + dt b / J); Coulomb friction is applied as the impulse dt tau_c / J,
+  projected so it can stop the shaft but never reverse it (time-stepping friction, as in Stewart-Trinkle/Karnopp):
+  omega_k+1 = 0 if |omega_free| <= dt tau_c / J, else omega_free - sgn(omega_free) dt tau_c / J.
+  Then theta_k+1 = theta_k + dt omega_k+1. A stopped motor is exactly 0 rad/s: no chatter around zero.
+- Velocity PI (ODrive's velocity loop, gains in A/(rad/s) and A/rad):
+  I_unsat = Kp e + integrator + I_ff, e = omega_sp - omega_est; I = clamp(I_unsat, -I_max, I_max).
+  Anti-windup by conditional integration: the integrator only integrates Ki e dt when the output is not saturated or
+  the error pulls it out of saturation, and is itself kept within +-I_max.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from trundle.config import Config
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    inertia: float  # J_eff at the motor shaft [kg m^2]
+    torque_constant: float  # Kt [Nm/A]
+    viscous_friction: float  # b [Nm/(rad/s)]
+    coulomb_friction: float  # tau_c [Nm]
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> MotorParams:
+        emu, robot = cfg.emulator, cfg.robot
+        return cls(
+            inertia=effective_inertia(emu.rotor_inertia, emu.robot_mass, robot.wheel_radius, robot.gear_ratio),
+            torque_constant=emu.torque_constant,
+            viscous_friction=emu.viscous_friction,
+            coulomb_friction=emu.coulomb_friction,
+        )
+
+
+def effective_inertia(rotor_inertia: float, robot_mass: float, wheel_radius: float, gear_ratio: float) -> float:
+    """J_eff = J_rotor + (m / 2) r^2 / N^2 [kg m^2]."""
+    return rotor_inertia + (robot_mass / 2.0) * wheel_radius**2 / gear_ratio**2
+
+
+def step_shaft(omega: float, angle: float, current: float, dt: float, p: MotorParams) -> tuple[float, float]:
+    """One semi-implicit Euler step of the shaft under motor current `current` [A]; returns (omega, angle)."""
+    j = p.inertia
+    omega_free = (omega + dt * p.torque_constant * current / j) / (1.0 + dt * p.viscous_friction / j)
+    impulse = dt * p.coulomb_friction / j
+    # Friction can absorb all the momentum in this step: the shaft sticks at exactly 0.
+    omega_next = 0.0 if abs(omega_free) <= impulse else omega_free - math.copysign(impulse, omega_free)
+    return omega_next, angle + dt * omega_next
+
+
+class Motor:
+    """Shaft state of one motor; `step` integrates it under a current command."""
+
+    __slots__ = ("angle", "current", "omega", "params")
+
+    def __init__(self, params: MotorParams, omega: float = 0.0, angle: float = 0.0) -> None:
+        self.params = params
+        self.omega = omega  # [rad/s]
+        self.angle = angle  # [rad], unbounded
+        self.current = 0.0  # last applied current [A]
+
+    @property
+    def torque(self) -> float:
+        """Electromagnetic torque Kt I of the last step [Nm]."""
+        return self.params.torque_constant * self.current
+
+    def step(self, current: float, dt: float) -> float:
+        """Advance by dt under `current` [A]; returns the angle increment of the step [rad]."""
+        self.current = current
+        before = self.angle
+        self.omega, self.angle = step_shaft(self.omega, self.angle, current, dt, self.params)
+        return self.angle - before
+
+
+def clamp(value: float, low: float, high: float) -> float:
+    return low if value < low else high if value > high else value
+
+
+class VelocityPI:
+    """Velocity PI with output clamp and conditional-integration anti-windup (see module docstring)."""
+
+    __slots__ = ("integrator", "ki", "kp")
+
+    def __init__(self, kp: float, ki: float) -> None:
+        self.kp = kp  # [A/(rad/s)]
+        self.ki = ki  # [A/rad]
+        self.integrator = 0.0  # [A]
+
+    def reset(self) -> None:
+        self.integrator = 0.0
+
+    def update(self, error: float, dt: float, limit: float, feedforward: float = 0.0) -> float:
+        """Current command [A] for velocity error `error` [rad/s], clamped to +-limit [A]."""
+        unsat = self.kp * error + self.integrator + feedforward
+        out = clamp(unsat, -limit, limit)
+        if out == unsat or (unsat > limit and error < 0.0) or (unsat < -limit and error > 0.0):
+            self.integrator = clamp(self.integrator + self.ki * dt * error, -limit, limit)
+        return out

@@ -1,0 +1,124 @@
+"""End to end: `trundle run` launches the real processes on the default (Zenoh loopback) CAN bus.
+
+Asserts the emulated robot's ground truth ends within 5 cm and 3 degrees of the goal, odometry agrees with ground
+truth within 2 cm all along the run, the MCAP file holds every topic with messages that decode through the mcap
+library's ROS 2 decoder, and no process of the run is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from trundle import topics
+
+pytestmark = pytest.mark.e2e
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmdline:
+            pids.append(int(entry.name))
+    return pids
+
+
+def yaw(q) -> float:
+    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+
+
+@pytest.fixture(scope="module")
+def run_result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run(
+        [sys.executable, "-m", "trundle", "run", "--zenoh", endpoint, "--out-dir", str(out)],
+        capture_output=True, text=True, timeout=180,
+    )
+    run_dirs = sorted(out.iterdir())
+    return proc, endpoint, run_dirs
+
+
+def test_run_succeeds_and_leaves_files(run_result):
+    proc, endpoint, run_dirs = run_result
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+    assert len(run_dirs) == 1
+    for name in ("run.mcap", "run.rrd", "summary.json", "config.json"):
+        assert (run_dirs[0] / name).stat().st_size > 0, name
+    assert "trundle run summary" in proc.stdout
+    assert processes_mentioning(endpoint) == []
+
+
+def read_mcap(path: Path):
+    by_topic: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
+            by_topic.setdefault(channel.topic, []).append((message, decoded))
+    return by_topic
+
+
+@pytest.fixture(scope="module")
+def recorded(run_result):
+    _, _, run_dirs = run_result
+    return read_mcap(run_dirs[0] / "run.mcap")
+
+
+def test_mcap_holds_every_topic_decoded(recorded):
+    expected = {f"/robot/{t.key}" for t in topics.ROBOT_TOPICS} | {f"/sim/{t.key}" for t in topics.SIM_TOPICS}
+    missing = expected - set(recorded)
+    assert not missing, f"topics missing from the MCAP file: {sorted(missing)}"
+    for topic in expected:
+        assert len(recorded[topic]) > 0
+    # decoded payloads are real messages with stamps, not opaque bytes
+    assert recorded["/robot/can/rx"][0][1].dlc <= 8
+    assert len(recorded["/robot/wheels/ticks"][-1][1].shadow_count) == 2
+    assert len(recorded["/robot/odom"]) > 500  # 100 Hz over a run of several seconds
+
+
+def test_ground_truth_ends_at_the_goal(run_result, recorded):
+    _, _, run_dirs = run_result
+    goal = json.loads((run_dirs[0] / "config.json").read_text())["scenario"]["goal"]
+    final = recorded["/sim/ground_truth"][-1][1].pose.pose
+    err = math.hypot(final.position.x - goal[0], final.position.y - goal[1])
+    heading = abs(math.remainder(yaw(final.orientation) - goal[2], 2 * math.pi))
+    assert err < 0.05, f"final position error {err:.4f} m"
+    assert heading < math.radians(3.0), f"final heading error {math.degrees(heading):.2f} deg"
+
+
+def test_odometry_agrees_with_ground_truth(recorded):
+    def series(topic):
+        rows = [(m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.pose.pose.position.x, m.pose.pose.position.y)
+                for _, m in recorded[topic]]
+        return np.array(rows)
+
+    truth, odom = series("/sim/ground_truth"), series("/robot/odom")
+    idx = np.clip(np.searchsorted(truth[:, 0], odom[:, 0]), 1, len(truth) - 1)
+    # nearest ground-truth sample in stamp for every odometry message
+    nearer = np.where(np.abs(truth[idx - 1, 0] - odom[:, 0]) < np.abs(truth[idx, 0] - odom[:, 0]), idx - 1, idx)
+    gap = np.abs(truth[nearer, 0] - odom[:, 0])
+    err = np.hypot(truth[nearer, 1] - odom[:, 1], truth[nearer, 2] - odom[:, 2])
+    assert np.max(gap) < 0.02
+    assert np.max(err) < 0.02, f"odometry vs ground truth up to {np.max(err):.4f} m"

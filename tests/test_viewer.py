@@ -1,0 +1,272 @@
+"""tools.viewer: trace downsampling, nearest-stamp pairing, pose error, and the Rerun logging path to a .rrd file."""
+
+from __future__ import annotations
+
+import math
+import socket
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from stack.core.geometry import Pose2D
+from tools import viewer
+from trundle import msgs, topics
+from trundle.transport import Counter
+
+NS = 1_000_000_000
+T0 = 1_700_000_000.0
+
+
+# ---- trace downsampling -------------------------------------------------------------------------------------------
+
+
+def test_downsample_keeps_first_last_and_spacing():
+    pts = np.column_stack([np.arange(0.0, 1.0005, 0.001), np.zeros(1001)])  # 1 mm steps along x
+    out = viewer.downsample_trace(pts, 0.01)
+    np.testing.assert_array_equal(out[0], pts[0])
+    np.testing.assert_array_equal(out[-1], pts[-1])
+    gaps = np.hypot(*np.diff(out[:-1], axis=0).T)
+    assert np.all(gaps >= 0.01 - 1e-12)
+    assert 95 <= len(out) <= 102  # ~ 1 m / 1 cm, not the 1001 inputs
+
+
+def test_downsample_measures_from_last_kept_point_not_previous_input():
+    # Steps of 0.6 cm: each is below the 1 cm threshold, but every second one is 1.2 cm from the last kept point.
+    pts = np.column_stack([np.arange(11) * 0.006, np.zeros(11)])
+    out = viewer.downsample_trace(pts, 0.01)
+    np.testing.assert_allclose(out[:, 0], [0.0, 0.012, 0.024, 0.036, 0.048, 0.06])
+
+
+def test_downsample_short_inputs_unchanged():
+    assert viewer.downsample_trace(np.zeros((0, 2)), 0.1).shape == (0, 2)
+    two = np.array([[0.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(viewer.downsample_trace(two, 0.1), two)
+
+
+def test_trace_skips_small_moves_but_ends_at_latest_point():
+    trace = viewer.Trace(min_step=0.1, max_points=100)
+    for x in (0.0, 0.05, 0.12, 0.15):
+        trace.add(x, 0.0)
+    np.testing.assert_allclose(trace.points(), [[0.0, 0.0], [0.12, 0.0], [0.15, 0.0]])
+    trace.add(float("nan"), 1.0)  # ignored
+    assert trace.version == 4
+    np.testing.assert_allclose(trace.points()[-1], [0.15, 0.0])
+
+
+def test_trace_stays_bounded_on_a_long_run():
+    trace = viewer.Trace(min_step=0.01, max_points=200)
+    theta = np.linspace(0.0, 20 * math.pi, 20_000)  # 10 laps of a 1 m radius circle, ~63 m
+    for th in theta:
+        trace.add(math.cos(th), math.sin(th))
+    pts = trace.points()
+    assert 50 <= len(pts) <= 201
+    assert trace.min_step > 0.01  # it had to coarsen
+    np.testing.assert_allclose(pts[0], [1.0, 0.0])
+    np.testing.assert_allclose(pts[-1], [math.cos(theta[-1]), math.sin(theta[-1])])
+    np.testing.assert_allclose(np.hypot(pts[:, 0], pts[:, 1]), 1.0)  # only real samples, no invented points
+
+
+# ---- nearest-stamp pairing ----------------------------------------------------------------------------------------
+
+
+def test_nearest_indices_ties_and_ends():
+    ref = np.array([0, 10, 20, 30])
+    q = np.array([-5, 4, 5, 6, 29, 100])
+    assert viewer.nearest_indices(ref, q).tolist() == [0, 0, 0, 1, 3, 3]
+
+
+def test_nearest_indices_exact_in_nanoseconds():
+    base = 1_700_000_000 * NS
+    ref = np.array([base, base + 2], dtype=np.int64)
+    # float64 seconds cannot tell these apart; integer nanoseconds can.
+    assert viewer.nearest_indices(ref, np.array([base + 1, base + 2], dtype=np.int64)).tolist() == [0, 1]
+
+
+def test_nearest_indices_needs_references():
+    with pytest.raises(ValueError):
+        viewer.nearest_indices(np.array([], dtype=np.int64), np.array([1]))
+
+
+def test_pairer_waits_for_the_later_reference():
+    p = viewer.NearestPairer(max_dt_ns=50, horizon_ns=10_000)
+    p.add_reference(100, "r100")
+    p.add_query(107, "q107")
+    assert p.pop_ready() == []  # r100 is nearest so far, but a later reference may be nearer
+    assert p.pending == 1
+    p.add_reference(110, "r110")
+    assert p.pop_ready() == [(107, "q107", "r110")]
+    assert (p.paired, p.unpaired, p.pending) == (1, 0, 0)
+
+
+def test_pairer_rejects_pairs_beyond_max_dt_and_flushes_on_final():
+    p = viewer.NearestPairer(max_dt_ns=5, horizon_ns=10_000)
+    p.add_reference(100, "r")
+    p.add_query(90, "far")  # 10 ns from the only reference
+    p.add_query(99, "near")
+    p.add_query(102, "after")  # no reference at or after it yet: a later one could be nearer
+    assert p.pop_ready() == [(99, "near", "r")]
+    assert p.unpaired == 1 and p.pending == 1
+    p.add_reference(103, "r103")
+    p.add_query(112, "tail")  # waits for a reference >= 112, which never comes
+    assert p.pop_ready() == [(102, "after", "r103")]
+    assert p.pop_ready(final=True) == []  # 112 is 9 ns from r103: unpaired
+    assert (p.paired, p.unpaired, p.pending) == (2, 2, 0)
+
+
+def test_pairer_memory_is_bounded():
+    p = viewer.NearestPairer(max_dt_ns=10, horizon_ns=1_000)
+    for t in range(0, 100_000, 10):  # ground truth only (no odometry)
+        p.add_reference(t, t)
+        p.pop_ready()
+    assert p.references <= 1_000 // 10 + 1
+    q = viewer.NearestPairer(max_dt_ns=10, horizon_ns=1_000)
+    for t in range(0, 100_000, 10):  # odometry only (real robot, no ground truth)
+        q.add_query(t, t)
+        q.pop_ready()
+    assert q.pending <= 1_000 // 10 + 1
+    assert q.unpaired >= 9_000
+
+
+def test_pairer_streaming_matches_batch_pairing():
+    rng = np.random.default_rng(1)
+    gt = np.cumsum(rng.integers(8, 12, 300)) * 1_000_000  # ~100 Hz, jittery
+    odom = np.sort(rng.integers(gt[0], gt[-1], 250))
+    p = viewer.NearestPairer(max_dt_ns=20_000_000, horizon_ns=2 * NS)
+    got: list[tuple[int, int, int]] = []
+    gi = 0
+    for t in odom:  # ground truth arrives up to ~3 messages late relative to odometry
+        while gi < len(gt) and gt[gi] <= t + 30_000_000:
+            p.add_reference(int(gt[gi]), int(gt[gi]))
+            gi += 1
+        p.add_query(int(t), int(t))
+        got += p.pop_ready()
+    while gi < len(gt):
+        p.add_reference(int(gt[gi]), int(gt[gi]))
+        gi += 1
+    got += p.pop_ready(final=True)
+    expected = gt[viewer.nearest_indices(gt, odom)]
+    assert [r for _, _, r in got] == expected.tolist()
+    assert [q for q, _, _ in got] == odom.tolist()
+
+
+# ---- pose error ---------------------------------------------------------------------------------------------------
+
+
+def test_pose_error_norm_and_wrapped_heading():
+    pos, heading = viewer.pose_error(Pose2D(4.0, 6.0, 3.1), Pose2D(1.0, 2.0, -3.1))
+    assert pos == pytest.approx(5.0)
+    assert heading == pytest.approx(6.2 - 2 * math.pi)  # -0.083, not +6.2
+    assert viewer.pose_error(Pose2D(0, 0, -3.0), Pose2D(0, 0, 3.0))[1] == pytest.approx(2 * math.pi - 6.0)
+
+
+def test_wheel_velocities_by_name_then_position():
+    left, right = topics.WHEEL_JOINTS
+    swapped = msgs.joint_state(T0, [right, left], velocity=[2.0, 1.0])
+    assert viewer.wheel_velocities(swapped) == (1.0, 2.0)
+    assert viewer.wheel_velocities(msgs.joint_state(T0, [], velocity=[3.0, 4.0])) == (3.0, 4.0)
+    assert viewer.wheel_velocities(msgs.joint_state(T0, [left], velocity=[3.0])) is None
+
+
+def test_stamp_ns_is_exact():
+    assert viewer.stamp_ns(msgs.stamp(1.5)) == 1_500_000_000
+    t = msgs.msg_class("builtin_interfaces/msg/Time")(sec=1_700_000_000, nanosec=999_999_999)
+    assert viewer.stamp_ns(t) == 1_700_000_000_999_999_999
+
+
+# ---- process shell ------------------------------------------------------------------------------------------------
+
+
+def test_web_viewer_command_binds_loopback():
+    cmd = viewer.web_viewer_command("rerun", 9090, "rerun+http://127.0.0.1:9876/proxy")
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+    assert "0.0.0.0" not in " ".join(cmd)
+
+
+def test_port_free_detects_a_listener():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        assert not viewer.port_free(s.getsockname()[1])
+
+
+def test_main_rejects_missing_output_directory(tmp_path):
+    assert viewer.main(["--out", str(tmp_path / "missing" / "run.rrd")]) == 2
+
+
+# ---- logging path -------------------------------------------------------------------------------------------------
+
+
+def _scalars(store, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    stamps, values = [], []
+    for chunk in store.stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        rb = chunk.to_record_batch()
+        names = rb.schema.names
+        stamps += rb.column(names.index(viewer.TIMELINE)).cast(pa.int64()).to_pylist()
+        values += [v[0] for v in rb.column(names.index("Scalars:scalars")).to_pylist()]
+    order = np.argsort(stamps)
+    return np.asarray(stamps)[order], np.asarray(values)[order]
+
+
+def test_logging_path_writes_a_complete_rrd(tmp_path: Path):
+    out = tmp_path / "run.rrd"
+    rec, uri = viewer.open_recording(out)
+    assert uri is None
+    counters = Counter()
+    origin = Pose2D(1.0, 2.0, math.pi / 2)  # odom frame origin in world
+    vlog = viewer.ViewerLog(rec, counters, origin, refresh_every=3)
+    left, right = topics.WHEEL_JOINTS
+    n = 40
+    for k in range(n):
+        t = T0 + 0.01 * k
+        x_odom = 0.01 * k
+        # Ground truth in world: the odom point (x, 0) is (1, 2 + x) in world, heading pi/2 + 0.
+        vlog.push(viewer.GROUND_TRUTH, msgs.odometry(t, "world", "base_link", 1.0, 2.0 + x_odom, math.pi / 2, 1, 0))
+        # Odometry 3 ms later, 0.02 m ahead and 0.1 rad off.
+        vlog.push(viewer.ODOM, msgs.odometry(t + 0.003, "odom", "base_link", x_odom + 0.02, 0.0, 0.1, 1.0, 0.0))
+        vlog.push(viewer.WHEEL_STATE, msgs.joint_state(t, [left, right], position=[0, 0], velocity=[20.0, 21.0]))
+        vlog.push(viewer.WHEEL_CMD, msgs.joint_state(t, [left, right], velocity=[20.5, 21.5]))
+        vlog.push(viewer.CMD_VEL, msgs.twist_stamped(t, "base_link", 1.0, 0.2))
+        if k % 10 == 0:
+            vlog.push(viewer.GOAL, msgs.pose_stamped(t, "odom", 2.0, 1.0, math.pi / 2))
+            vlog.push(viewer.PATH, msgs.path(t, "odom", [(0, 0, 0), (1, 0.5, 0.5), (2, 1, math.pi / 2)]))
+        if k % 7 == 6:
+            vlog.step()
+    vlog.step(final=True)
+    viewer.close_recording(rec, out)
+
+    assert out.is_file() and out.stat().st_size > 0
+    snap = counters.snapshot()
+    assert snap["ground_truth"] == n and snap["odom"] == n
+    assert snap["goals"] == 1 and snap["paths"] == 1  # republished but unchanged: logged once
+    assert vlog.pairer.paired == n and vlog.pairer.unpaired == 0
+
+    reader = RrdReader(out)
+    assert len(reader.recordings()) == 1
+    assert reader.recordings()[0].application_id == viewer.APP_ID
+    assert len(reader.blueprints()) == 1
+    store = reader.store()  # needs the footer: fails on a truncated or unfinalized file
+    paths = set(store.schema().entity_paths())
+    expected = {viewer.GT_TRACE, viewer.GT_POSE, viewer.ODOM_TRACE, viewer.ODOM_POSE, viewer.GOAL_ARROW,
+                viewer.GOAL_POINT, viewer.PATH_STRIP, viewer.POS_ERROR, viewer.HEADING_ERROR,
+                *viewer.WHEEL_SERIES.values(), *viewer.TWIST_SERIES.values()}
+    assert {"/" + p for p in expected} <= paths
+    assert all(p.startswith(("/map", "/plots")) for p in paths)
+    timelines = {t for chunk in store.stream() for t in chunk.timeline_names}
+    assert timelines == {viewer.TIMELINE}  # header stamps only, no wall-clock log_time/log_tick
+
+    stamps, pos_err = _scalars(store, "/" + viewer.POS_ERROR)
+    assert len(pos_err) == n
+    np.testing.assert_allclose(pos_err, 0.02, atol=1e-9)  # ground truth shown in odom through the origin
+    assert stamps[0] == viewer.stamp_ns(msgs.stamp(T0 + 0.003))
+    _, heading_err = _scalars(store, "/" + viewer.HEADING_ERROR)
+    np.testing.assert_allclose(heading_err, 0.1, atol=1e-9)
+    _, left_cmd = _scalars(store, "/" + viewer.WHEEL_SERIES["left", "commanded"])
+    np.testing.assert_allclose(left_cmd, 20.5)
+    _, right_meas = _scalars(store, "/" + viewer.WHEEL_SERIES["right", "measured"])
+    np.testing.assert_allclose(right_meas, 21.0)
+    assert len(right_meas) == n

@@ -1,0 +1,644 @@
+"""Viewer process: logs the run into a Rerun recording (.rrd), optionally serving the web viewer on 127.0.0.1 only.
+
+Subscriber callbacks only buffer decoded messages into thread-safe deques; the main loop (20 Hz) drains them and does
+every Rerun call, so the SDK is driven from one thread. Time is the ``stamp`` timestamp timeline, taken from the message
+header stamps (the wall-clock ``log_time``/``log_tick`` timelines are switched off).
+
+What is logged (entity paths):
+
+* ``map/...`` (2D view, in the odometry frame ``odom``): the ground-truth and odometry traces as line strips (decimated,
+  bounded, refreshed at 4 Hz), the current poses as arrows, the planned goal as arrow + point, the planned path as a
+  line strip. Ground truth is in frame ``world``; the ``odom`` frame starts at the robot's initial ground-truth pose
+  (``emulator.initial_pose``), so ground truth is shown and compared in ``odom`` through that pose.
+* ``plots/...`` (time series): wheel speeds measured vs commanded per wheel [rad/s], body twist v [m/s] and omega
+  [rad/s] commanded vs odometry, and the odometry pose error against ground truth (position error norm [m], wrapped
+  heading error [rad]), each odometry message paired with the ground truth nearest in stamp.
+
+Web viewer (``--viewer web``): the recording stream hosts a gRPC server bound to 127.0.0.1 (``rr.GrpcServerSink``
+with ``bind_ip``). The SDK's own ``rr.serve_web_viewer`` always binds 0.0.0.0 (no bind argument), so the HTML/Wasm is
+served instead by the ``rerun`` executable bundled with rerun-sdk, as a child process run with
+``--serve-web --bind 127.0.0.1``, pointed at that gRPC server.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import contextlib
+import logging
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from stack.core.geometry import Pose2D, wrap_angle
+from trundle import msgs, topics
+from trundle.component import Component, run_main
+from trundle.config import Config
+from trundle.transport import Counter, subscribe
+
+log = logging.getLogger("viewer")
+
+APP_ID = "trundle"
+TIMELINE = "stamp"
+LOOPBACK = "127.0.0.1"
+LOOP_HZ = 20.0
+REFRESH_HZ = 4.0  # rate at which traces are re-logged and time series are sent (as one chunk per series)
+REFRESH_EVERY = max(1, round(LOOP_HZ / REFRESH_HZ))  # loop steps between refreshes
+TRACE_MIN_STEP = 0.005  # [m] trace points closer than this to the previous kept one are skipped
+TRACE_MAX_POINTS = 2000  # beyond this, the step doubles and the trace is downsampled with it
+PAIR_MAX_DT = 0.05  # [s] odometry and ground truth further apart in stamp are not compared
+PAIR_HORIZON = 2.0  # [s] how long unmatched messages are kept waiting for a partner
+INBOX_MAXLEN = 20_000  # per stream; at 100 Hz that is minutes of backlog
+ARROW_LENGTH = 0.15  # [m]
+NS = 1_000_000_000
+
+# Streams the subscribers feed, in the order they are processed each step.
+GROUND_TRUTH = "ground_truth"
+ODOM = "odom"
+GOAL = "goal"
+PATH = "path"
+WHEEL_STATE = "wheel_state"
+WHEEL_CMD = "wheel_cmd"
+CMD_VEL = "cmd_vel"
+STREAMS = (GROUND_TRUTH, ODOM, GOAL, PATH, WHEEL_STATE, WHEEL_CMD, CMD_VEL)
+
+# Entity paths.
+MAP = "map"
+GT_TRACE, GT_POSE = "map/ground_truth/trace", "map/ground_truth/pose"
+ODOM_TRACE, ODOM_POSE = "map/odom/trace", "map/odom/pose"
+GOAL_ARROW, GOAL_POINT = "map/goal/arrow", "map/goal/point"
+PATH_STRIP = "map/path"
+WHEEL_SERIES = {(side, kind): f"plots/wheel_speed/{side}/{kind}"
+                for side in ("left", "right") for kind in ("measured", "commanded")}
+TWIST_SERIES = {(q, src): f"plots/twist/{q}/{src}" for q in ("v", "omega") for src in ("cmd", "odom")}
+POS_ERROR, HEADING_ERROR = "plots/pose_error/position", "plots/pose_error/heading"
+
+GREEN, ORANGE, RED, BLUE, GREY = (40, 180, 70), (240, 140, 20), (220, 40, 40), (50, 110, 230), (150, 150, 150)
+
+
+# ---- pure pieces --------------------------------------------------------------------------------------------------
+
+
+def stamp_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds since the epoch (exact, no float rounding)."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def downsample_trace(points: np.ndarray, min_step: float) -> np.ndarray:
+    """Keep the first point, every point at least `min_step` from the last kept one, and always the last point."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) <= 2:
+        return pts.copy()
+    keep = [0]
+    last = pts[0]
+    for i in range(1, len(pts) - 1):
+        if math.hypot(pts[i, 0] - last[0], pts[i, 1] - last[1]) >= min_step:
+            keep.append(i)
+            last = pts[i]
+    keep.append(len(pts) - 1)
+    return pts[keep]
+
+
+class Trace:
+    """A growing polyline of bounded size, built incrementally (O(1) amortised per point).
+
+    A point is kept when it is at least `min_step` from the last kept one; the newest point always ends the strip, so
+    the trace reaches the current pose. When more than `max_points` are kept, `min_step` doubles and the kept points
+    are downsampled with it (about every other one goes), so a long run costs at most `max_points` per refresh.
+    """
+
+    def __init__(self, min_step: float = TRACE_MIN_STEP, max_points: int = TRACE_MAX_POINTS) -> None:
+        if not min_step > 0 or max_points < 2:
+            raise ValueError("Trace needs min_step > 0 and max_points >= 2")
+        self.min_step = min_step
+        self.max_points = max_points
+        self._kept: list[tuple[float, float]] = []
+        self._latest: tuple[float, float] | None = None
+        self.version = 0  # bumped by every add; a logger compares it to what it last logged
+
+    def add(self, x: float, y: float) -> None:
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return
+        self._latest = (x, y)
+        self.version += 1
+        if not self._kept or math.hypot(x - self._kept[-1][0], y - self._kept[-1][1]) >= self.min_step:
+            self._kept.append((x, y))
+            while len(self._kept) > self.max_points:
+                self.min_step *= 2.0
+                self._kept = [(float(px), float(py)) for px, py in downsample_trace(np.asarray(self._kept),
+                                                                                   self.min_step)]
+
+    def points(self) -> np.ndarray:
+        pts = list(self._kept)
+        if self._latest is not None and (not pts or pts[-1] != self._latest):
+            pts.append(self._latest)
+        return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+    def __len__(self) -> int:
+        tail = self._latest is not None and (not self._kept or self._kept[-1] != self._latest)
+        return len(self._kept) + int(tail)
+
+
+def nearest_indices(ref_stamps: np.ndarray, query_stamps: np.ndarray) -> np.ndarray:
+    """Index into sorted, non-empty `ref_stamps` of the stamp nearest each query stamp (a tie goes to the earlier)."""
+    ref = np.asarray(ref_stamps)
+    q = np.asarray(query_stamps)
+    if ref.size == 0:
+        raise ValueError("nearest_indices needs at least one reference stamp")
+    right = np.searchsorted(ref, q, side="left").clip(0, ref.size - 1)
+    left = (right - 1).clip(0, ref.size - 1)
+    # Compare in the stamps' own dtype (int64 ns stays exact); at the ends left == right.
+    pick_right = (ref[right] - q) < (q - ref[left])
+    return np.where(pick_right, right, left)
+
+
+def pose_error(estimate: Pose2D, truth: Pose2D) -> tuple[float, float]:
+    """Position error norm [m] and heading error estimate - truth wrapped to (-pi, pi] [rad]."""
+    return math.hypot(estimate.x - truth.x, estimate.y - truth.y), wrap_angle(estimate.theta - truth.theta)
+
+
+class NearestPairer:
+    """Pairs each query (odometry) with the reference (ground truth) nearest in stamp, as soon as that is known.
+
+    A query is ready once a reference stamped at or after it has arrived (later references can only be farther, as
+    long as each stream's stamps increase), or when `pop_ready(final=True)` is called. Pairs further apart than
+    `max_dt_ns` are not returned and count as `unpaired`, as do queries that waited longer than `horizon_ns` (no ground
+    truth, e.g. on the real robot). References too old to pair with any pending or future query are pruned.
+    """
+
+    def __init__(self, max_dt_ns: int, horizon_ns: int) -> None:
+        self.max_dt_ns = int(max_dt_ns)
+        self.horizon_ns = int(horizon_ns)
+        self._ref_t: list[int] = []
+        self._ref_v: list[Any] = []
+        self._q_t: list[int] = []
+        self._q_v: list[Any] = []
+        self._last_popped: int | None = None
+        self._newest_q: int | None = None
+        self.paired = 0
+        self.unpaired = 0
+
+    def add_reference(self, t_ns: int, value: Any) -> None:
+        i = bisect.bisect_right(self._ref_t, t_ns)
+        self._ref_t.insert(i, t_ns)
+        self._ref_v.insert(i, value)
+
+    def add_query(self, t_ns: int, value: Any) -> None:
+        i = bisect.bisect_right(self._q_t, t_ns)
+        self._q_t.insert(i, t_ns)
+        self._q_v.insert(i, value)
+        self._newest_q = t_ns if self._newest_q is None else max(self._newest_q, t_ns)
+
+    @property
+    def pending(self) -> int:
+        return len(self._q_t)
+
+    @property
+    def references(self) -> int:
+        return len(self._ref_t)
+
+    def pop_ready(self, final: bool = False) -> list[tuple[int, Any, Any]]:
+        """(query stamp, query value, nearest reference value) for every query whose nearest reference is known."""
+        out: list[tuple[int, Any, Any]] = []
+        if self._ref_t:
+            n_ready = len(self._q_t) if final else bisect.bisect_right(self._q_t, self._ref_t[-1])
+            if n_ready:
+                ready_t = np.asarray(self._q_t[:n_ready], dtype=np.int64)
+                idx = nearest_indices(np.asarray(self._ref_t, dtype=np.int64), ready_t)
+                for k, j in enumerate(idx):
+                    if abs(self._ref_t[j] - int(ready_t[k])) <= self.max_dt_ns:
+                        out.append((int(ready_t[k]), self._q_v[k], self._ref_v[j]))
+                    else:
+                        self.unpaired += 1
+                self._last_popped = int(ready_t[-1])
+                del self._q_t[:n_ready], self._q_v[:n_ready]
+        elif final:
+            self.unpaired += len(self._q_t)
+            self._q_t.clear()
+            self._q_v.clear()
+        # Queries that waited too long for a reference: give up on them.
+        if self._q_t and self._newest_q is not None:
+            n_stale = bisect.bisect_left(self._q_t, self._newest_q - self.horizon_ns)
+            if n_stale:
+                self.unpaired += n_stale
+                del self._q_t[:n_stale], self._q_v[:n_stale]
+        self._prune_references()
+        self.paired += len(out)
+        return out
+
+    def _prune_references(self) -> None:
+        if not self._ref_t:
+            return
+        floor = self._ref_t[-1] - self.horizon_ns  # bounds memory when no odometry comes
+        # Stamps increase per stream, so no pending or future query is older than this anchor; a reference more than
+        # max_dt before it can never be paired (and dropping it changes no nearest pick within max_dt).
+        anchor = self._q_t[0] if self._q_t else self._last_popped
+        if anchor is not None:
+            floor = max(floor, anchor - self.max_dt_ns)
+        n_old = bisect.bisect_left(self._ref_t, floor)
+        if n_old:
+            del self._ref_t[:n_old], self._ref_v[:n_old]
+
+
+def wheel_velocities(joint_state: Any) -> tuple[float, float] | None:
+    """(left, right) velocity [rad/s] of a JointState: by joint name when both wheels are named, else positional."""
+    vel = list(joint_state.velocity)
+    names = list(joint_state.name)
+    left_name, right_name = topics.WHEEL_JOINTS
+    if len(names) == len(vel) and left_name in names and right_name in names:
+        return float(vel[names.index(left_name)]), float(vel[names.index(right_name)])
+    if len(vel) >= 2:
+        return float(vel[0]), float(vel[1])
+    return None
+
+
+def arrow(pose: Pose2D, length: float = ARROW_LENGTH) -> tuple[list[float], list[float]]:
+    """(origin, vector) of an arrow showing `pose`."""
+    return [pose.x, pose.y], [length * math.cos(pose.theta), length * math.sin(pose.theta)]
+
+
+# ---- logging --------------------------------------------------------------------------------------------------------
+
+
+def blueprint() -> rrb.Blueprint:
+    """Map on the left; wheel speeds, twist and odometry error on the right."""
+    plots = rrb.Grid(
+        rrb.TimeSeriesView(name="left wheel [rad/s]", origin="plots/wheel_speed/left"),
+        rrb.TimeSeriesView(name="right wheel [rad/s]", origin="plots/wheel_speed/right"),
+        rrb.TimeSeriesView(name="v [m/s]", origin="plots/twist/v"),
+        rrb.TimeSeriesView(name="omega [rad/s]", origin="plots/twist/omega"),
+        rrb.TimeSeriesView(name="odom position error [m]", origin=POS_ERROR),
+        rrb.TimeSeriesView(name="odom heading error [rad]", origin=HEADING_ERROR),
+        grid_columns=2,
+    )
+    # Origin "/" so the y-flip transform logged at "map" applies (2D views draw +y downwards).
+    world = rrb.Spatial2DView(name="map (odom frame, x right, y up)", origin="/", contents=[f"{MAP}/**"])
+    return rrb.Blueprint(rrb.Horizontal(world, plots, column_shares=[3, 2]), collapse_panels=False)
+
+
+class ViewerLog:
+    """Buffers decoded messages (any thread) and logs them to a RecordingStream (one thread, `step`)."""
+
+    def __init__(self, rec: rr.RecordingStream, counters: Counter, odom_origin: Pose2D | None = None,
+                 refresh_every: int = REFRESH_EVERY) -> None:
+        self.rec = rec
+        self.counters = counters
+        # World pose of the odom frame's origin: ground truth (frame world) is shown and compared in odom through it.
+        self.odom_origin = odom_origin if odom_origin is not None else Pose2D(0.0, 0.0, 0.0)
+        self.refresh_every = max(1, int(refresh_every))
+        self._inbox: dict[str, deque[Any]] = {name: deque() for name in STREAMS}
+        self._inbox_lock = threading.Lock()
+        self.gt_trace = Trace()
+        self.odom_trace = Trace()
+        self.pairer = NearestPairer(round(PAIR_MAX_DT * NS), round(PAIR_HORIZON * NS))
+        self._logged_trace = {GT_TRACE: -1, ODOM_TRACE: -1}
+        self._trace_stamp = {GT_TRACE: 0, ODOM_TRACE: 0}
+        self._goal: tuple[float, float, float] | None = None
+        self._path: np.ndarray | None = None
+        self._series: dict[str, tuple[list[int], list[float]]] = {}  # time series waiting for the next refresh
+        self._steps = 0
+        self._static()
+
+    # -- callbacks (subscriber threads) --
+
+    def push(self, stream: str, msg: Any) -> None:
+        q = self._inbox[stream]
+        with self._inbox_lock:
+            if len(q) >= INBOX_MAXLEN:
+                q.popleft()
+                self.counters.inc(f"{stream}_overflow")
+            q.append(msg)
+
+    def callback(self, stream: str) -> Callable[[Any], None]:
+        if stream not in self._inbox:
+            raise KeyError(stream)
+        return lambda msg: self.push(stream, msg)
+
+    def _drain(self, stream: str) -> list[Any]:
+        q = self._inbox[stream]
+        with self._inbox_lock:
+            items = list(q)
+            q.clear()
+        return items
+
+    # -- main thread --
+
+    def _static(self) -> None:
+        rec = self.rec
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        # Rerun's 2D view has +y pointing down (rerun-io/rerun#1387); mirror y so the map reads REP-103 (y left = up).
+        rec.log(MAP, rr.Transform3D(mat3x3=[[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]), static=True)
+        series_style = {
+            WHEEL_SERIES["left", "measured"]: ("measured", GREEN),
+            WHEEL_SERIES["left", "commanded"]: ("commanded", GREY),
+            WHEEL_SERIES["right", "measured"]: ("measured", GREEN),
+            WHEEL_SERIES["right", "commanded"]: ("commanded", GREY),
+            TWIST_SERIES["v", "cmd"]: ("v command", GREY), TWIST_SERIES["v", "odom"]: ("v odometry", ORANGE),
+            TWIST_SERIES["omega", "cmd"]: ("omega command", GREY),
+            TWIST_SERIES["omega", "odom"]: ("omega odometry", ORANGE),
+            POS_ERROR: ("|position error| [m]", RED), HEADING_ERROR: ("heading error [rad]", BLUE),
+        }
+        for path, (name, color) in series_style.items():
+            rec.log(path, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
+
+    def _at(self, t_ns: int) -> None:
+        self.rec.set_time(TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
+
+    def step(self, final: bool = False) -> None:
+        """Drain every buffer and log it; time series and traces go out every `refresh_every` steps.
+
+        `final` also pairs whatever odometry still waits for ground truth and sends everything buffered.
+        """
+        self._steps += 1
+        refresh = final or self._steps % self.refresh_every == 0
+        series = self._series
+
+        def add(path: str, t_ns: int, value: float) -> None:
+            ts, vs = series.setdefault(path, ([], []))
+            ts.append(t_ns)
+            vs.append(value)
+
+        last_gt: tuple[int, Pose2D] | None = None
+        for m in self._drain(GROUND_TRUTH):
+            t = stamp_ns(m.header.stamp)
+            pose = Pose2D(*msgs.pose_xytheta(m.pose.pose)).relative_to(self.odom_origin)
+            self.gt_trace.add(pose.x, pose.y)
+            self._trace_stamp[GT_TRACE] = max(self._trace_stamp[GT_TRACE], t)
+            self.pairer.add_reference(t, pose)
+            last_gt = (t, pose)
+            self.counters.inc("ground_truth")
+
+        last_odom: tuple[int, Pose2D] | None = None
+        for m in self._drain(ODOM):
+            t = stamp_ns(m.header.stamp)
+            pose = Pose2D(*msgs.pose_xytheta(m.pose.pose))
+            self.odom_trace.add(pose.x, pose.y)
+            self._trace_stamp[ODOM_TRACE] = max(self._trace_stamp[ODOM_TRACE], t)
+            self.pairer.add_query(t, pose)
+            add(TWIST_SERIES["v", "odom"], t, float(m.twist.twist.linear.x))
+            add(TWIST_SERIES["omega", "odom"], t, float(m.twist.twist.angular.z))
+            last_odom = (t, pose)
+            self.counters.inc("odom")
+
+        for t, est, truth in self.pairer.pop_ready(final=final):
+            pos_err, heading_err = pose_error(est, truth)
+            add(POS_ERROR, t, pos_err)
+            add(HEADING_ERROR, t, heading_err)
+
+        for m in self._drain(WHEEL_STATE):
+            wheels = wheel_velocities(m)
+            if wheels is None:
+                self.counters.inc("bad_wheel_state")
+                continue
+            t = stamp_ns(m.header.stamp)
+            add(WHEEL_SERIES["left", "measured"], t, wheels[0])
+            add(WHEEL_SERIES["right", "measured"], t, wheels[1])
+
+        for m in self._drain(WHEEL_CMD):
+            wheels = wheel_velocities(m)
+            if wheels is None:
+                self.counters.inc("bad_wheel_cmd")
+                continue
+            t = stamp_ns(m.header.stamp)
+            add(WHEEL_SERIES["left", "commanded"], t, wheels[0])
+            add(WHEEL_SERIES["right", "commanded"], t, wheels[1])
+
+        for m in self._drain(CMD_VEL):
+            t = stamp_ns(m.header.stamp)
+            add(TWIST_SERIES["v", "cmd"], t, float(m.twist.linear.x))
+            add(TWIST_SERIES["omega", "cmd"], t, float(m.twist.angular.z))
+
+        if refresh:
+            self._send_series()
+
+        goals = self._drain(GOAL)
+        if goals:
+            self._log_goal(goals[-1])
+        paths = self._drain(PATH)
+        if paths:
+            self._log_path(paths[-1])
+
+        if last_gt is not None:
+            self._log_pose(GT_POSE, *last_gt, GREEN)
+        if last_odom is not None:
+            self._log_pose(ODOM_POSE, *last_odom, ORANGE)
+        if refresh:
+            self._log_trace(GT_TRACE, self.gt_trace, GREEN)
+            self._log_trace(ODOM_TRACE, self.odom_trace, ORANGE)
+
+    def _send_series(self) -> None:
+        for path, (ts, vs) in self._series.items():
+            self.rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, timestamp=np.asarray(ts, dtype=np.int64).astype("datetime64[ns]"))],
+                columns=rr.Scalars.columns(scalars=np.asarray(vs, dtype=np.float64)),
+            )
+        self._series = {}
+
+    def _log_pose(self, path: str, t_ns: int, pose: Pose2D, color: tuple[int, int, int]) -> None:
+        origin, vector = arrow(pose)
+        self._at(t_ns)
+        self.rec.log(path, rr.Arrows2D(origins=[origin], vectors=[vector], colors=[color], radii=0.01))
+
+    def _log_trace(self, path: str, trace: Trace, color: tuple[int, int, int]) -> None:
+        if trace.version == self._logged_trace[path]:
+            return
+        pts = trace.points()
+        if len(pts) < 2:
+            return
+        self._logged_trace[path] = trace.version
+        self._at(self._trace_stamp[path])
+        self.rec.log(path, rr.LineStrips2D([pts], colors=[color], radii=0.005))
+
+    def _log_goal(self, m: Any) -> None:
+        goal = msgs.pose_xytheta(m.pose)
+        if goal == self._goal:
+            return
+        self._goal = goal
+        origin, vector = arrow(Pose2D(*goal), 2 * ARROW_LENGTH)
+        self._at(stamp_ns(m.header.stamp))
+        self.rec.log(GOAL_ARROW, rr.Arrows2D(origins=[origin], vectors=[vector], colors=[RED], radii=0.012))
+        self.rec.log(GOAL_POINT, rr.Points2D([origin], colors=[RED], radii=0.03, labels=["goal"]))
+        self.counters.inc("goals")
+
+    def _log_path(self, m: Any) -> None:
+        pts = np.asarray([[p.pose.position.x, p.pose.position.y] for p in m.poses], dtype=np.float64).reshape(-1, 2)
+        if self._path is not None and np.array_equal(pts, self._path):
+            return
+        self._path = pts
+        self._at(stamp_ns(m.header.stamp))
+        if len(pts) >= 2:
+            self.rec.log(PATH_STRIP, rr.LineStrips2D([pts], colors=[BLUE], radii=0.004))
+        else:
+            self.rec.log(PATH_STRIP, rr.Clear(recursive=False))
+        self.counters.inc("paths")
+
+    def stats(self) -> dict[str, Any]:
+        return {"pose_pairs": self.pairer.paired, "pose_unpaired": self.pairer.unpaired,
+                "trace_points_gt": len(self.gt_trace), "trace_points_odom": len(self.odom_trace)}
+
+
+# ---- recording and web viewer -----------------------------------------------------------------------------------
+
+
+def open_recording(out: Path, grpc_port: int | None = None) -> tuple[rr.RecordingStream, str | None]:
+    """A stream saved to `out`; with `grpc_port`, also served over gRPC on 127.0.0.1. Returns (stream, gRPC URI)."""
+    rec = rr.RecordingStream(APP_ID)
+    sinks: list[Any] = [rr.FileSink(str(out))]
+    uri = None
+    if grpc_port is not None:
+        server = rr.GrpcServerSink(bind_ip=LOOPBACK, port=grpc_port)
+        uri = server.uri
+        sinks.append(server)
+    rec.set_sinks(*sinks)
+    rec.send_recording_name(out.stem)
+    rec.send_blueprint(blueprint(), make_active=True, make_default=True)
+    return rec, uri
+
+
+def close_recording(rec: rr.RecordingStream, out: Path) -> None:
+    """Flush the batcher, finalize the file sink (writes the RRD footer), and sync the file to disk."""
+    try:
+        rec.flush(timeout_sec=10.0)
+    except Exception as exc:  # a failing gRPC sink must not cost the file
+        log.warning("flushing the recording: %s", exc)
+    rec.disconnect()  # drops the sinks; a FileSink writes its footer and closes the file
+    with open(out, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def port_free(port: int, host: str = LOOPBACK) -> bool:
+    """Whether a TCP listener could bind host:port now (the Rerun gRPC sink only logs a failure to bind)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def rerun_executable() -> str | None:
+    """The `rerun` binary shipped in the rerun-sdk wheel (the rerun_cli package), like `rerun_cli.__main__` finds it."""
+    if os.environ.get("RERUN_CLI_PATH"):
+        return os.environ["RERUN_CLI_PATH"]
+    try:
+        import rerun_cli
+    except ImportError:
+        return shutil.which("rerun")
+    exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    return str(exe) if exe.exists() else shutil.which("rerun")
+
+
+def web_viewer_command(exe: str, web_port: int, grpc_uri: str) -> list[str]:
+    """Serve only the web viewer's HTML/Wasm, bound to loopback, connecting to our gRPC server."""
+    return [exe, "--serve-web", "--bind", LOOPBACK, "--web-viewer-port", str(web_port), grpc_uri]
+
+
+def start_web_viewer(web_port: int, grpc_uri: str) -> subprocess.Popen[bytes]:
+    exe = rerun_executable()
+    if exe is None:
+        raise RuntimeError("the rerun executable (rerun-sdk's rerun_cli) was not found; cannot serve the web viewer")
+    proc = subprocess.Popen(web_viewer_command(exe, web_port, grpc_uri), stdin=subprocess.DEVNULL)
+    log.info("web viewer: http://%s:%d/?url=%s (pid %d)", LOOPBACK, web_port, quote(grpc_uri, safe=""), proc.pid)
+    return proc
+
+
+def stop_web_viewer(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
+
+
+# ---- process ------------------------------------------------------------------------------------------------------
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, metavar="FILE.rrd", help="path of the Rerun recording to write")
+    parser.add_argument("--viewer", choices=["none", "web"], default="none",
+                        help="none: only write the .rrd; web: also serve the web viewer on 127.0.0.1")
+    parser.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer (127.0.0.1)")
+    parser.add_argument("--grpc-port", type=int, default=9876, help="gRPC port the web viewer reads from (127.0.0.1)")
+
+
+def run(cfg: Config, args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        log.error("--out %s: directory %s does not exist", out, out.parent)
+        return 2
+    for name in ("web_port", "grpc_port"):
+        if not 0 < getattr(args, name) < 65536:
+            log.error("--%s must be a TCP port (1..65535), got %d", name.replace("_", "-"), getattr(args, name))
+            return 2
+    web = args.viewer == "web"
+    if web:
+        for name in ("web_port", "grpc_port"):
+            if not port_free(getattr(args, name)):
+                log.error("--%s %d: %s:%d is in use", name.replace("_", "-"), getattr(args, name), LOOPBACK,
+                          getattr(args, name))
+                return 2
+    rec, uri = open_recording(out, args.grpc_port if web else None)
+    web_proc: subprocess.Popen[bytes] | None = None
+    comp: Component | None = None
+    gt_sub: Any = None
+    try:
+        if web and uri is not None:
+            web_proc = start_web_viewer(args.web_port, uri)
+        comp = Component("viewer", cfg)
+        vlog = ViewerLog(rec, comp.counters, Pose2D(*cfg.emulator.initial_pose))
+        # Component.subscribe prefixes the robot namespace; ground truth lives under sim/.
+        gt_sub = subscribe(comp.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
+                           vlog.callback(GROUND_TRUTH), comp.counters)
+        comp.subscribe(topics.ODOM, vlog.callback(ODOM))
+        comp.subscribe(topics.PLANNED_GOAL, vlog.callback(GOAL))
+        comp.subscribe(topics.PLAN, vlog.callback(PATH))
+        comp.subscribe(topics.WHEEL_STATE, vlog.callback(WHEEL_STATE))
+        comp.subscribe(topics.WHEEL_CMD, vlog.callback(WHEEL_CMD))
+        comp.subscribe(topics.CMD_VEL, vlog.callback(CMD_VEL))
+        loop = comp.rate(LOOP_HZ)
+        comp.ready()
+        log.info("recording to %s%s", out, f", web viewer on http://{LOOPBACK}:{args.web_port}" if web else "")
+        web_exit: int | None = None
+        while not comp.stop.is_set():
+            vlog.step()
+            if (web_proc is not None and web_exit is None and not comp.stop.is_set()
+                    and (web_exit := web_proc.poll()) is not None):
+                comp.counters.inc("web_viewer_exited")
+                log.error("web viewer process exited with %d; still recording to %s", web_exit, out)
+            comp.diagnostics(extra=vlog.stats())
+            loop.sleep()
+        vlog.step(final=True)
+        log.info("stopping: %s", vlog.stats())
+    finally:
+        close_recording(rec, out)
+        if web_proc is not None:
+            stop_web_viewer(web_proc)
+        if gt_sub is not None:
+            with contextlib.suppress(Exception):
+                gt_sub.undeclare()
+        if comp is not None:
+            comp.close()
+    log.info("wrote %s (%d bytes)", out, out.stat().st_size)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_main("view", run, argv, __doc__ or "", extra_args=add_args)
