@@ -39,6 +39,13 @@ def describe_errors(axis_error: int) -> str:
     return "|".join(names)
 
 
+def axis_state_name(state: int) -> str:
+    try:
+        return AxisState(state).name
+    except ValueError:
+        return f"state {state}"
+
+
 class Bridge:
     def __init__(self, cfg: Config, comp: Component, bus: can.BusABC) -> None:
         self.cfg = cfg
@@ -173,7 +180,7 @@ class Bridge:
         self.heartbeat_seen.set()
         closed = axis_state == AxisState.CLOSED_LOOP_CONTROL
         level = msgs.ERROR if axis_error else (msgs.OK if closed else msgs.WARN)
-        state_name = AxisState(axis_state).name if axis_state in AxisState._value2member_map_ else str(axis_state)
+        state_name = axis_state_name(axis_state)
         if changed and axis_error:
             self.comp.counters.inc("axis_faults")
             log.error("%s (node %d) reports %s, state %s", topics.WHEEL_JOINTS[side], node,
@@ -250,8 +257,11 @@ def bring_up(bridge: Bridge, cfg: Config, loop: Any) -> int:
             return 0
         if now > deadline:
             for side in (LEFT, RIGHT):
-                log.error("%s (node %d) did not come up: state %s, %s", topics.WHEEL_JOINTS[side], bridge.nodes[side],
-                          int(bridge.axis_state[side]), describe_errors(bridge.axis_error[side]))
+                if bridge.axis_state[side] == AxisState.CLOSED_LOOP_CONTROL:
+                    continue
+                log.error("%s (node %d) did not reach CLOSED_LOOP_CONTROL: %s, %s", topics.WHEEL_JOINTS[side],
+                          bridge.nodes[side], axis_state_name(bridge.axis_state[side]),
+                          describe_errors(bridge.axis_error[side]))
             if not bridge.heartbeat_seen.is_set():
                 log.error("no heartbeat at all on %s/%s: is the controller powered and the bus configured "
                           "(can.interface, can.channel, robot.*.node_id)?", cfg.can.interface, cfg.can.channel)

@@ -300,11 +300,11 @@ def print_summary(result: dict[str, Any]) -> None:
     print(f"goal          : x={result['goal'][0]:.3f} m  y={result['goal'][1]:.3f} m  theta={result['goal'][2]:.3f} rad"
           f"  ({'reached' if result['reached'] else 'NOT reached'})")
     if "goal_position_error_m" in result:
-        print(f"final pose error vs ground truth: {100 * result['goal_position_error_m']:.2f} cm, "
+        print(f"final pose error vs ground truth: {1000 * result['goal_position_error_m']:.2f} mm, "
               f"{math.degrees(result['goal_heading_error_rad']):.2f} deg")
     if "odom_vs_truth_position_m" in result:
-        print(f"odometry vs ground truth       : {100 * result['odom_vs_truth_position_m']:.2f} cm, "
-              f"{math.degrees(result['odom_vs_truth_heading_rad']):.2f} deg")
+        print(f"odometry vs ground truth       : {1000 * result['odom_vs_truth_position_m']:.3f} mm, "
+              f"{math.degrees(result['odom_vs_truth_heading_rad']):.3f} deg")
     print("messages per topic (in run.mcap):")
     for topic, n in result["message_counts"].items():
         print(f"  {topic:<28} {n:>7}")
@@ -341,6 +341,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         result = launcher.summary(goal, reached)
         launcher.close()
     print_summary(result)
+    if launcher.stop.is_set():
+        return 130  # stopped by SIGINT/SIGTERM, the shell convention
     return 0 if reached else 1
 
 

@@ -1,0 +1,113 @@
+"""Zenoh transport and the Zenoh virtual CAN bus: typed CDR round trips, and malformed input counted, never fatal."""
+
+from __future__ import annotations
+
+import threading
+
+import can
+import pytest
+
+from tests.test_e2e import free_port
+from trundle import msgs
+from trundle.config import ZenohConfig
+from trundle.transport import Counter, EndpointInUseError, Publisher, open_session, subscribe, typename_of
+
+
+def until(event: threading.Event, action, attempts: int = 100) -> bool:
+    """Repeat `action` until `event` is set: a fresh peer link needs a moment before the first sample gets through."""
+    for _ in range(attempts):
+        action()
+        if event.wait(0.05):
+            return True
+    return False
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def test_typed_round_trip_and_malformed_payload(endpoint):
+    a = open_session(ZenohConfig(endpoint=endpoint))
+    b = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        counters, got, seen = Counter(), [], threading.Event()
+
+        def on_msg(msg):
+            got.append(msg)
+            seen.set()
+
+        sub = subscribe(b, "t/odom", msgs.ODOMETRY, on_msg, counters)
+        encodings, enc_seen = [], threading.Event()
+        raw = b.declare_subscriber("t/odom", lambda s: (encodings.append(typename_of(s)), enc_seen.set()))
+        pub = Publisher(a, "t/odom", msgs.ODOMETRY)
+        odom = msgs.odometry(12.5, "odom", "base_link", 1.0, -2.0, 0.5, 0.3, -0.1)
+        assert until(seen, lambda: pub.put(odom))
+        assert enc_seen.wait(5)
+        assert encodings[0] == msgs.ODOMETRY
+        assert msgs.pose_xytheta(got[0].pose.pose) == pytest.approx((1.0, -2.0, 0.5))
+        assert msgs.to_seconds(got[0].header.stamp) == pytest.approx(12.5)
+
+        seen.clear()
+        before = len(got)
+        a.put("t/odom", b"\x00\x01garbage", encoding=str(pub._pub.encoding))
+        assert until(seen, lambda: pub.put(odom), attempts=40)  # still alive after the garbage
+        assert counters.get("bad_payload") >= 1
+        assert len(got) > before
+        sub.undeclare()
+        raw.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_launcher_refuses_a_taken_endpoint(endpoint):
+    first = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        with pytest.raises(EndpointInUseError, match="already in use"):
+            open_session(ZenohConfig(endpoint=endpoint), must_own=True)
+    finally:
+        first.close()
+
+
+def test_zenoh_can_bus_between_two_nodes(endpoint):
+    a = can.Bus(interface="zenoh", channel="test0", endpoint=endpoint)
+    b = can.Bus(interface="zenoh", channel="test0", endpoint=endpoint)
+    other = can.Bus(interface="zenoh", channel="test1", endpoint=endpoint)
+    try:
+        frame = can.Message(arbitration_id=0x02D, data=bytes(range(8)), is_extended_id=False)
+        received: list[can.Message] = []
+        got = threading.Event()
+
+        def poll() -> None:
+            a.send(frame)
+            msg = b.recv(timeout=0.05)
+            if msg is not None:
+                received.append(msg)
+                got.set()
+
+        assert until(got, poll)
+        assert received[0].arbitration_id == 0x02D and bytes(received[0].data) == bytes(range(8))
+        assert a.recv(timeout=0.2) is None  # no echo of one's own frames
+        assert other.recv(timeout=0.2) is None  # channels are separate segments
+        rtr = can.Message(arbitration_id=0x029, is_remote_frame=True, dlc=8, is_extended_id=False)
+        a.send(rtr)
+        echo = b.recv(timeout=5)
+        assert echo is not None and echo.is_remote_frame and echo.dlc == 8
+
+        # garbage on the wire is counted and dropped; the next good frame still arrives
+        session = open_session(ZenohConfig(endpoint=endpoint))
+        try:
+            pace = threading.Event()
+            for _ in range(100):
+                session.put("vcan/test0/garbage", b"not a frame", encoding=msgs.CDR_ENCODING_PREFIX + msgs.CAN_FRAME)
+                if b.malformed or pace.wait(0.05):
+                    break
+        finally:
+            session.close()
+        assert b.malformed >= 1
+        a.send(frame)
+        assert b.recv(timeout=5) is not None
+    finally:
+        for bus in (a, b, other):
+            bus.shutdown()
