@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
 import time
-from typing import Any
 
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D
@@ -31,19 +29,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
     limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
     regulator = PostureRegulator(PostureGains(c.k1, c.k2, c.k3), c.goal_tolerance, c.heading_tolerance)
-    lock = threading.Lock()
-    latest: dict[str, Any] = {}
-
-    def on_odom(msg: Any) -> None:
-        with lock:
-            latest["odom"] = (msg, time.monotonic())
-
-    def on_goal(msg: Any) -> None:
-        with lock:
-            latest["goal"] = msg
-
-    comp.subscribe(topics.ODOM, on_odom)
-    comp.subscribe(topics.PLANNED_GOAL, on_goal)
+    odometry = comp.latest(topics.ODOM)
+    goals = comp.latest(topics.PLANNED_GOAL)
     cmd_vel = comp.publisher(topics.CMD_VEL)
     wheel_cmd = comp.publisher(topics.WHEEL_CMD)
     status_pub = comp.publisher(topics.CONTROL_STATUS)
@@ -54,8 +41,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     state = "idle"
     try:
         while not comp.stop.is_set():
-            with lock:
-                odom_entry, goal_msg = latest.get("odom"), latest.get("goal")
+            odom, odom_received = odometry.get()
+            goal_msg = goals.get()[0]
             if goal_msg is not None:
                 new_goal = Pose2D(*msgs.pose_xytheta(goal_msg.pose))
                 if new_goal != goal:
@@ -63,16 +50,15 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
                     regulator.reset()
                     log.info("regulating to goal (%.3f, %.3f, %.3f)", *goal)
             twist, error, scale, stamp = Twist2D(0.0, 0.0), PolarError(0.0, 0.0, 0.0), 1.0, time.time()
-            if odom_entry is None or time.monotonic() - odom_entry[1] > stale_after:
-                if odom_entry is not None and state != "stale":
+            if odom is None or time.monotonic() - odom_received > stale_after:
+                if odom is not None and state != "stale":
                     comp.counters.inc("stale_odometry")
                     log.warning("odometry stale for more than %.3f s: commanding zero", stale_after)
-                state = "stale" if odom_entry is not None else "waiting_for_odometry"
+                state = "stale" if odom is not None else "waiting_for_odometry"
             elif goal is None:
                 state = "idle"
-                stamp = msgs.to_seconds(odom_entry[0].header.stamp)
+                stamp = msgs.to_seconds(odom.header.stamp)
             else:
-                odom = odom_entry[0]
                 stamp = msgs.to_seconds(odom.header.stamp)
                 out = regulator.update(Pose2D(*msgs.pose_xytheta(odom.pose.pose)), goal)
                 error = out.error

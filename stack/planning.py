@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import threading
 from typing import Any
 
 from stack.core.cartesian_polynomial import PlanningError, plan_cubic
@@ -24,19 +23,8 @@ log = logging.getLogger("planning")
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp = Component("planning", cfg)
-    lock = threading.Lock()
-    latest: dict[str, Any] = {}
-
-    def on_goal(msg: Any) -> None:
-        with lock:
-            latest["goal"] = msg
-
-    def on_odom(msg: Any) -> None:
-        with lock:
-            latest["odom"] = msg
-
-    comp.subscribe(topics.GOAL_POSE, on_goal)
-    comp.subscribe(topics.ODOM, on_odom)
+    goals = comp.latest(topics.GOAL_POSE)
+    odometry = comp.latest(topics.ODOM)
     goal_pub = comp.publisher(topics.PLANNED_GOAL)
     path_pub = comp.publisher(topics.PLAN)
     loop = comp.rate(cfg.planning.rate_hz)
@@ -45,11 +33,10 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     status = (msgs.OK, "waiting for a goal")
     try:
         while not comp.stop.is_set():
-            with lock:
-                goal, odom = latest.get("goal"), latest.get("odom")
-                if goal is not None and odom is not None:
-                    del latest["goal"]
-            if goal is not None and odom is not None:
+            odom = odometry.get()[0]
+            # a goal waits (untaken) until the first odometry gives the start pose
+            goal = goals.take() if odom is not None else None
+            if goal is not None:
                 plan, status = make_plan(cfg, goal, odom, comp)
             if plan is not None:
                 goal_pub.put(plan[0])

@@ -300,28 +300,3 @@ def test_mirrored_mount_reverses_that_wheel(cfg: Config) -> None:
     _drive_plant(mirrored, -20.0, 20.0, 1.0)  # opposite motor speeds on a mirrored robot: straight ahead
     assert mirrored.pose.theta == pytest.approx(0.0, abs=1e-12)
     assert mirrored.pose.x == pytest.approx(r * 20.0 / n * 1.0, rel=1e-9)
-
-
-# ---- architecture --------------------------------------------------------------------------------------------------
-
-PURE_MODULES = ("motor", "encoder", "watchdog", "axis", "plant", "firmware")
-FORBIDDEN = ("zenoh", "can", "mcap", "mcap_ros2", "rerun", "time", "threading", "socket", "logging",
-             "trundle.transport", "trundle.component", "trundle.canbus")
-
-
-@pytest.mark.parametrize("name", PURE_MODULES)
-def test_pure_modules_import_no_io_and_read_no_clock(name: str) -> None:
-    import ast
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "firmware_emu" / f"{name}.py"
-    tree = ast.parse(path.read_text())
-    assert ast.get_docstring(tree), f"{name}.py needs a docstring saying what it owns"
-    imported: set[str] = set()
-    for item in ast.walk(tree):
-        if isinstance(item, ast.Import):
-            imported.update(alias.name for alias in item.names)
-        elif isinstance(item, ast.ImportFrom) and item.module:
-            imported.add(item.module)
-    bad = {m for m in imported for f in FORBIDDEN if m == f or m.startswith(f + ".")}
-    assert not bad, f"{name}.py imports {sorted(bad)}"

@@ -399,23 +399,16 @@ class ViewerLog:
             add(POS_ERROR, t, pos_err)
             add(HEADING_ERROR, t, heading_err)
 
-        for m in self._drain(WHEEL_STATE):
-            wheels = wheel_velocities(m)
-            if wheels is None:
-                self.counters.inc("bad_wheel_state")
-                continue
-            t = stamp_ns(m.header.stamp)
-            add(WHEEL_SERIES["left", "measured"], t, wheels[0])
-            add(WHEEL_SERIES["right", "measured"], t, wheels[1])
-
-        for m in self._drain(WHEEL_CMD):
-            wheels = wheel_velocities(m)
-            if wheels is None:
-                self.counters.inc("bad_wheel_cmd")
-                continue
-            t = stamp_ns(m.header.stamp)
-            add(WHEEL_SERIES["left", "commanded"], t, wheels[0])
-            add(WHEEL_SERIES["right", "commanded"], t, wheels[1])
+        for topic, kind, bad in ((WHEEL_STATE, "measured", "bad_wheel_state"),
+                                 (WHEEL_CMD, "commanded", "bad_wheel_cmd")):
+            for m in self._drain(topic):
+                wheels = wheel_velocities(m)
+                if wheels is None:
+                    self.counters.inc(bad)
+                    continue
+                t = stamp_ns(m.header.stamp)
+                add(WHEEL_SERIES["left", kind], t, wheels[0])
+                add(WHEEL_SERIES["right", kind], t, wheels[1])
 
         for m in self._drain(CMD_VEL):
             t = stamp_ns(m.header.stamp)

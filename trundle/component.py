@@ -40,6 +40,30 @@ def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(message)s")
 
 
+class Latest:
+    """The newest message of one subscription and its monotonic receive time; written by a callback thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._msg: Any = None
+        self._received = 0.0
+
+    def put(self, msg: Any) -> None:
+        with self._lock:
+            self._msg, self._received = msg, time.monotonic()
+
+    def get(self) -> tuple[Any, float]:
+        """(message or None, monotonic receive time)."""
+        with self._lock:
+            return self._msg, self._received
+
+    def take(self) -> Any:
+        """The message, once: later calls return None until a new one arrives."""
+        with self._lock:
+            msg, self._msg = self._msg, None
+            return msg
+
+
 class Component:
     """Session, stop flag, counters and the 1 Hz diagnostics of one process."""
 
@@ -71,6 +95,11 @@ class Component:
 
     def subscribe(self, topic: topics.Topic, callback: Any) -> None:
         self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters))
+
+    def latest(self, topic: topics.Topic) -> Latest:
+        holder = Latest()
+        self.subscribe(topic, holder.put)
+        return holder
 
     def rate(self, rate_hz: float) -> FixedRate:
         loop = FixedRate(rate_hz)
