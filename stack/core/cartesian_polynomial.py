@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stack.core.geometry import Pose2D
+from stack.core.trajectory import GeometricPath
 
 
 class PlanningError(ValueError):
@@ -72,6 +73,13 @@ class CubicPath:
         with np.errstate(divide="ignore", invalid="ignore"):
             w = np.where(speed2 > 0, (ddy * dx - ddx * dy) / speed2, 0.0)
         return v, w
+
+    def geometric(self, n: int = 201) -> GeometricPath:
+        """The path sampled at n uniform values of s in [0, 1], theta continuous (unwrapped)."""
+        s = np.linspace(0.0, 1.0, n)
+        x, y = self.position(s)
+        v, w = self.geometric_inputs(s)
+        return GeometricPath(s, x, y, np.unwrap(self.orientation(s)), v, w)
 
     def sample(self, n: int) -> list[Pose2D]:
         s = np.linspace(0.0, 1.0, n)

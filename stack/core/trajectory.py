@@ -1,0 +1,82 @@
+"""The two shapes every planner hands out: a geometric path q(s) and a time-stamped trajectory q(t).
+
+A `GeometricPath` is the path of the geometric model (11.41) sampled at increasing values of its parameter s, with
+the geometric inputs v~(s), w~(s) of (11.42): x' = v~ cos(theta), y' = v~ sin(theta), theta' = w~ (primes are d/ds).
+A `Trajectory` adds a timing law s(t) (11.43)(11.44): v(t) = v~(s) s'(t), w(t) = w~(s) s'(t), sampled at increasing
+times, and can be evaluated at any t by linear interpolation of its dense samples (angles unwrapped first).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stack.core.geometry import Pose2D, Twist2D, wrap_angle
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GeometricPath:
+    s: Array  # path parameter, increasing
+    x: Array  # [m]
+    y: Array  # [m]
+    theta: Array  # [rad], continuous along the path (not wrapped)
+    v: Array  # v~(s) = signed d(arc length)/ds [m per unit s]
+    w: Array  # w~(s) = d theta / ds [rad per unit s]
+
+    def __post_init__(self) -> None:
+        n = len(self.s)
+        if n < 2 or any(len(a) != n for a in (self.x, self.y, self.theta, self.v, self.w)):
+            raise ValueError("a path needs at least two samples and arrays of equal length")
+
+    @property
+    def start(self) -> Pose2D:
+        return Pose2D(float(self.x[0]), float(self.y[0]), wrap_angle(float(self.theta[0])))
+
+    @property
+    def end(self) -> Pose2D:
+        return Pose2D(float(self.x[-1]), float(self.y[-1]), wrap_angle(float(self.theta[-1])))
+
+    def length(self) -> float:
+        """Arc length [m], integrating |v~| ds with the trapezoid rule."""
+        return float(np.trapezoid(np.abs(self.v), self.s))
+
+    def poses(self) -> list[Pose2D]:
+        return [Pose2D(float(a), float(b), wrap_angle(float(c))) for a, b, c in
+                zip(self.x, self.y, self.theta, strict=True)]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    t: Array  # [s], increasing, t[0] = 0
+    x: Array
+    y: Array
+    theta: Array  # continuous (not wrapped)
+    v: Array  # [m/s]
+    w: Array  # [rad/s]
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        if n < 2 or any(len(a) != n for a in (self.x, self.y, self.theta, self.v, self.w)):
+            raise ValueError("a trajectory needs at least two samples and arrays of equal length")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def pose(self, t: float) -> Pose2D:
+        tc = min(max(t, float(self.t[0])), float(self.t[-1]))
+        return Pose2D(float(np.interp(tc, self.t, self.x)), float(np.interp(tc, self.t, self.y)),
+                      wrap_angle(float(np.interp(tc, self.t, self.theta))))
+
+    def twist(self, t: float) -> Twist2D:
+        """(v, w) at time t; zero outside [t0, tf] (the robot rests before and after)."""
+        if t < self.t[0] or t > self.t[-1]:
+            return Twist2D(0.0, 0.0)
+        return Twist2D(float(np.interp(t, self.t, self.v)), float(np.interp(t, self.t, self.w)))
+
+    def peak_speeds(self) -> tuple[float, float]:
+        return float(np.max(np.abs(self.v))), float(np.max(np.abs(self.w)))
