@@ -1,24 +1,81 @@
-"""Planning process: a goal pose in, the goal and a cubic Cartesian path (section 11.5.3) out.
+"""Planning process: a goal in, a planned path and a reference trajectory stream out (section 11.5).
 
-Plans from the current odometric pose when a goal arrives on `goal_pose` (geometry_msgs/PoseStamped, frame odom) and
-republishes the goal (`planning/goal`) and the path (`planning/path`, nav_msgs/Path with orientations from (11.45)) at
-a fixed rate, so late subscribers get them. A goal that cannot be planned is logged and counted, never fatal.
+Goals come on `goal_pose` (geometry_msgs/PoseStamped, frame odom) and are planned with the configured planner
+(`planning.planner`, `planning.params`); or as a Zenoh query on `planning/plan` whose payload is the goal and whose
+selector parameters choose the planner and its parameters (`planning/plan?planner=reeds_shepp;v_max=0.4`); the query
+is answered with the nav_msgs/Path, or an error reply that says what is wrong. Either way the plan starts at the
+current odometry pose and becomes the one served:
+
+- `planning/goal` and `planning/path` (each pose stamped with its time on the trajectory) at `planning.rate_hz`;
+- `planning/reference` (nav_msgs/Odometry: pose, v_d, w_d) at `planning.reference_rate_hz`, sampled at the latest
+  odometry stamp, so the reference follows message time (replay at any speed gives the same samples).
+
+An infeasible request (bounds that cannot be met, degenerate geometry, unknown planner) is logged and counted, never
+fatal. The thin shell over `stack.core.planners`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
+import threading
 from typing import Any
 
-from stack.core.cartesian_polynomial import PlanningError, plan_cubic
+from stack.core.diff_drive import DiffDrive
+from stack.core.flat_outputs import PlanningError
 from stack.core.geometry import Pose2D
+from stack.core.planners import Limits, Plan, plan
 from trundle import msgs, topics
 from trundle.component import Component, run_main
 from trundle.config import Config
+from trundle.transport import encoding_for
 
 log = logging.getLogger("planning")
+
+LIMIT_PARAMS = ("v_max", "w_max", "wheel_max")
+
+
+def limits_from(cfg: Config, overrides: dict[str, Any]) -> Limits:
+    robot = cfg.robot
+    values = {"v_max": robot.max_linear_speed, "w_max": robot.max_angular_speed, "wheel_max": robot.max_wheel_speed}
+    for key in LIMIT_PARAMS:
+        if key in overrides:
+            try:
+                values[key] = float(overrides.pop(key))
+            except ValueError:
+                raise PlanningError(f"{key} must be a number [SI units]") from None
+    return Limits(values["v_max"], values["w_max"], values["wheel_max"],
+                  DiffDrive(robot.wheel_radius, robot.wheel_separation))
+
+
+class Served:
+    """The plan being served and the odometry stamp it started at; shared by the loop and the query thread."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.plan: Plan | None = None
+        self.t0 = 0.0
+        self.goal_msg: Any = None
+        self.path_msg: Any = None
+
+
+def make_plan(cfg: Config, goal: Any, odom: Any, planner: str, params: dict[str, Any]) -> tuple[Plan, float]:
+    target = Pose2D(*msgs.pose_xytheta(goal.pose))
+    if not all(math.isfinite(v) for v in target):
+        raise PlanningError(f"goal has non-finite values {tuple(target)}")
+    start = Pose2D(*msgs.pose_xytheta(odom.pose.pose))
+    params = dict(params)
+    limits = limits_from(cfg, params)
+    return plan(planner, start, target, params, limits, cfg.planning.dt), msgs.to_seconds(odom.header.stamp)
+
+
+def path_message(p: Plan, t0: float, frame: str) -> Any:
+    traj = p.trajectory
+    poses = [msgs.pose_stamped(t0 + float(t), frame, float(x), float(y), float(th))
+             for t, x, y, th in zip(traj.t, traj.x, traj.y, traj.theta, strict=True)]
+    return msgs.msg_class(msgs.PATH)(header=msgs.header(t0, frame), poses=poses)
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
@@ -27,46 +84,79 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     odometry = comp.latest(topics.ODOM)
     goal_pub = comp.publisher(topics.PLANNED_GOAL)
     path_pub = comp.publisher(topics.PLAN)
-    loop = comp.rate(cfg.planning.rate_hz)
+    ref_pub = comp.publisher(topics.REFERENCE)
+    served = Served()
+    status = [msgs.OK, "waiting for a goal"]
+
+    def adopt(goal: Any, odom: Any, planner: str, params: dict[str, Any]) -> Any:
+        """Plan, and serve the plan; raises PlanningError for a request that cannot be planned."""
+        try:
+            p, t0 = make_plan(cfg, goal, odom, planner, params)
+        except PlanningError as exc:
+            comp.counters.inc("rejected_goals")
+            status[:] = [msgs.ERROR, f"goal rejected: {exc}"]
+            log.error("cannot plan with %s: %s", planner, exc)
+            raise
+        frame = goal.header.frame_id or "odom"
+        path_msg = path_message(p, t0, frame)
+        with served.lock:
+            served.plan, served.t0 = p, t0
+            served.goal_msg = msgs.pose_stamped(msgs.to_seconds(goal.header.stamp), frame, *p.goal)
+            served.path_msg = path_msg
+        comp.counters.inc("plans")
+        status[:] = [msgs.OK, f"serving {planner} plan"]
+        info = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in p.summary().items())
+        log.info("planned from (%.3f, %.3f, %.3f) to (%.3f, %.3f, %.3f): %s", *p.start, *p.goal, info)
+        goal_pub.put(served.goal_msg)
+        path_pub.put(path_msg)
+        return path_msg
+
+    def on_query(query: Any) -> None:
+        params = dict(query.parameters)
+        planner = params.pop("planner", cfg.planning.planner)
+        odom = odometry.get()[0]
+        try:
+            if query.payload is None:
+                raise PlanningError("the query payload must be the goal, a geometry_msgs/PoseStamped in CDR")
+            if odom is None:
+                raise PlanningError("no odometry yet: the start pose is unknown")
+            goal = msgs.decode(query.payload.to_bytes(), msgs.POSE_STAMPED)
+            path_msg = adopt(goal, odom, planner, {**cfg.planning.params, **params}
+                             if planner == cfg.planning.planner else params)
+        except Exception as exc:  # every failure becomes an error reply, never a dead process
+            comp.counters.inc("rejected_queries")
+            query.reply_err(f"planning failed: {exc}")
+            return
+        query.reply(query.key_expr, msgs.encode(path_msg, msgs.PATH), encoding=encoding_for(msgs.PATH))
+
+    queryable = comp.session.declare_queryable(comp.key_name(topics.PLAN_SERVICE), on_query)
+    loop = comp.rate(cfg.planning.reference_rate_hz)
+    republish_every = max(1, round(cfg.planning.reference_rate_hz / cfg.planning.rate_hz))
     comp.ready()
-    plan: tuple[Any, Any] | None = None  # (goal message, path message) being served
-    status = (msgs.OK, "waiting for a goal")
+    log.info("planner %s %s, limits v_max=%.3f m/s w_max=%.3f rad/s wheel_max=%.3f rad/s", cfg.planning.planner,
+             cfg.planning.params, cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
     try:
         while not comp.stop.is_set():
             odom = odometry.get()[0]
-            # a goal waits (untaken) until the first odometry gives the start pose
-            goal = goals.take() if odom is not None else None
+            goal = goals.take() if odom is not None else None  # a goal waits until odometry gives the start
             if goal is not None:
-                plan, status = make_plan(cfg, goal, odom, comp)
-            if plan is not None:
-                goal_pub.put(plan[0])
-                path_pub.put(plan[1])
+                with contextlib.suppress(PlanningError):  # logged and counted by adopt
+                    adopt(goal, odom, cfg.planning.planner, cfg.planning.params)
+            with served.lock:
+                current, t0, goal_msg, path_msg = served.plan, served.t0, served.goal_msg, served.path_msg
+            if current is not None and odom is not None:
+                stamp = msgs.to_seconds(odom.header.stamp)
+                pose, twist = current.trajectory.pose(stamp - t0), current.trajectory.twist(stamp - t0)
+                ref_pub.put(msgs.odometry(stamp, goal_msg.header.frame_id, "base_link", *pose, *twist))
+                if loop.ticks % republish_every == 0:
+                    goal_pub.put(goal_msg)
+                    path_pub.put(path_msg)
             comp.diagnostics(level=status[0], message=status[1])
             loop.sleep()
     finally:
+        queryable.undeclare()
         comp.close()
     return 0
-
-
-def make_plan(cfg: Config, goal: Any, odom: Any, comp: Component) -> tuple[tuple[Any, Any] | None, tuple[int, str]]:
-    x, y, theta = msgs.pose_xytheta(goal.pose)
-    start = Pose2D(*msgs.pose_xytheta(odom.pose.pose))
-    target = Pose2D(x, y, theta)
-    try:
-        if not all(math.isfinite(v) for v in target):
-            raise PlanningError(f"goal has non-finite values {tuple(target)}")
-        path = plan_cubic(start, target, cfg.planning.k)
-    except PlanningError as exc:
-        comp.counters.inc("rejected_goals")
-        log.error("cannot plan to goal %s: %s", tuple(target), exc)
-        return None, (msgs.ERROR, f"goal rejected: {exc}")
-    stamp = msgs.to_seconds(odom.header.stamp)
-    frame = goal.header.frame_id or "odom"
-    comp.counters.inc("plans")
-    log.info("planned %.2f m from (%.3f, %.3f, %.3f) to (%.3f, %.3f, %.3f), k=%.2f", path.length(), *start, *target,
-             cfg.planning.k)
-    goal_msg = msgs.pose_stamped(msgs.to_seconds(goal.header.stamp), frame, *target)
-    return (goal_msg, msgs.path(stamp, frame, path.sample(cfg.planning.samples))), (msgs.OK, "serving plan")
 
 
 def main(argv: list[str] | None = None) -> int:

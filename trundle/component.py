@@ -89,6 +89,10 @@ class Component:
     def key(self, topic: topics.Topic) -> str:
         return topics.robot_key(self.ns, topic)
 
+    def key_name(self, name: str) -> str:
+        """A key under the robot namespace that is not a topic (a queryable)."""
+        return f"{self.ns}/{name}"
+
     def publisher(self, topic: topics.Topic, sim: bool = False) -> Publisher:
         key = topics.sim_key(topic) if sim else self.key(topic)
         return Publisher(self.session, key, topic.type)

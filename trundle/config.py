@@ -111,9 +111,13 @@ class LocalizationConfig:
 
 @dataclass
 class PlanningConfig:
-    rate_hz: float = 5.0  # goal intake and republish rate of the goal and path
-    k: float = 3.0  # k_i = k_f of the cubic Cartesian path (section 11.5.3); > 0 forward, < 0 backward
-    samples: int = 101
+    # One of stack.core.planners.PLANNERS: cubic, chained, parameterized, optimal_cubic, reeds_shepp.
+    planner: str = "cubic"
+    # Planner parameters, e.g. {k_i = 3.0} for cubic, {transform = "11.23"} for chained; see `trundle plan --help`.
+    params: dict[str, Any] = field(default_factory=lambda: {"k_i": 3.0})
+    rate_hz: float = 5.0  # republish rate of the goal and the path
+    reference_rate_hz: float = 50.0  # rate of the reference trajectory stream (pose, v_d, w_d)
+    dt: float = 0.01  # trajectory sampling step [s]
 
 
 @dataclass
@@ -273,8 +277,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
         raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
-    if cfg.planning.k == 0:
-        raise ConfigError("planning.k must be nonzero (> 0 forward, < 0 backward), section 11.5.3")
+    if not cfg.planning.reference_rate_hz > 0 or not cfg.planning.dt > 0:
+        raise ConfigError("planning.reference_rate_hz and planning.dt must be > 0")
     for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose)):
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
             raise ConfigError(f"config '{name}' must be [x, y, theta] (m, m, rad), got {pose!r}")

@@ -1,0 +1,151 @@
+"""Timing law on a geometric path (section 11.5.4): arc-length parameterisation and uniform time scaling.
+
+A path q(s) with geometric inputs v~(s), w~(s) (11.42) becomes a trajectory by a timing law s = s(t), with
+v(t) = v~(s) s'(t) (11.43) and w(t) = w~(s) s'(t) (11.44). With the normalized time tau = t / T and the uniform law
+s(tau) = s_i + (s_f - s_i) tau,
+
+v(t) = v~(s) (ds/dtau) / T     (11.54)        w(t) = w~(s) (ds/dtau) / T     (11.55)
+
+so the duration T scales v and w uniformly; `uniform_scaling` picks the smallest T for which the bounds (11.53)
+|v| <= v_max, |w| <= w_max hold, and optionally the wheel-speed bounds |w_R|, |w_L| <= wheel_max mapped through (11.14):
+max(|w_R|, |w_L|) = (|v| + |w| d / 2) / r. At least one bound is then tight.
+
+The planners' parameter s is not the arc length (section 11.5.3), so `plan_trajectory` first reparameterises the path
+by arc length, then scales uniformly: the robot covers the path at constant speed. Plain Cartesian arc length does not
+advance during a rotation on the spot (v~ = 0, w~ != 0: Fig. 11.10 right) and would ask for an infinite w there, so
+the arc length used is the one of the configuration space with the angle weighted by a radius rho:
+d sigma = sqrt(v~^2 + rho^2 w~^2) ds, rho = v_max / w_max by default (a turn at w_max counts as much as a straight run
+at v_max). On straight runs |v| is then constant, on the spot |w| is; samples where the path neither moves nor turns
+(v~ = w~ = 0) are passed at rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stack.core.diff_drive import DiffDrive
+from stack.core.flat_outputs import PlanningError
+from stack.core.trajectory import GeometricPath, Trajectory
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TimedPath:
+    """A trajectory with its timing law: s(t_j) and ds/dt at every sample, so that v = v~(s) ds/dt (11.43)."""
+
+    trajectory: Trajectory
+    s: Array  # the path parameter at each trajectory sample (the input path's own s)
+    s_dot: Array  # ds/dt at each sample (0 at samples passed at rest)
+    duration: float  # T of (11.54), (11.55) [s]
+    scale: float  # T per unit of the parameter scaled uniformly (sigma for plan_trajectory, s for uniform_scaling)
+    tight: str  # the bound that is met with equality: "v", "w" or "wheel"
+    ratios: tuple[float, float, float]  # peak |v| / v_max, |w| / w_max, wheel / wheel_max (nan without wheel bound)
+
+
+def _positive(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise PlanningError(f"{name} must be a number, got {value!r}")
+    if not (math.isfinite(value) and value > 0.0):
+        raise PlanningError(f"{name} must be finite and positive, got {value!r}: no timing law can meet it")
+    return float(value)
+
+
+def _check_path(path: GeometricPath) -> None:
+    arrays = (path.s, path.x, path.y, path.theta, path.v, path.w)
+    if not all(np.isfinite(a).all() for a in arrays):
+        raise PlanningError("the path has non-finite samples")
+    if not (np.diff(path.s) > 0.0).all():
+        raise PlanningError("the path parameter s must be strictly increasing")
+
+
+def _wheel_bound(wheel_max: float | None, drive: DiffDrive | None) -> tuple[float, float, float] | None:
+    """(wheel_max, r, d / 2), or None without a wheel-speed bound."""
+    if wheel_max is None and drive is None:
+        return None
+    if wheel_max is None or drive is None:
+        raise PlanningError("a wheel-speed bound needs both wheel_max and the drive geometry (11.14)")
+    return (_positive("wheel_max", wheel_max), _positive("wheel radius", drive.wheel_radius),
+            _positive("wheel separation", drive.wheel_separation) / 2.0)
+
+
+#: Samples whose rate sqrt(v~^2 + rho^2 w~^2) is at most this fraction of the path's peak rate are passed at rest.
+REST_TOL = 1e-12
+
+
+def _rate(path: GeometricPath, rho: float) -> Array:
+    rate = np.hypot(path.v, rho * path.w)
+    return np.where(rate > REST_TOL * float(rate.max()), rate, 0.0)
+
+
+def arc_length(path: GeometricPath, rotation_radius: float) -> Array:
+    """sigma(s_j): the configuration-space arc length int sqrt(v~^2 + rho^2 w~^2) ds (trapezoid), sigma(s_0) = 0."""
+    rate = _rate(path, _positive("rotation_radius", rotation_radius))
+    return np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(path.s))))
+
+
+def _by_arc_length(path: GeometricPath, rho: float) -> tuple[GeometricPath, NDArray[np.bool_], Array]:
+    sigma = arc_length(path, rho)
+    if not sigma[-1] > 0.0:
+        raise PlanningError("the path neither moves nor turns: there is nothing to time")
+    rate = _rate(path, rho)
+    keep = np.concatenate(([True], np.diff(sigma) > 0.0))  # drop samples that do not advance (at rest in between)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(rate > 0.0, path.v / rate, 0.0)
+        w = np.where(rate > 0.0, path.w / rate, 0.0)
+    reparam = GeometricPath(sigma[keep], path.x[keep], path.y[keep], path.theta[keep], v[keep], w[keep])
+    return reparam, keep, rate[keep]
+
+
+def arc_length_path(path: GeometricPath, rotation_radius: float) -> GeometricPath:
+    """The same path with s replaced by the arc length sigma (`arc_length`): v~ and w~ become dv~/dsigma, so that
+    sqrt(v~^2 + rho^2 w~^2) = 1 wherever the path moves or turns. Samples that do not advance sigma are dropped."""
+    _check_path(path)
+    return _by_arc_length(path, rotation_radius)[0]
+
+
+def uniform_scaling(path: GeometricPath, v_max: float, w_max: float, *, wheel_max: float | None = None,
+                    drive: DiffDrive | None = None) -> TimedPath:
+    """The uniform timing law s(tau) = s_i + (s_f - s_i) tau, tau = t / T, with the smallest T meeting (11.53)
+    (and the wheel bounds through (11.14) when given): (11.54), (11.55) with ds/dtau = s_f - s_i."""
+    _check_path(path)
+    v_max, w_max = _positive("v_max", v_max), _positive("w_max", w_max)
+    wheel = _wheel_bound(wheel_max, drive)
+    span = float(path.s[-1] - path.s[0])
+    av, aw = np.abs(path.v), np.abs(path.w)
+    # peak ratios to the bounds for T = 1
+    ratios = [float(av.max()) * span / v_max, float(aw.max()) * span / w_max, math.nan]
+    if wheel is not None:
+        ratios[2] = float((av + aw * wheel[2]).max()) * span / (wheel[1] * wheel[0])
+    T = max(r for r in ratios if not math.isnan(r))
+    if not T > 0.0:
+        raise PlanningError("the path neither moves nor turns: there is nothing to time")
+    tight = ("v", "w", "wheel")[int(np.nanargmax(ratios))]
+    s_dot = span / T
+    t = (path.s - path.s[0]) * (T / span)
+    t[-1] = T
+    trajectory = Trajectory(t, path.x.copy(), path.y.copy(), path.theta.copy(), path.v * s_dot, path.w * s_dot)
+    return TimedPath(trajectory, path.s.copy(), np.full_like(path.s, s_dot), T, T / span, tight,
+                     (ratios[0] / T, ratios[1] / T, ratios[2] / T))
+
+
+def plan_trajectory(path: GeometricPath, v_max: float, w_max: float, *, wheel_max: float | None = None,
+                    drive: DiffDrive | None = None, rotation_radius: float | None = None) -> TimedPath:
+    """Arc-length parameterisation (rho = rotation_radius, v_max / w_max by default), then uniform scaling.
+
+    The result's `s` and `s_dot` refer to the input path's parameter: v(t_j) = v~(s_j) s_dot_j (11.43),
+    w(t_j) = w~(s_j) s_dot_j (11.44), with s_dot_j = (d sigma / dt) / sqrt(v~^2 + rho^2 w~^2).
+    """
+    _check_path(path)
+    v_max, w_max = _positive("v_max", v_max), _positive("w_max", w_max)
+    rho = v_max / w_max if rotation_radius is None else _positive("rotation_radius", rotation_radius)
+    reparam, keep, rate = _by_arc_length(path, rho)
+    timed = uniform_scaling(reparam, v_max, w_max, wheel_max=wheel_max, drive=drive)
+    sigma_dot = 1.0 / timed.scale
+    with np.errstate(divide="ignore"):
+        s_dot = np.where(rate > 0.0, sigma_dot / rate, 0.0)
+    return TimedPath(timed.trajectory, path.s[keep], s_dot, timed.duration, timed.scale, timed.tight, timed.ratios)
