@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "localization": ("stack.localization", "wheel odometry from encoder ticks -> nav_msgs/Odometry"),
     "planning": ("stack.planning", "goal -> cubic Cartesian path (section 11.5.3)"),
     "control": ("stack.control", "posture regulation (11.81)(11.82) -> wheel speed commands"),
+    "plan": ("tools.plan_cli", "plan one path offline with any planner of section 11.5, print it, draw it"),
     "record": ("tools.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
     "view": ("tools.viewer", "log the run to Rerun (.rrd file, optional web viewer on 127.0.0.1)"),
     "topics": ("trundle.topics_cli", "print the table of topics"),

@@ -194,7 +194,10 @@ def _reeds_shepp(start: Pose2D, goal: Pose2D, limits: Limits, dt: float) -> Plan
         r, half_d = limits.drive.wheel_radius, limits.drive.wheel_separation / 2
         wheel_peak = float(np.max((np.abs(traj.v) + np.abs(traj.w) * half_d) / r))
         if wheel_peak > limits.wheel_max:
+            # the same word, slowed down uniformly until the wheels are within bounds
             timed = uniform_scaling(path, limits.v_max, limits.w_max, wheel_max=limits.wheel_max, drive=limits.drive)
+            stretch = timed.duration / traj.duration
             traj = timed.trajectory
+            info["segment_durations_s"] = [round(d * stretch, 6) for d in rs.durations(limits.v_max, limits.w_max)]
             info["tight_bound"] = timed.tight
     return Plan("reeds_shepp", start, goal, path, traj, info)
