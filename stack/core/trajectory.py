@@ -18,6 +18,12 @@ from stack.core.geometry import Pose2D, Twist2D, wrap_angle
 Array = NDArray[np.float64]
 
 
+def _check_samples(kind: str, *arrays: Array) -> None:
+    n = len(arrays[0])
+    if n < 2 or any(len(a) != n for a in arrays):
+        raise ValueError(f"a {kind} needs at least two samples and arrays of equal length")
+
+
 @dataclass(frozen=True)
 class GeometricPath:
     s: Array  # path parameter, increasing
@@ -28,9 +34,7 @@ class GeometricPath:
     w: Array  # w~(s) = d theta / ds [rad per unit s]
 
     def __post_init__(self) -> None:
-        n = len(self.s)
-        if n < 2 or any(len(a) != n for a in (self.x, self.y, self.theta, self.v, self.w)):
-            raise ValueError("a path needs at least two samples and arrays of equal length")
+        _check_samples("path", self.s, self.x, self.y, self.theta, self.v, self.w)
 
     @property
     def start(self) -> Pose2D:
@@ -59,9 +63,7 @@ class Trajectory:
     w: Array  # [rad/s]
 
     def __post_init__(self) -> None:
-        n = len(self.t)
-        if n < 2 or any(len(a) != n for a in (self.x, self.y, self.theta, self.v, self.w)):
-            raise ValueError("a trajectory needs at least two samples and arrays of equal length")
+        _check_samples("trajectory", self.t, self.x, self.y, self.theta, self.v, self.w)
 
     @property
     def duration(self) -> float:
