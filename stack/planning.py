@@ -1,10 +1,10 @@
 """Planning process: a goal in, a planned path and a reference trajectory stream out (section 11.5).
 
 Goals come on `goal_pose` (geometry_msgs/PoseStamped, frame odom) and are planned with the configured planner
-(`planning.planner`, `planning.params`); or as a Zenoh query on `planning/plan` whose payload is the goal and whose
-selector parameters choose the planner and its parameters (`planning/plan?planner=reeds_shepp;v_max=0.4`); the query
-is answered with the nav_msgs/Path, or an error reply that says what is wrong. Either way the plan starts at the
-current odometry pose and becomes the one served:
+(`planning.planner`, with `planning.params.<planner>`); or as a Zenoh query on `planning/plan` whose payload is the
+goal and whose selector parameters choose the planner and its parameters
+(`planning/plan?planner=reeds_shepp;v_max=0.4`); the query is answered with the nav_msgs/Path, or an error reply that
+says what is wrong. Either way the plan starts at the current odometry pose and becomes the one served:
 
 - `planning/goal` and `planning/path` (each pose stamped with its time on the trajectory) at `planning.rate_hz`;
 - `planning/reference` (nav_msgs/Odometry: pose, v_d, w_d) at `planning.reference_rate_hz`, sampled at the latest
@@ -26,7 +26,7 @@ from typing import Any
 from stack.core.diff_drive import DiffDrive
 from stack.core.flat_outputs import PlanningError
 from stack.core.geometry import Pose2D
-from stack.core.planners import Limits, Plan, plan
+from stack.core.planners import PLANNERS, Limits, Plan, plan
 from trundle import msgs, topics
 from trundle.component import Component, run_main
 from trundle.config import Config
@@ -79,6 +79,14 @@ def path_message(p: Plan, t0: float, frame: str) -> Any:
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
+    if cfg.planning.planner not in PLANNERS:
+        log.error("planning.planner '%s' is not a planner; choose one of %s", cfg.planning.planner, ", ".join(PLANNERS))
+        return 2
+    unknown = sorted(set(cfg.planning.params) - set(PLANNERS))
+    if unknown:
+        log.error("planning.params.%s: not a planner; params are keyed by planner (%s)", unknown[0],
+                  ", ".join(PLANNERS))
+        return 2
     comp = Component("planning", cfg)
     goals = comp.latest(topics.GOAL_POSE)
     odometry = comp.latest(topics.ODOM)
@@ -121,8 +129,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             if odom is None:
                 raise PlanningError("no odometry yet: the start pose is unknown")
             goal = msgs.decode(query.payload.to_bytes(), msgs.POSE_STAMPED)
-            path_msg = adopt(goal, odom, planner, {**cfg.planning.params, **params}
-                             if planner == cfg.planning.planner else params)
+            path_msg = adopt(goal, odom, planner, {**cfg.planning.params.get(planner, {}), **params})
         except Exception as exc:  # every failure becomes an error reply, never a dead process
             comp.counters.inc("rejected_queries")
             query.reply_err(f"planning failed: {exc}")
@@ -141,7 +148,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             goal = goals.take() if odom is not None else None  # a goal waits until odometry gives the start
             if goal is not None:
                 with contextlib.suppress(PlanningError):  # logged and counted by adopt
-                    adopt(goal, odom, cfg.planning.planner, cfg.planning.params)
+                    adopt(goal, odom, cfg.planning.planner, cfg.planning.params.get(cfg.planning.planner, {}))
             with served.lock:
                 current, t0, goal_msg, path_msg = served.plan, served.t0, served.goal_msg, served.path_msg
             if current is not None and odom is not None:

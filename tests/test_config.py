@@ -22,6 +22,13 @@ def test_file_and_overrides(tmp_path):
     assert cfg.scenario.goal == [1.0, 2.0, 0.5]
 
 
+def test_tables_merge_key_by_key():
+    cfg = load_config(None, ["planning.params.chained.transform=11.23", "planning.planner=chained"])
+    assert cfg.planning.params == {"cubic": {"k_i": 3.0}, "chained": {"transform": "11.23"}}
+    cfg = load_config(None, ["planning.params.cubic.k_i=5"])
+    assert cfg.planning.params["cubic"] == {"k_i": 5}
+
+
 @pytest.mark.parametrize("override, message", [
     ("control.k9=1", "unknown config key 'control.k9'"),
     ("control.k1=-1", "must be > 0"),

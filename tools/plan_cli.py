@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     robot = cfg.robot
     name = args.planner or cfg.planning.planner
-    params = dict(cfg.planning.params) if name == cfg.planning.planner else {}
+    params = dict(cfg.planning.params.get(name, {}))
     params.update(dict(args.param))
     wheel_max = robot.max_wheel_speed if args.wheel_max is None else args.wheel_max
     limits = Limits(args.vmax or robot.max_linear_speed, args.wmax or robot.max_angular_speed,

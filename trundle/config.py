@@ -113,8 +113,8 @@ class LocalizationConfig:
 class PlanningConfig:
     # One of stack.core.planners.PLANNERS: cubic, chained, parameterized, optimal_cubic, reeds_shepp.
     planner: str = "cubic"
-    # Planner parameters, e.g. {k_i = 3.0} for cubic, {transform = "11.23"} for chained; see `trundle plan --help`.
-    params: dict[str, Any] = field(default_factory=lambda: {"k_i": 3.0})
+    # Parameters per planner, e.g. {cubic = {k_i = 3.0}, chained = {transform = "11.23"}}; see `trundle plan --help`.
+    params: dict[str, Any] = field(default_factory=lambda: {"cubic": {"k_i": 3.0}})
     rate_hz: float = 5.0  # republish rate of the goal and the path
     reference_rate_hz: float = 50.0  # rate of the reference trajectory stream (pose, v_d, w_d)
     dt: float = 0.01  # trajectory sampling step [s]
@@ -202,8 +202,16 @@ def _coerce(current: Any, value: Any, path: str) -> Any:
     if isinstance(current, dict):
         if not isinstance(value, dict):
             raise ConfigError(f"config '{path}' must be a table, got {value!r}")
-        return value
+        return _deep_merge(current, value)
     return value
+
+
+def _deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """Tables merge key by key (so --set planning.params.chained.transform=11.23 keeps the other planners')."""
+    out = dict(base)
+    for key, value in extra.items():
+        out[key] = _deep_merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 def _parse_override(text: str) -> tuple[list[str], Any]:
