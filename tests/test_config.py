@@ -23,7 +23,7 @@ def test_file_and_overrides(tmp_path):
 
 
 def test_tables_merge_key_by_key():
-    cfg = load_config(None, ["planning.params.chained.transform=11.23", "planning.planner=chained"])
+    cfg = load_config(None, ['planning.params.chained.transform="11.23"', "planning.planner=chained"])
     assert cfg.planning.params == {"cubic": {"k_i": 3.0}, "chained": {"transform": "11.23"}}
     cfg = load_config(None, ["planning.params.cubic.k_i=5"])
     assert cfg.planning.params["cubic"] == {"k_i": 5}
