@@ -82,3 +82,22 @@ def test_wrap_angle_range_and_equivalence(a):
 def test_wrap_angle_minus_pi_maps_to_pi():
     assert wrap_angle(-math.pi) == math.pi
     assert wrap_angle(3 * math.pi) == math.pi
+
+
+@given(st.lists(st.floats(min_value=-1e3, max_value=1e3, allow_nan=False), min_size=1, max_size=20))
+def test_wrap_angles_is_wrap_angle_elementwise(angles):
+    from stack.core.geometry import wrap_angles
+
+    out = wrap_angles(angles)
+    assert all(-math.pi < w <= math.pi for w in out)
+    for a, w in zip(angles, out, strict=True):
+        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9) and math.isclose(math.sin(w), math.sin(a),
+                                                                                      abs_tol=1e-9)
+
+
+def test_backward_orientation_never_leaves_the_range():
+    # (11.45) with k = 1: Atan2(-y', -x') for a tiny y' > 0 and x' > 0 rounds to -pi; it must come out as pi
+    from stack.core.flat_outputs import orientation
+
+    theta = orientation([1.0], [1e-300], k=1)
+    assert theta[0] == math.pi

@@ -26,6 +26,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from stack.core.geometry import wrap_angles
 from stack.core.trajectory import GeometricPath
 
 Array = NDArray[np.float64]
@@ -50,8 +51,9 @@ def orientation(dx: ArrayLike, dy: ArrayLike, k: int = 0) -> Array:
     """
     _check_k(k)
     sign = -1.0 if k else 1.0
-    # "+ 0.0" turns -0.0 into +0.0, so that Atan2 never returns -pi: the range is (-pi, pi]
-    return np.arctan2(sign * np.asarray(dy, dtype=np.float64) + 0.0, sign * np.asarray(dx, dtype=np.float64) + 0.0)
+    # "+ 0.0" turns -0.0 into +0.0; the wrap maps an Atan2 of -pi (a tiny -y' with x' < 0) to pi: range (-pi, pi]
+    return wrap_angles(np.arctan2(sign * np.asarray(dy, dtype=np.float64) + 0.0,
+                                  sign * np.asarray(dx, dtype=np.float64) + 0.0))
 
 
 def geometric_inputs(dx: ArrayLike, dy: ArrayLike, ddx: ArrayLike, ddy: ArrayLike, k: int = 0) -> tuple[Array, Array]:

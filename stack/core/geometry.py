@@ -5,11 +5,20 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 
 def wrap_angle(angle: float) -> float:
     """Wrap to (-pi, pi]."""
     wrapped = math.remainder(angle, 2.0 * math.pi)  # in [-pi, pi]
     return math.pi if wrapped == -math.pi else wrapped
+
+
+def wrap_angles(angles: ArrayLike) -> NDArray[np.float64]:
+    """`wrap_angle` elementwise: wrap to (-pi, pi]."""
+    wrapped = np.remainder(np.asarray(angles, dtype=np.float64) + math.pi, 2.0 * math.pi) - math.pi  # [-pi, pi)
+    return np.where(wrapped <= -math.pi, wrapped + 2.0 * math.pi, wrapped)
 
 
 class Pose2D(NamedTuple):
