@@ -75,11 +75,11 @@ def test_query_plans_from_odometry_and_streams_the_reference(planning):
     assert duration > 0
 
     # the reference follows odometry stamps: at t0 + duration it is the goal, at rest
-    got_ref.clear()
     references.clear()
     for _ in range(100):
+        got_ref.clear()  # wait for a reference published after this odometry, not for an old one
         odom_pub.put(msgs.odometry(t0 + duration, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
-        if got_ref.wait(0.05) and msgs.to_seconds(references[-1].header.stamp) == pytest.approx(t0 + duration):
+        if got_ref.wait(1.0) and msgs.to_seconds(references[-1].header.stamp) == pytest.approx(t0 + duration):
             break
     ref = references[-1]
     assert msgs.to_seconds(ref.header.stamp) == pytest.approx(t0 + duration)
