@@ -14,7 +14,7 @@ from typing import Any
 
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D
-from stack.core.odometry import TickOdometry
+from stack.core.odometry import Calibration, TickOdometry
 from trundle import msgs, topics
 from trundle.component import Component, run_main
 from trundle.config import Config
@@ -34,11 +34,13 @@ def wheel_indices(names: list[str]) -> tuple[int, int] | None:
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp = Component("localization", cfg)
+    loc = cfg.localization
     odometry = TickOdometry(
         DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation),
         cfg.robot.counts_per_wheel_turn,
-        cfg.localization.method,
+        loc.method,
         Pose2D(0.0, 0.0, 0.0),
+        Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
     )
     inbox: deque[Any] = deque(maxlen=1000)
     comp.subscribe(topics.WHEEL_TICKS, inbox.append)
@@ -74,7 +76,9 @@ def integrate(odometry: TickOdometry, ticks: Any, comp: Component) -> None:
         log.error("ticks report %s counts per wheel turn, config says %.0f: fix robot.encoder_cpr/gear_ratio",
                   cpt, comp.cfg.robot.counts_per_wheel_turn)
     stamp = msgs.to_seconds(ticks.header.stamp)
-    left, right = int(ticks.shadow_count[idx[0]]), int(ticks.shadow_count[idx[1]])
+    # raw counts are motor-side; the mount direction makes them positive forward (modular arithmetic stays exact)
+    left = comp.cfg.robot.left.direction * int(ticks.shadow_count[idx[0]])
+    right = comp.cfg.robot.right.direction * int(ticks.shadow_count[idx[1]])
     if not odometry.update(left, right, stamp):
         comp.counters.inc("out_of_order")
         log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, odometry.stamp)

@@ -122,3 +122,17 @@ def test_odometry_agrees_with_ground_truth(recorded):
     err = np.hypot(truth[nearer, 1] - odom[:, 1], truth[nearer, 2] - odom[:, 2])
     assert np.max(gap) < 0.02
     assert np.max(err) < 0.02, f"odometry vs ground truth up to {np.max(err):.4f} m"
+
+
+def test_mirrored_left_motor_is_a_config_change(tmp_path):
+    # A left motor mounted mirrored: the emulator's plant, the bridge's commands and odometry must all agree.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run(
+        [sys.executable, "-m", "trundle", "run", "--zenoh", endpoint, "--out-dir", str(tmp_path),
+         "--set", "robot.left.direction=-1"],
+        capture_output=True, text=True, timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = json.loads(next(tmp_path.iterdir()).joinpath("summary.json").read_text())
+    assert summary["goal_position_error_m"] < 0.05
+    assert summary["odom_vs_truth_position_m"] < 0.02

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D
-from stack.core.odometry import INT32_MOD, TickOdometry, step_euler, step_exact, step_rk2, tick_delta
+from stack.core.odometry import INT32_MOD, Calibration, TickOdometry, step_euler, step_exact, step_rk2, tick_delta
 
 
 def arc(pose: Pose2D, v: float, omega: float, t: float) -> Pose2D:
@@ -90,3 +90,37 @@ def test_tick_odometry_rejects_stale_stamps():
 def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="euler"):
         TickOdometry(DiffDrive(0.05, 0.3), 81920.0, "magic")
+
+
+def test_calibration_multipliers_enter_11_14():
+    drive, cpt = DiffDrive(0.05, 0.30), 81920.0
+    nominal = TickOdometry(drive, cpt)
+    scaled = TickOdometry(drive, cpt, calibration=Calibration(left_radius=1.02, right_radius=0.98, separation=1.05))
+    for odo in (nominal, scaled):
+        odo.update(0, 0, 0.0)
+        odo.update(1000, 3000, 0.01)
+    dphi = 2 * math.pi / cpt
+    ds = (0.05 * 0.98 * 3000 * dphi + 0.05 * 1.02 * 1000 * dphi) / 2
+    dth = (0.05 * 0.98 * 3000 * dphi - 0.05 * 1.02 * 1000 * dphi) / (0.30 * 1.05)
+    assert scaled.pose == pytest.approx(tuple(step_exact(Pose2D(0, 0, 0), ds, dth)), abs=1e-15)
+    assert scaled.pose != pytest.approx(tuple(nominal.pose), abs=1e-6)
+    with pytest.raises(ValueError, match="calibration"):
+        TickOdometry(drive, cpt, calibration=Calibration(separation=0.0))
+
+
+def test_error_order_slopes_of_euler_and_rk2():
+    # log-log slope of the final position error against T_s on a constant (v, omega) arc: 1 for Euler, 2 for RK2
+    import numpy as np
+
+    v, omega, t = 0.5, 1.0, 2.0
+    expected = arc(Pose2D(0, 0, 0), v, omega, t)
+    steps = np.array([50, 100, 200, 400, 800])
+    for step, order in ((step_euler, 1.0), (step_rk2, 2.0)):
+        errs = []
+        for n in steps:
+            pose = Pose2D(0, 0, 0)
+            for _ in range(n):
+                pose = step(pose, v * t / n, omega * t / n)
+            errs.append(math.hypot(pose.x - expected.x, pose.y - expected.y))
+        slope = np.polyfit(np.log(t / steps), np.log(errs), 1)[0]
+        assert abs(slope - order) < 0.05, (step.__name__, slope)

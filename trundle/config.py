@@ -107,6 +107,10 @@ class BridgeConfig:
 class LocalizationConfig:
     rate_hz: float = 100.0
     method: str = "exact"  # "euler", "rk2" or "exact" (spec notes, section 11.7)
+    # Calibration multipliers on robot.wheel_radius (per wheel) and robot.wheel_separation, 1.0 = nominal.
+    left_radius_scale: float = 1.0
+    right_radius_scale: float = 1.0
+    separation_scale: float = 1.0
 
 
 @dataclass
@@ -266,6 +270,9 @@ def validate(cfg: Config) -> None:
         "emulator.watchdog_timeout": cfg.emulator.watchdog_timeout,
         "bridge.command_rate_hz": cfg.bridge.command_rate_hz,
         "localization.rate_hz": cfg.localization.rate_hz,
+        "localization.left_radius_scale": cfg.localization.left_radius_scale,
+        "localization.right_radius_scale": cfg.localization.right_radius_scale,
+        "localization.separation_scale": cfg.localization.separation_scale,
         "planning.rate_hz": cfg.planning.rate_hz,
         "control.rate_hz": cfg.control.rate_hz,
         "control.k1": cfg.control.k1,

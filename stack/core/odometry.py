@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D, wrap_angle
@@ -58,14 +59,31 @@ def tick_delta(new: int, old: int) -> int:
     return d - INT32_MOD if d >= INT32_MOD // 2 else d
 
 
+class Calibration(NamedTuple):
+    """Multipliers on the nominal left and right wheel radius and on the wheel separation (1.0 = nominal)."""
+
+    left_radius: float = 1.0
+    right_radius: float = 1.0
+    separation: float = 1.0
+
+
 class TickOdometry:
-    """Integrates the pose from successive (left, right) encoder counts; pure and deterministic."""
+    """Integrates the pose from successive (left, right) encoder counts; pure and deterministic.
+
+    Counts are positive forward (the caller applies the motor mount direction). A calibrated wheel radius r_L, r_R
+    and separation d enter (11.14) as ds = (r_R dphi_R + r_L dphi_L) / 2, dtheta = (r_R dphi_R - r_L dphi_L) / d.
+    """
 
     def __init__(self, drive: DiffDrive, counts_per_wheel_turn: float, method: str = "exact",
-                 pose: Pose2D | None = None) -> None:
+                 pose: Pose2D | None = None, calibration: Calibration | None = None) -> None:
         if method not in STEPS:
             raise ValueError(f"odometry method must be one of {sorted(STEPS)}, got '{method}'")
-        self.drive = drive
+        cal = calibration or Calibration()
+        if not all(math.isfinite(m) and m > 0 for m in cal):
+            raise ValueError(f"calibration multipliers must be finite and > 0, got {tuple(cal)}")
+        self.calibration = cal
+        # (11.14) with the separation scaled; the radius multipliers scale each wheel's rotation
+        self.drive = DiffDrive(drive.wheel_radius, drive.wheel_separation * cal.separation)
         self.rad_per_count = 2.0 * math.pi / counts_per_wheel_turn
         self.step = STEPS[method]
         self.pose = pose if pose is not None else Pose2D(0.0, 0.0, 0.0)
@@ -78,8 +96,8 @@ class TickOdometry:
         if self.stamp is not None and not stamp > self.stamp:
             return False
         if self._last is not None and self.stamp is not None:
-            dphi_l = tick_delta(left_count, self._last[0]) * self.rad_per_count
-            dphi_r = tick_delta(right_count, self._last[1]) * self.rad_per_count
+            dphi_l = tick_delta(left_count, self._last[0]) * self.rad_per_count * self.calibration.left_radius
+            dphi_r = tick_delta(right_count, self._last[1]) * self.rad_per_count * self.calibration.right_radius
             ds, dtheta = self.drive.increments(dphi_l, dphi_r)
             self.pose = self.step(self.pose, ds, dtheta)
             dt = stamp - self.stamp
