@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
@@ -39,6 +40,15 @@ def planning():
         assert code == 0, proc.stdout.read() if proc.stdout else ""
 
 
+def retries(timeout: float = 30.0, pace: float = 0.05):
+    """Attempts until a deadline, `pace` apart: a new peer link takes a moment before samples get through."""
+    deadline = time.monotonic() + timeout
+    pause = threading.Event()
+    while time.monotonic() < deadline:
+        yield
+        pause.wait(pace)
+
+
 def query(session, goal_payload: bytes, params: str) -> tuple[bool, object]:
     replies = list(session.get(f"{NS}/{topics.PLAN_SERVICE}?{params}", payload=goal_payload,
                                encoding=encoding_for(msgs.POSE_STAMPED), timeout=10.0))
@@ -62,7 +72,7 @@ def test_query_plans_from_odometry_and_streams_the_reference(planning):
     goal = msgs.encode(msgs.pose_stamped(100.0, "odom", 1.0, 1.0, math.pi), msgs.POSE_STAMPED)
     t0 = 1000.0
     ok, answer = False, None
-    for _ in range(100):  # until the planner has seen odometry (and the peers are linked)
+    for _ in retries():  # until the planner has seen odometry (and the peers are linked)
         odom_pub.put(msgs.odometry(t0, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
         ok, answer = query(session, goal, "planner=reeds_shepp;v_max=0.4")
         if ok or "no odometry yet" not in str(answer):
@@ -92,7 +102,7 @@ def test_bad_queries_get_error_replies(planning):
     odom_pub = Publisher(session, f"{NS}/{topics.ODOM.key}", msgs.ODOMETRY)
     goal = msgs.encode(msgs.pose_stamped(1.0, "odom", 1.0, 0.5, 0.0), msgs.POSE_STAMPED)
     answer = ""
-    for _ in range(100):
+    for _ in retries():
         odom_pub.put(msgs.odometry(5.0, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
         ok, answer = query(session, goal, "planner=teleport")
         assert not ok
