@@ -15,11 +15,18 @@ so a whole batch of (k_i, k_f) is evaluated at once with numpy. Two costs of the
 
 Search, numpy only and derivative-free: a log-spaced grid over k_i, k_f in [k_lo, k_hi] (both > 0, or both < 0 with
 `backward=True`), then a compass (pattern) search with diagonal moves in (log|k_i|, log|k_f|) from the best few local
-minima of the grid. The search only accepts improvements, so the result is never worse than the best grid point.
-Work is saved where it cannot change a decision: a candidate's clearance stops being computed once it is known to be
-worse than the point it would replace (obstacle by obstacle), polygons are skipped for samples whose distance to a disc
-around the polygon already exceeds the path's current minimum, and for "min_max_curvature" the collision check is only
-made for candidates whose curvature would be accepted.
+minima of the grid (`pattern_search`). Along a curved valley or a ridge of the max/min the compass directions only
+advance in small zig-zags; a start that keeps moving at a small step therefore also tries extrapolations of its own
+progress (`extrapolate`). The search only accepts improvements, so the result is never worse than the best grid point.
+
+A query costs a few dozen numpy calls per batch of candidates whatever the batch size, so the work is arranged in few,
+large batches: each call of the cost also evaluates the candidates of the next two halved steps (`lookahead`: the
+iterations that fail then cost nothing more), positions and derivatives are one matrix product per batch, and
+signed distances run over whole batches. Work is saved where it cannot change a decision: a candidate's clearance
+stops being computed once it is known to be worse than the point it would replace (obstacle by obstacle), a polygon's
+distance is only computed at the samples that a disc around it cannot rule out (for a convex polygon, by one matrix
+product for all its edges), and for "min_max_curvature" the collision check is only made for candidates whose
+curvature would be accepted. The reported curvature is computed as the cubic planner computes it.
 
 When no member of the family is collision-free (best sampled clearance <= `min_clearance`, default 0), or the start or
 goal position already is, `NoCollisionFreePath` (a PlanningError) is raised: its message says so and gives the best
@@ -33,6 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -71,110 +79,236 @@ class Polygon:
 Obstacle = Circle | Polygon
 
 
-def _polygon_distance(p: NDArray[np.complex128], a: NDArray[np.complex128], e: NDArray[np.complex128],
-                      inv_e2: Array, b_y: Array, slope: Array) -> Array:
-    """Signed distance of the points p, shape (1, N), to the polygon with edges a -> b = a + e, shape (edges, 1)."""
-    d = p - a  # (edges, points): from each edge's first vertex to each point
-    t = (d * e.conj()).real * inv_e2  # projection on the edge, clamped to the segment
-    np.clip(t, 0.0, 1.0, out=t)
-    q = d - t * e
-    dist = np.sqrt(np.min(q.real**2 + q.imag**2, axis=0))
+class _PolygonGeometry:
+    """What the distance computations need of one polygon, worked out once per polygon (see `_polygon_geometry`).
+
+    - the edges a -> b = a + e as columns of shape (edges, 1, 1), for `_polygon_distance` (any polygon);
+    - a disc (centre, radius) containing the polygon, and for a convex one the radius `inner` of a disc about the same
+      centre inside it (0 if unknown): |p - centre| - radius <= signed distance <= |p - centre| - inner;
+    - for a convex polygon (`convex`), the affine map p -> [t_j | l_j - t_j | h_j] of `_convex_distance`, per edge j of
+      length l_j: t_j the position of the projection of p along the edge from a_j, h_j the signed distance of p to the
+      edge's line (> 0 outside).
+    """
+
+    __slots__ = ("ax", "ay", "by", "centre", "convex", "ex", "exn", "ey", "eyn", "inner", "n_edges", "radius", "slope",
+                 "w", "w0")
+
+    def __init__(self, polygon: Polygon) -> None:
+        v = np.asarray(polygon.vertices, dtype=np.float64)
+        ax, ay = v[:, 0], v[:, 1]
+        ex, ey = np.roll(ax, -1) - ax, np.roll(ay, -1) - ay
+        e2 = ex * ex + ey * ey
+        inv_e2 = np.divide(1.0, e2, out=np.zeros_like(e2), where=e2 > 0)  # degenerate edge: its vertex
+        slope = np.divide(ex, ey, out=np.zeros_like(e2), where=ey != 0)  # dx/dy along the edge
+        cols = np.stack([ax, ay, ex, ey, ex * inv_e2, ey * inv_e2, np.roll(ay, -1), slope])[:, :, None, None]
+        self.ax, self.ay, self.ex, self.ey, self.exn, self.eyn, self.by, self.slope = cols
+        centre = np.array([0.5 * (ax.min() + ax.max()), 0.5 * (ay.min() + ay.max())])
+        self.convex = False
+        self.inner = 0.0
+        keep = e2 > 0  # the convex form needs proper edges: drop repeated vertices
+        a, e, l2 = v[keep], np.stack([ex, ey], axis=1)[keep], e2[keep]
+        if len(a) >= 3:
+            nxt = np.roll(e, -1, axis=0)
+            cross = e[:, 0] * nxt[:, 1] - e[:, 1] * nxt[:, 0]
+            turn = np.arctan2(cross, (e * nxt).sum(axis=1))  # exterior angle at each vertex
+            sense = math.copysign(1.0, float(turn.sum()))
+            # convex: every turn in one sense and less than pi, once round in all (no star, no spike, some area)
+            if (np.all(cross * sense >= 0) and np.all(np.abs(turn) < math.pi - 1e-9)
+                    and abs(abs(float(turn.sum())) - 2 * math.pi) < 1e-9):
+                length = np.sqrt(l2)
+                along = e / length[:, None]
+                normal = sense * np.stack([along[:, 1], -along[:, 0]], axis=1)  # outward
+                start, offset = (a * along).sum(axis=1), (a * normal).sum(axis=1)
+                self.w = np.concatenate([along, -along, normal])  # (3 edges, 2), with w0: p -> [t | l - t | h]
+                self.w0 = np.concatenate([-start, length + start, -offset])[:, None]
+                self.n_edges = len(a)
+                self.convex = True
+                # the mean of the vertices is inside: the disc around it of radius `inner` lies in the polygon
+                centre = a.mean(axis=0)
+                self.inner = max(float((offset - normal @ centre).min()) * (1 - 1e-12) - 1e-12, 0.0)
+        self.centre = centre.reshape(2, 1, 1)
+        self.radius = float(np.sqrt(((v - centre) ** 2).sum(axis=1).max())) * (1 + 1e-12) + 1e-12
+
+
+@lru_cache(maxsize=256)
+def _cached_geometry(polygon: Polygon) -> _PolygonGeometry:
+    return _PolygonGeometry(polygon)
+
+
+def _polygon_geometry(polygon: Polygon) -> _PolygonGeometry:
+    try:
+        return _cached_geometry(polygon)
+    except TypeError:  # vertices given as lists: not hashable
+        return _PolygonGeometry(polygon)
+
+
+def _polygon_distance(px: Array, py: Array, g: _PolygonGeometry) -> Array:
+    """Signed distances of the points (px, py), two arrays of one 2-D shape, to the polygon g (negative inside)."""
+    dx = px - g.ax  # (edges, *shape): from each edge's first vertex to each point
+    dy = py - g.ay
+    t = dx * g.exn  # projection on the edge, clamped to the segment
+    t += dy * g.eyn
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    q = t * g.ex
+    np.subtract(dx, q, out=q)
+    q *= q
+    t *= g.ey
+    np.subtract(dy, t, out=t)
+    t *= t
+    q += t
+    d = np.sqrt(q.min(axis=0))
     # even-odd rule: the ray from the point towards +x crosses the edges that straddle its y (compared exactly, on the
     # raw coordinates) to its right
-    py = p.imag
-    inside = np.logical_xor.reduce(((a.imag > py) != (b_y > py)) & (d.real < d.imag * slope), axis=0)
-    return np.where(inside, -dist, dist)
+    crossing = (g.ay > py) != (g.by > py)
+    crossing &= dx < dy * g.slope
+    np.negative(d, out=d, where=np.logical_xor.reduce(crossing, axis=0))
+    return d
+
+
+def _polygon_distance_1d(px: Array, py: Array, g: _PolygonGeometry) -> Array:
+    """`_polygon_distance` of 1-D point arrays."""
+    return _polygon_distance(px[None], py[None], g)[0]
+
+
+def _convex_distance(px: Array, py: Array, g: _PolygonGeometry) -> Array:
+    """Signed distances of the points (px, py), 1-D, to the convex polygon g, by one matrix product.
+
+    The squared distance to edge j is h_j^2 + (the part of t_j outside [0, l_j])^2, and a point is inside when h_j < 0
+    for every edge, at distance -max h_j from the boundary. Arrays are (edges, points): reductions run over axis 0.
+    """
+    rows = g.w @ np.stack([px, py])
+    rows += g.w0
+    n = g.n_edges
+    beyond = np.minimum(rows[:n], rows[n:2 * n])  # < 0 past either end of the edge
+    np.minimum(beyond, 0.0, out=beyond)
+    beyond *= beyond
+    across = rows[2 * n:]
+    deepest = across.max(axis=0)
+    across *= across
+    across += beyond
+    return np.where(deepest < 0.0, deepest, np.sqrt(across.min(axis=0)))
+
+
+def _distance(g: _PolygonGeometry) -> Callable[[Array, Array, _PolygonGeometry], Array]:
+    return _convex_distance if g.convex else _polygon_distance_1d
+
+
+def _minimum_below(near: Array, bound: Array, x: Array, y: Array, g: _PolygonGeometry) -> Array:
+    """Per path, the min signed distance to g over the samples whose lower bound |p - centre| - radius is below
+    `bound` (`near` holds |p - centre|^2); +inf where there is none. Exact where < bound, else the minimum >= bound."""
+    reach = bound + g.radius
+    need = near < np.where(reach > 0.0, reach * reach, -1.0)[:, None]
+    if not need.any():
+        return np.full(len(bound), np.inf)
+    values = np.full(need.shape, np.inf)
+    values[need] = _distance(g)(x[need], y[need], g)
+    return values.min(axis=1)
+
+
+def _polygon_minimum(near: Array, out: Array, x: Array, y: Array, g: _PolygonGeometry) -> Array:
+    """min(out, the min signed distance to g) per path, exactly."""
+    if g.inner > 0.5 * g.radius:  # round enough: the inner disc bounds the minimum from above, at the nearest sample
+        bound = np.minimum(out, np.sqrt(near.min(axis=1)) - g.inner)
+    else:  # the exact value at the sample nearest the centre does
+        probe = near.argmin(axis=1)
+        path = np.arange(len(out))
+        bound = np.minimum(out, _distance(g)(x[path, probe], y[path, probe], g))
+    return np.minimum(bound, _minimum_below(near, bound, x, y, g))
 
 
 class ObstacleSet:
-    """Obstacles packed into arrays once, so that signed distances of many points are a few numpy operations.
-
-    Points are handled as complex numbers x + i y internally (fewer, larger numpy operations).
-    """
+    """Obstacles packed into arrays once, so that signed distances of many points are a few numpy operations."""
 
     def __init__(self, obstacles: Sequence[Obstacle]) -> None:
         self.obstacles = tuple(obstacles)
         if not all(isinstance(o, Circle | Polygon) for o in self.obstacles):
             raise TypeError("obstacles must be Circle or Polygon")
-        self._circle_rows = np.array([i for i, o in enumerate(self.obstacles) if isinstance(o, Circle)], dtype=np.intp)
-        self._centres = np.array([complex(o.cx, o.cy) for o in self.obstacles if isinstance(o, Circle)]).reshape(-1, 1)
-        self._radii = np.array([o.r for o in self.obstacles if isinstance(o, Circle)], dtype=np.float64).reshape(-1, 1)
-        self._polygons: list[tuple[int, NDArray[np.complex128], NDArray[np.complex128], Array, Array, Array]] = []
-        self._discs: list[tuple[complex, float]] = []  # a disc around each polygon: centre, radius
-        for row, o in enumerate(self.obstacles):
-            if isinstance(o, Polygon):
-                v = np.asarray(o.vertices, dtype=np.float64)
-                a = v[:, 0] + 1j * v[:, 1]
-                e = np.roll(a, -1) - a
-                e2 = np.abs(e) ** 2
-                inv_e2 = np.divide(1.0, e2, out=np.zeros_like(e2), where=e2 > 0)  # degenerate edge: its vertex
-                slope = np.divide(e.real, e.imag, out=np.zeros_like(e2), where=e.imag != 0)  # dx/dy along the edge
-                col = (a.reshape(-1, 1), e.reshape(-1, 1), inv_e2.reshape(-1, 1), np.roll(v[:, 1], -1).reshape(-1, 1),
-                       slope.reshape(-1, 1))
-                self._polygons.append((row, *col))
-                centre = complex(0.5 * (v[:, 0].min() + v[:, 0].max()), 0.5 * (v[:, 1].min() + v[:, 1].max()))
-                self._discs.append((centre, float(np.abs(a - centre).max()) * (1 + 1e-12) + 1e-12))
+        circles = [(row, o) for row, o in enumerate(self.obstacles) if isinstance(o, Circle)]
+        self._circle_rows = np.array([row for row, _ in circles], dtype=np.intp)
+        c = np.array([(o.cx, o.cy, o.r) for _, o in circles], dtype=np.float64).reshape(-1, 3, 1, 1)
+        self._cx, self._cy, self._r = c[:, 0], c[:, 1], c[:, 2]  # (circles, 1, 1)
+        self._polygons = [(row, _polygon_geometry(o)) for row, o in enumerate(self.obstacles) if isinstance(o, Polygon)]
 
     def __len__(self) -> int:
         return len(self.obstacles)
 
+    def _rows(self, px: Array, py: Array) -> Array:
+        """Signed distances of the points, px and py of shape (1, N), shape (number of obstacles, N)."""
+        out = np.empty((len(self.obstacles), px.shape[1]))
+        if len(self._circle_rows):
+            out[self._circle_rows] = (np.hypot(px - self._cx, py - self._cy) - self._r)[:, 0]
+        for row, g in self._polygons:
+            out[row] = _distance(g)(px[0], py[0], g)
+        return out
+
     def rows_complex(self, p: NDArray[np.complex128]) -> Array:
         """Signed distances of the points p = x + i y (flattened), shape (number of obstacles, number of points)."""
         p = np.asarray(p, dtype=np.complex128).reshape(1, -1)
-        out = np.empty((len(self.obstacles), p.shape[1]))
-        if len(self._circle_rows):
-            out[self._circle_rows] = np.abs(p - self._centres) - self._radii
-        for row, a, e, inv_e2, b_y, slope in self._polygons:
-            out[row] = _polygon_distance(p, a, e, inv_e2, b_y, slope)
-        return out
+        return self._rows(p.real, p.imag)
 
     def path_clearance(self, p: NDArray[np.complex128], floor: ArrayLike | None = None) -> Array:
         """Min signed distance along each path, p of shape (paths, samples) as x + i y; +inf without obstacles.
 
-        With `floor` (one value per path, or a scalar), a path is dropped from the remaining, more expensive obstacles
-        (circles first, then polygon by polygon) as soon as its partial minimum is <= floor: its returned value is
-        then some value <= floor, not necessarily the exact minimum (the caller only needs to know it fails).
+        With `floor` (one value per path, or a scalar), a path is dropped from the remaining, more expensive work
+        (circles first, then polygon by polygon) as soon as its partial minimum is known to be <= floor: its returned
+        value is then some value <= floor, not necessarily the exact minimum (the caller only needs to know it fails).
         """
         p = np.atleast_2d(np.asarray(p, dtype=np.complex128))
-        n_paths, n_samples = p.shape
-        out = np.full(n_paths, np.inf)
+        return self.path_clearance_xy(p.real, p.imag, floor)
+
+    def path_clearance_xy(self, x: Array, y: Array, floor: ArrayLike | None = None) -> Array:
+        """`path_clearance` of the paths with coordinates x, y, both of shape (paths, samples)."""
+        return self._clearance(x, y, None if floor is None else np.asarray(floor, dtype=np.float64), True)
+
+    def _clearance(self, x: Array, y: Array, floor: Array | None, exact: bool) -> Array:
+        """`path_clearance_xy`; without `exact`, a path above its floor may get any value above it."""
+        n_paths = x.shape[0]
         if len(self._circle_rows):
-            d = np.abs(p.reshape(1, -1) - self._centres) - self._radii
-            out = np.min(d.reshape(len(self._circle_rows), n_paths, n_samples), axis=(0, 2))
-        fl = None if floor is None else np.broadcast_to(np.asarray(floor, dtype=np.float64), (n_paths,))
-        for (_, a, e, inv_e2, b_y, slope), (centre, radius) in zip(self._polygons, self._discs, strict=True):
-            alive = np.arange(n_paths) if fl is None else np.flatnonzero(out > fl)
-            if not len(alive):
-                break
-            q = p[alive]
-            bound = out[alive]
-            if n_samples > 16 and np.isinf(bound).all():
-                # no bound yet: exact values at every 8th sample bound the path's minimum from above, to cull with
-                coarse = q[:, ::8]
-                bound = np.minimum(bound, np.min(_polygon_distance(coarse.reshape(1, -1), a, e, inv_e2, b_y, slope)
-                                                 .reshape(coarse.shape), axis=1))
-            # the polygon lies in the disc (centre, radius): its signed distance is >= |p - centre| - radius, so only
-            # the samples where that bound is below the path's current minimum can change it
-            need = np.abs(q - centre) - radius < bound[:, None]
-            if not need.any():
-                out[alive] = bound
+            dx = x - self._cx  # (circles, paths, samples); squared distances, one square root per path and circle
+            dx *= dx
+            dy = y - self._cy
+            dy *= dy
+            dx += dy
+            out = np.min(np.sqrt(dx.min(axis=2)) - self._r[:, 0], axis=0)
+        else:
+            out = np.full(n_paths, np.inf)
+        for _, g in self._polygons:
+            # squared distances to the centre of the disc around the polygon: its signed distance is at least
+            # |p - centre| - radius, so only the samples where that is below a path's current bound can lower it
+            cx, cy = g.centre
+            near = x - cx
+            near *= near
+            dy = y - cy
+            dy *= dy
+            near += dy
+            if floor is None:
+                out = _polygon_minimum(near, out, x, y, g)
                 continue
-            values = np.full(q.shape, np.inf)
-            values[need] = _polygon_distance(q[need].reshape(1, -1), a, e, inv_e2, b_y, slope)
-            out[alive] = np.minimum(bound, np.min(values, axis=1))
+            # with a floor: the paths at or below it are done; for the others, the samples whose lower bound is below
+            # the floor plus some slack are enough, unless the path's minimum is above that as well
+            alive = out > floor
+            target = np.maximum(0.95 * floor, 1.05 * floor) + 0.05 * g.radius  # floor + 5 % (-inf stays -inf)
+            bound = np.where(alive, np.minimum(out, target), -np.inf)
+            minimum = _minimum_below(near, bound, x, y, g)
+            above = alive & (minimum >= bound) & (bound < out)  # polygon's minimum >= floor + slack: not known yet
+            np.minimum(out, minimum, out=out)
+            if exact and above.any():
+                rows = np.flatnonzero(above)
+                out[rows] = _polygon_minimum(near[rows], out[rows], x[rows], y[rows], g)
         return out
 
     def each(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Signed distances, shape shape(x) + (number of obstacles,), in the order the obstacles were given."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-        return self.rows_complex(x + 1j * y).T.reshape((*x.shape, len(self.obstacles)))
+        return self._rows(x.reshape(1, -1), y.reshape(1, -1)).T.reshape((*x.shape, len(self.obstacles)))
 
     def clearance(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Signed distance to the nearest obstacle, shape(x); +inf without obstacles."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
         if not self.obstacles:
             return np.full(x.shape, np.inf)
-        return np.min(self.rows_complex(x + 1j * y), axis=0).reshape(x.shape)
+        return np.min(self._rows(x.reshape(1, -1), y.reshape(1, -1)), axis=0).reshape(x.shape)
 
 
 def signed_distance(obstacle: Obstacle, x: ArrayLike, y: ArrayLike) -> Array:
@@ -182,9 +316,24 @@ def signed_distance(obstacle: Obstacle, x: ArrayLike, y: ArrayLike) -> Array:
     return ObstacleSet([obstacle]).each(x, y)[..., 0]
 
 
+# extrapolations x + m (x - x_1), m = 1, 2, 4, of the last move and x + m (x - x_2), m = 1, 2, of the last two
+_REACH = ((1.0, 2.0, 4.0), (1.0, 2.0))
+
+
+@lru_cache(maxsize=8)
+def _directions(dim: int, diagonals: bool) -> Array:
+    """The 2 dim axis directions, then (with `diagonals`, for dim > 1) the 2^dim diagonal ones, of unit length."""
+    eye = np.eye(dim)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * dim, indexing="ij")).reshape(dim, -1).T / math.sqrt(dim)
+    directions = np.concatenate([eye, -eye, corners]) if dim > 1 and diagonals else np.concatenate([eye, -eye])
+    directions.setflags(write=False)
+    return directions
+
+
 def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: ArrayLike, upper: ArrayLike,
                    tol: float = 1e-3, max_iter: int = 200, diagonals: bool = True,
-                   bounded: bool = False) -> tuple[Array, float, int]:
+                   bounded: bool = False, extrapolate: bool = False, lookahead: int = 0,
+                   values0: ArrayLike | None = None) -> tuple[Array, float, int]:
     """Minimise f over the box [lower, upper] by compass search (with diagonals), from one or several starts at once.
 
     f maps a batch of points, shape (B, dim), to values, shape (B,) (+inf allowed). x0 is one start, shape (dim,), or
@@ -194,91 +343,217 @@ def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: A
     its step. Stops when every step is < tol or after max_iter iterations. Returns (best x, f(best x), number of points
     evaluated); the result is never worse than the best start.
 
+    With `extrapolate`, a start that has moved twice in a row at a step <= 1/4 of the first one also tries, in the
+    same batch, the extrapolations of its progress x + m (x - x_1), m = 1, 2, 4, and x + m (x - x_2), m = 1, 2 (x_1,
+    x_2 its positions one and two moves back, clipped to the box), and moves to the best of all its candidates (the
+    neighbours first on ties) if that is strictly better: a curved valley or a ridge of a max-type function, which the
+    compass directions climb in small zig-zags, is followed in longer strides. Until then the search is the plain one.
+
+    `lookahead` > 0 evaluates, in the same call to f, the neighbours at the next `lookahead` halved steps as well (what
+    the next iterations evaluate if this one fails): the iterations that fail then cost no call of their own. The search
+    takes exactly the same steps as without; only more points are evaluated.
+
     With `bounded`, f is called as f(points, bound) with bound[b] the current value of the start that point b belongs
     to; f may return any value >= bound[b] for a point whose true value is >= bound[b] (it cannot be accepted anyway),
     which lets it skip expensive work. The search takes exactly the same steps as with the exact values.
+
+    `values0`, if given, are f at x0 (x0 inside the box), which are then not evaluated again.
     """
     lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
-    x = np.clip(np.atleast_2d(np.asarray(x0, dtype=np.float64)), lo, hi).copy()
+    x = np.clip(np.atleast_2d(np.asarray(x0, dtype=np.float64)), lo, hi)
     n_starts, dim = x.shape
-    eye = np.eye(dim)
-    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * dim, indexing="ij")).reshape(dim, -1).T / math.sqrt(dim)
-    directions = np.concatenate([eye, -eye, corners]) if dim > 1 and diagonals else np.concatenate([eye, -eye])
-    fx = np.asarray(f(x, np.full(n_starts, np.inf)) if bounded else f(x), dtype=np.float64).copy()
-    steps = np.full(n_starts, float(step))
-    evaluations = n_starts
-    for _ in range(max_iter):
-        active = np.flatnonzero(steps >= tol)
-        if not len(active):
+    directions = _directions(dim, diagonals)
+    n_dir = len(directions)
+    n_extra = sum(len(r) for r in _REACH)
+    low, high = np.broadcast_to(lo, (dim,)).tolist(), np.broadcast_to(hi, (dim,)).tolist()
+    evaluations = 0 if values0 is not None else n_starts
+    # the few starts' bookkeeping in plain Python; numpy builds and evaluates each call's batch
+    if values0 is None:
+        values0 = f(x, np.full(n_starts, np.inf)) if bounded else f(x)
+    value = np.asarray(values0, dtype=np.float64).reshape(n_starts).tolist()
+    position = x.tolist()
+    steps = [float(step)] * n_starts
+    iterations = [0] * n_starts
+    streak = [0] * n_starts  # moves since the last failure
+    back = [(p, p) for p in position]  # positions one and two moves back
+    quarter = 0.25 * float(step)
+    while True:
+        active = [i for i in range(n_starts) if steps[i] >= tol and iterations[i] < max_iter]
+        if not active:
             break
-        candidates = np.clip(x[active, None, :] + steps[active, None, None] * directions, lo, hi)
-        flat = candidates.reshape(-1, dim)
-        raw = f(flat, np.repeat(fx[active], len(directions))) if bounded else f(flat)
-        values = np.asarray(raw, dtype=np.float64).reshape(len(active), -1)
-        evaluations += values.size
-        best = np.argmin(values, axis=1)
-        best_values = values[np.arange(len(active)), best]
-        better = best_values < fx[active]
-        moved = active[better]
-        x[moved] = candidates[better, best[better]]
-        fx[moved] = best_values[better]
-        steps[active[~better]] *= 0.5
-    i = int(np.argmin(fx))
-    return x[i], float(fx[i]), evaluations
+        # the steps of this call, per active start: its current one, then halved ones (down to tol, max_iter)
+        counts, centres, sizes = [], [], []
+        for i in active:
+            n, h = 1, steps[i]
+            centres.append(position[i])
+            sizes.append(h)
+            while n <= lookahead and n < max_iter - iterations[i] and h * 0.5 >= tol:
+                n, h = n + 1, h * 0.5
+                centres.append(position[i])
+                sizes.append(h)
+            counts.append(n)
+        candidates = np.array(centres)[:, None, :] + np.array(sizes)[:, None, None] * directions
+        np.maximum(candidates, lo, out=candidates)  # clipped to the box, as np.clip
+        np.minimum(candidates, hi, out=candidates)
+        batch = candidates.reshape(-1, dim)
+        n_rows = len(candidates)
+        stretch = [j for j, i in enumerate(active) if streak[i] >= 2 and steps[i] <= quarter] if extrapolate else []
+        extra: list[list[float]] = []
+        for j in stretch:  # a handful of points: plain Python, clipped to the box
+            i = active[j]
+            extra += [[min(max(c + m * (c - b), low[d]), high[d]) for d, (c, b) in enumerate(zip(position[i], past,
+                                                                                                 strict=True))]
+                      for past, reach in zip(back[i], _REACH, strict=True) for m in reach]
+        if extra:
+            batch = np.concatenate([batch, np.array(extra)])
+        if bounded:
+            per_start = [value[i] for i in active] + [value[active[j]] for j in stretch]
+            width = [n * n_dir for n in counts] + [n_extra] * len(stretch)
+            values = np.asarray(f(batch, np.repeat(per_start, width)), dtype=np.float64)
+        else:
+            values = np.asarray(f(batch), dtype=np.float64)
+        evaluations += len(values)
+        stencil = values[:n_rows * n_dir].reshape(n_rows, n_dir)
+        best, best_value = stencil.argmin(axis=1).tolist(), stencil.min(axis=1).tolist()
+        extras: dict[int, tuple[float, list[float]]] = {}  # per row of `active`: its best extrapolation
+        if extra:
+            tried = values[n_rows * n_dir:].tolist()
+            for r, j in enumerate(stretch):
+                mine = tried[r * n_extra:(r + 1) * n_extra]
+                v = min(mine)
+                extras[j] = (v, extra[r * n_extra + mine.index(v)])
+        row = 0
+        for j, i in enumerate(active):
+            for level in range(counts[j]):  # the iterations this call covers, in order, until a move
+                iterations[i] += 1
+                r = row + level
+                v, here = best_value[r], None
+                if level == 0 and j in extras and extras[j][0] < v:  # the neighbours first on ties
+                    v, here = extras[j]
+                if v < value[i]:
+                    back[i] = (position[i], back[i][0])
+                    position[i] = candidates[r, best[r]].tolist() if here is None else here
+                    value[i] = v
+                    streak[i] += 1
+                    break
+                steps[i] *= 0.5
+                streak[i] = 0
+            row += counts[j]
+    i = min(range(n_starts), key=value.__getitem__)
+    return np.array(position[i]), float(value[i]), evaluations
+
+
+@lru_cache(maxsize=16)
+def _s_basis(samples: int) -> tuple[Array, Array, Array]:
+    """s = linspace(0, 1, samples) and what turns the cubic's coefficients into samples, read-only: rows
+    (s^3, s^2, s, 1) for x, then for y; columns [x | y] of the positions, [x' | y' | x'' | y''] of the derivatives."""
+    s = np.linspace(0.0, 1.0, samples)
+    one, zero = np.ones(samples), np.zeros(samples)
+    value = np.array([s**3, s**2, s, one])
+    first = np.array([3 * s**2, 2 * s, one, zero])
+    second = np.array([6 * s, 2 * one, zero, zero])
+    nothing = np.zeros((4, samples))
+    position = np.block([[value, nothing], [nothing, value]])
+    derivatives = np.block([[first, nothing, second, nothing], [nothing, first, nothing, second]])
+    for a in (s, position, derivatives):
+        a.setflags(write=False)
+    return s, position, derivatives
+
+
+def _coefficients(p0: float, p1: float, alpha: float, beta: float) -> tuple[float, float, float, float]:
+    """(a3, a2, a1, a0) of s^3 p1 - (s-1)^3 p0 + alpha s^2 (s-1) + beta s (s-1)^2, as `CubicPath` expands it."""
+    return p1 - p0 + alpha + beta, 3.0 * p0 - alpha - 2.0 * beta, -3.0 * p0 + beta, p0
 
 
 class CubicFamily:
     """The cubic paths start -> goal for many (k_i, k_f) at once, sampled at s = linspace(0, 1, samples).
 
-    Position, velocity and acceleration are complex, x + i y; each is q0(s) + k_i q_i(s) + k_f q_f(s), i.e. the
-    product of the rows [1, k_i, k_f] with a (3, samples) basis, one matrix product per batch.
+    Position, velocity and acceleration are each q0(s) + k_i q_i(s) + k_f q_f(s) (the cubic is affine in k_i, k_f):
+    one matrix product of the rows (1, k_i, k_f) (`rows`) with a (3, ...) basis per batch.
     """
 
     def __init__(self, start: Pose2D, goal: Pose2D, samples: int = 101) -> None:
         if samples < 2:
             raise ValueError("need at least two samples")
-        s = np.linspace(0.0, 1.0, samples)
+        s, position, derivatives = _s_basis(samples)
         self.s = s
-        a, b, c, d = s**3, -((s - 1.0) ** 3), s**2 * (s - 1.0), s * (s - 1.0) ** 2
-        da, db, dc, dd = 3 * s**2, -3 * (s - 1.0) ** 2, 3 * s**2 - 2 * s, 3 * s**2 - 4 * s + 1
-        dda, ddb, ddc, ddd = 6 * s, -6 * (s - 1.0), 6 * s - 2, 6 * s - 4
-        p_i, p_f = complex(start.x, start.y), complex(goal.x, goal.y)
-        u_i = complex(math.cos(start.theta), math.sin(start.theta))
-        u_f = complex(math.cos(goal.theta), math.sin(goal.theta))
-
-        def split(fa: Array, fb: Array, fc: Array, fd: Array) -> NDArray[np.complex128]:
-            # alpha = k_f u_f - 3 p_f, beta = k_i u_i + 3 p_i
-            return np.stack([fa * p_f + fb * p_i - 3 * fc * p_f + 3 * fd * p_i, fd * u_i, fc * u_f])
-
-        self._pos = split(a, b, c, d)
-        self._vel_acc = np.concatenate([split(da, db, dc, dd), split(dda, ddb, ddc, ddd)], axis=1)
+        self.samples = samples
+        # the cubic's coefficients (alpha = k_f u_f - 3 p_f, beta = k_i u_i + 3 p_i) for x, then y: the part without k,
+        # then the parts proportional to k_i and to k_f
+        ui, uf = (math.cos(start.theta), math.sin(start.theta)), (math.cos(goal.theta), math.sin(goal.theta))
+        weights = np.array([_coefficients(start.x, goal.x, -3.0 * goal.x, 3.0 * start.x)
+                            + _coefficients(start.y, goal.y, -3.0 * goal.y, 3.0 * start.y),
+                            _coefficients(0.0, 0.0, 0.0, ui[0]) + _coefficients(0.0, 0.0, 0.0, ui[1]),
+                            _coefficients(0.0, 0.0, uf[0], 0.0) + _coefficients(0.0, 0.0, uf[1], 0.0)])
+        pos, vel_acc = weights @ position, weights @ derivatives  # [x | y], [x' | y' | x'' | y'']
+        self._pos, self._vel_acc = pos, vel_acc  # rows: the part without k, the parts times k_i, k_f
+        self._ends = ((start.x, goal.x, ui[0], uf[0]), (start.y, goal.y, ui[1], uf[1]))
 
     @staticmethod
-    def _rows(k: Array) -> NDArray[np.complex128]:
-        k = np.atleast_2d(np.asarray(k, dtype=np.float64))
-        rows = np.ones((len(k), 3), dtype=np.complex128)
+    def rows(k: Array) -> Array:
+        """(1, k_i, k_f) per member, shape (B, 3), for k of shape (B, 2) = signed (k_i, k_f)."""
+        k = np.asarray(k, dtype=np.float64).reshape(-1, 2)
+        rows = np.empty((len(k), 3))
+        rows[:, 0] = 1.0
         rows[:, 1:] = k
         return rows
 
-    def points(self, k: Array) -> NDArray[np.complex128]:
-        """x + i y, shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
-        return self._rows(k) @ self._pos
+    def _positions(self, rows: Array) -> tuple[Array, Array]:
+        xy = rows @ self._pos
+        return xy[:, :self.samples], xy[:, self.samples:]
+
+    def _derivatives(self, rows: Array) -> tuple[Array, Array, Array, Array]:
+        va = rows @ self._vel_acc
+        m = self.samples
+        return va[:, :m], va[:, m:2 * m], va[:, 2 * m:3 * m], va[:, 3 * m:]
 
     def positions(self, k: Array) -> tuple[Array, Array]:
-        """(x, y), each of shape (B, samples)."""
-        p = self.points(k)
-        return p.real, p.imag
+        """(x, y), each of shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
+        return self._positions(self.rows(k))
+
+    def points(self, k: Array) -> NDArray[np.complex128]:
+        """x + i y, shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
+        x, y = self.positions(k)
+        return x + 1j * y
+
+    def derivatives(self, k: Array) -> tuple[Array, Array, Array, Array]:
+        """(x', y', x'', y''), each of shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
+        return self._derivatives(self.rows(k))
+
+    def _max_curvature(self, rows: Array) -> Array:
+        """`max_curvature` of the members `rows` (see `rows`), with numpy's division warnings left to the caller."""
+        vx, vy, ax, ay = self._derivatives(rows)
+        cross = vx * ay
+        cross -= vy * ax
+        speed2 = vx * vx
+        speed2 += vy * vy
+        cube = speed2 * speed2
+        cube *= speed2
+        cross *= cross
+        cross /= cube
+        kappa = np.sqrt(cross.max(axis=1))
+        return np.fmin(kappa, np.inf, out=kappa)  # nan (0/0 at a stationary sample: a cusp) -> inf
 
     def max_curvature(self, k: Array) -> Array:
-        """max over the samples of |kappa| = |x' y'' - y' x''| / (x'^2 + y'^2)^(3/2), shape (B,); inf at a cusp."""
-        va = self._rows(k) @ self._vel_acc
-        m = va.shape[1] // 2
-        vx, vy, ax, ay = va[:, :m].real, va[:, :m].imag, va[:, m:].real, va[:, m:].imag
-        speed2 = vx * vx + vy * vy
-        cross = vx * ay - vy * ax
+        """max over the samples of |kappa| = |x' y'' - y' x''| / (x'^2 + y'^2)^(3/2), shape (B,); inf at a cusp.
+
+        Computed as `plan_cubic(...).geometric_inputs` computes |w~ / v~| (11.46), (11.47), operation for operation;
+        the search uses the faster `_max_curvature` of the same value.
+        """
+        k = np.asarray(k, dtype=np.float64).reshape(-1, 2)
+        k_i, k_f = k[:, :1], k[:, 1:]
+        s = self.s
+        derivatives = []
+        for p0, p1, u_i, u_f in self._ends:
+            alpha, beta = k_f * u_f - 3 * p1, k_i * u_i + 3 * p0
+            a3, a2, a1 = p1 - p0 + alpha + beta, 3.0 * p0 - alpha - 2.0 * beta, -3.0 * p0 + beta
+            derivatives.append(((3.0 * a3 * s + 2.0 * a2) * s + a1, 6.0 * a3 * s + 2.0 * a2))
+        (dx, ddx), (dy, ddy) = derivatives
+        speed2 = dx * dx + dy * dy
         with np.errstate(divide="ignore", invalid="ignore"):
-            kappa2 = np.max(cross * cross / (speed2 * speed2 * speed2), axis=1)
-        return np.sqrt(np.where(np.isnan(kappa2), np.inf, kappa2))  # 0/0 at a stationary sample: a cusp
+            kappa = np.max(np.abs((ddy * dx - ddx * dy) / speed2 / np.sqrt(speed2)), axis=1)
+        kappa[np.isnan(kappa)] = np.inf  # 0/0 at a stationary sample: a cusp
+        return kappa
 
 
 @dataclass(frozen=True)
@@ -313,12 +588,16 @@ def default_k_range(start: Pose2D, goal: Pose2D) -> tuple[float, float]:
 
 def _local_minima(cost: Array, count: int) -> NDArray[np.intp]:
     """Flat indices of up to `count` finite grid points no worse than their 8 neighbours, best first."""
-    padded = np.pad(cost, 1, constant_values=np.inf)
     g0, g1 = cost.shape
-    neighbours = np.stack([padded[1 + di: 1 + di + g0, 1 + dj: 1 + dj + g1]
-                           for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj])
-    flat = np.flatnonzero(((cost <= neighbours.min(axis=0)) & np.isfinite(cost)).ravel())
-    return flat[np.argsort(cost.ravel()[flat], kind="stable")][:count]
+    padded = np.full((g0 + 2, g1 + 2), np.inf)
+    padded[1:-1, 1:-1] = cost
+    rows = np.minimum(padded[:, :-2], padded[:, 2:])
+    np.minimum(rows, padded[:, 1:-1], out=rows)
+    block = np.minimum(rows[:-2], rows[2:])  # min over each 3 x 3 block, the point included
+    np.minimum(block, rows[1:-1], out=block)
+    flat = np.flatnonzero((cost <= block) & np.isfinite(cost)).tolist()
+    values = cost.ravel().tolist()
+    return np.array(sorted(flat, key=values.__getitem__)[:count], dtype=np.intp)  # a stable sort
 
 
 def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = (), *,
@@ -353,10 +632,9 @@ def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = 
         raise PlanningError(f"k_range must be 0 < k_lo < k_hi (magnitudes; use backward=True for k < 0), got {k_range}")
     if grid < 2:
         raise ValueError("grid needs at least two values per axis")
-    sign = -1.0 if backward else 1.0
 
     if len(field):  # a start or goal inside an obstacle rules out the whole family
-        ends = field.each(np.array([start.x, goal.x]), np.array([start.y, goal.y])) - robot_radius
+        ends = field._rows(np.array([[start.x, goal.x]]), np.array([[start.y, goal.y]])).T - robot_radius
         for name, row in (("start", ends[0]), ("goal", ends[1])):
             j = int(np.argmin(row))
             if row[j] <= min_clearance:
@@ -368,52 +646,76 @@ def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = 
     family = CubicFamily(start, goal, samples)
     floor = min_clearance + robot_radius  # on the raw signed distance
 
-    def clearance_of(u: Array, floor_: ArrayLike | None = None) -> Array:
-        return field.path_clearance(family.points(sign * np.exp(u)), floor_) - robot_radius
+    def members(u: Array) -> Array:
+        """`CubicFamily.rows` of the members at u = (log|k_i|, log|k_f|)."""
+        rows = np.empty((len(u), 3))
+        rows[:, 0] = 1.0
+        k = np.exp(u, out=rows[:, 1:])
+        if backward:
+            np.negative(k, out=k)
+        return rows
+
+    def clearance_of(u: Array) -> Array:
+        return field.path_clearance_xy(*family._positions(members(u))) - robot_radius
 
     def cost(u: Array, bound: Array | None = None) -> Array:
         if objective == "max_min_clearance":
             # only -clearance < bound matters, i.e. clearance > -bound: prune paths once they are below
-            return -clearance_of(u, None if bound is None else -bound + robot_radius)
-        kappa = family.max_curvature(sign * np.exp(u))
+            x, y = family._positions(members(u))
+            return robot_radius - field._clearance(x, y, None if bound is None else robot_radius - bound, True)
+        rows = members(u)
+        kappa = family._max_curvature(rows)
         if len(field):
             # collision check (the expensive part) only where the curvature could be accepted
-            check = np.flatnonzero(kappa < (np.inf if bound is None else bound))
+            check = np.flatnonzero(kappa < bound) if bound is not None else np.arange(len(kappa))
             if len(check):
-                ok = field.path_clearance(family.points(sign * np.exp(u[check])), floor) > floor
+                ok = field._clearance(*family._positions(rows[check]), np.asarray(floor), False) > floor
                 kappa[check[~ok]] = np.inf
             if bound is not None:
                 kappa[kappa >= bound] = np.inf
         return kappa
 
     lo, hi = math.log(k_lo), math.log(k_hi)
-    axis = np.linspace(lo, hi, grid)
-    U = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1).reshape(-1, 2)
-    grid_cost = cost(U)
-    evaluations = len(U)
-    best_u, best_cost = U[int(np.argmin(grid_cost))], float(np.min(grid_cost))
-    if math.isfinite(best_cost):
-        u0 = U[_local_minima(grid_cost.reshape(grid, grid), max(1, starts))]
-        u, fu, n_eval = pattern_search(cost, u0, (hi - lo) / (grid - 1), [lo, lo], [hi, hi], tol,
-                                       diagonals=diagonals, bounded=True)
-        evaluations += n_eval
-        if fu < best_cost:
-            best_u, best_cost = u, fu
-
-    k_i, k_f = (float(v) for v in sign * np.exp(best_u))
-    best_clearance = float(clearance_of(best_u[None, :])[0]) if len(field) else math.inf
-    if (objective == "max_min_clearance" and best_clearance <= min_clearance) or not math.isfinite(best_cost):
-        if objective != "max_min_clearance":  # every member collides; report the clearance-best one
-            u_all = clearance_of(U)
-            best_u = U[int(np.argmax(u_all))]
-            best_clearance = float(np.max(u_all))
-            k_i, k_f = (float(v) for v in sign * np.exp(best_u))
-        raise NoCollisionFreePath(
-            f"no collision-free member of the cubic family exists for |k_i|, |k_f| in [{k_lo:.6g}, {k_hi:.6g}] "
-            f"({'backward' if backward else 'forward'}): best clearance found {best_clearance:.6g} m "
-            f"(<= {min_clearance} m) at k_i = {k_i:.6g}, k_f = {k_f:.6g}. Try the other direction, a wider k_range, "
-            f"a via point, or a planner outside this family (chapter 12).",
-            best_clearance, (k_i, k_f))
+    axis = np.arange(grid, dtype=np.float64) * ((hi - lo) / (grid - 1))  # np.linspace(lo, hi, grid), operation for
+    axis += lo  # operation, without its overhead
+    axis[-1] = hi
+    cells = np.empty((grid, grid, 2))
+    cells[:, :, 0] = axis[:, None]
+    cells[:, :, 1] = axis[None, :]
+    U = cells.reshape(-1, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        grid_cost = cost(U)
+        evaluations = len(U)
+        best_u, best_cost = U[int(np.argmin(grid_cost))], float(np.min(grid_cost))
+        if math.isfinite(best_cost):
+            first = _local_minima(grid_cost.reshape(grid, grid), max(1, starts))
+            u, fu, n_eval = pattern_search(cost, U[first], (hi - lo) / (grid - 1), [lo, lo], [hi, hi], tol,
+                                           diagonals=diagonals, bounded=bool(len(field)), extrapolate=True,
+                                           lookahead=2, values0=grid_cost[first])
+            evaluations += n_eval
+            if fu < best_cost:
+                best_u, best_cost = u, fu
+        best = members(best_u[None, :])
+        k_i, k_f = float(best[0, 1]), float(best[0, 2])
+        if not len(field):
+            best_clearance = math.inf
+        elif objective == "max_min_clearance":
+            best_clearance = -best_cost  # exact: the grid is evaluated without a floor, accepted moves beat theirs
+        else:
+            best_clearance = float(clearance_of(best_u[None, :])[0])
+        if (objective == "max_min_clearance" and best_clearance <= min_clearance) or not math.isfinite(best_cost):
+            if objective != "max_min_clearance":  # every member collides; report the clearance-best one
+                u_all = clearance_of(U)
+                best_u = U[int(np.argmax(u_all))]
+                best_clearance = float(np.max(u_all))
+                best = members(best_u[None, :])
+                k_i, k_f = float(best[0, 1]), float(best[0, 2])
+            raise NoCollisionFreePath(
+                f"no collision-free member of the cubic family exists for |k_i|, |k_f| in [{k_lo:.6g}, {k_hi:.6g}] "
+                f"({'backward' if backward else 'forward'}): best clearance found {best_clearance:.6g} m "
+                f"(<= {min_clearance} m) at k_i = {k_i:.6g}, k_f = {k_f:.6g}. Try the other direction, a wider "
+                f"k_range, a via point, or a planner outside this family (chapter 12).",
+                best_clearance, (k_i, k_f))
 
     try:
         cubic = plan_cubic(start, goal, k_i, k_f)
@@ -421,9 +723,13 @@ def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = 
         raise PlanningError(f"the best member of the cubic family, k_i = {k_i:.6g}, k_f = {k_f:.6g}, is refused: {exc}"
                             ) from exc
     path = cubic.geometric(samples)
-    k = np.array([[k_i, k_f]])
-    max_kappa = float(family.max_curvature(k)[0])
-    half_gap = 0.5 * float(np.max(np.hypot(np.diff(path.x), np.diff(path.y))))
+    # max |kappa| = |w~ / v~| (11.46), (11.47) at the samples, as the cubic planner gives them; at a cusp (v~ = 0) or
+    # where the path would need one, from the family's samples instead (inf at a stationary sample)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        max_kappa = float(np.max(np.abs(path.w / path.v)))
+    if cubic.stationary or not math.isfinite(max_kappa):
+        max_kappa = float(family.max_curvature(best[:, 1:])[0])
+    half_gap = 0.5 * float(np.hypot(path.x[1:] - path.x[:-1], path.y[1:] - path.y[:-1]).max())
     value = best_clearance if objective == "max_min_clearance" else max_kappa
     return OptimisedCubic(k_i, k_f, objective, value, best_clearance, best_clearance - half_gap, max_kappa,
                           cubic, path, evaluations)

@@ -57,9 +57,9 @@ def _positive(name: str, value: float) -> float:
 
 def _check_path(path: GeometricPath) -> None:
     arrays = (path.s, path.x, path.y, path.theta, path.v, path.w)
-    if not all(np.isfinite(a).all() for a in arrays):
+    if not np.isfinite(np.concatenate([np.ravel(a) for a in arrays])).all():
         raise PlanningError("the path has non-finite samples")
-    if not (np.diff(path.s) > 0.0).all():
+    if not (path.s[1:] > path.s[:-1]).all():
         raise PlanningError("the path parameter s must be strictly increasing")
 
 
@@ -82,21 +82,28 @@ def _rate(path: GeometricPath, rho: float) -> Array:
     return np.where(rate > REST_TOL * float(rate.max()), rate, 0.0)
 
 
+def _arc_length(path: GeometricPath, rate: Array) -> Array:
+    return np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * (path.s[1:] - path.s[:-1]))))
+
+
 def arc_length(path: GeometricPath, rotation_radius: float) -> Array:
     """sigma(s_j): the configuration-space arc length int sqrt(v~^2 + rho^2 w~^2) ds (trapezoid), sigma(s_0) = 0."""
-    rate = _rate(path, _positive("rotation_radius", rotation_radius))
-    return np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(path.s))))
+    return _arc_length(path, _rate(path, _positive("rotation_radius", rotation_radius)))
 
 
 def _by_arc_length(path: GeometricPath, rho: float) -> tuple[GeometricPath, NDArray[np.bool_], Array]:
-    sigma = arc_length(path, rho)
+    rate = _rate(path, rho)
+    sigma = _arc_length(path, rate)
     if not sigma[-1] > 0.0:
         raise PlanningError("the path neither moves nor turns: there is nothing to time")
-    rate = _rate(path, rho)
-    keep = np.concatenate(([True], np.diff(sigma) > 0.0))  # drop samples that do not advance (at rest in between)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.where(rate > 0.0, path.v / rate, 0.0)
-        w = np.where(rate > 0.0, path.w / rate, 0.0)
+    moving = rate > 0.0
+    v = np.divide(path.v, rate, out=np.zeros_like(rate), where=moving)
+    w = np.divide(path.w, rate, out=np.zeros_like(rate), where=moving)
+    advance = sigma[1:] > sigma[:-1]
+    if advance.all():  # the usual case: no sample to drop
+        keep = np.ones(len(sigma), dtype=np.bool_)
+        return GeometricPath(sigma, path.x.copy(), path.y.copy(), path.theta.copy(), v, w), keep, rate
+    keep = np.concatenate(([True], advance))  # drop samples that do not advance (at rest in between)
     reparam = GeometricPath(sigma[keep], path.x[keep], path.y[keep], path.theta[keep], v[keep], w[keep])
     return reparam, keep, rate[keep]
 
@@ -108,13 +115,9 @@ def arc_length_path(path: GeometricPath, rotation_radius: float) -> GeometricPat
     return _by_arc_length(path, rotation_radius)[0]
 
 
-def uniform_scaling(path: GeometricPath, v_max: float, w_max: float, *, wheel_max: float | None = None,
-                    drive: DiffDrive | None = None) -> TimedPath:
-    """The uniform timing law s(tau) = s_i + (s_f - s_i) tau, tau = t / T, with the smallest T meeting (11.53)
-    (and the wheel bounds through (11.14) when given): (11.54), (11.55) with ds/dtau = s_f - s_i."""
-    _check_path(path)
-    v_max, w_max = _positive("v_max", v_max), _positive("w_max", w_max)
-    wheel = _wheel_bound(wheel_max, drive)
+def _scaling(path: GeometricPath, v_max: float, w_max: float,
+             wheel: tuple[float, float, float] | None) -> tuple[float, float, str, tuple[float, float, float]]:
+    """(T, span, tight bound, ratios) of the uniform law on a checked path with checked bounds."""
     span = float(path.s[-1] - path.s[0])
     av, aw = np.abs(path.v), np.abs(path.w)
     # peak ratios to the bounds for T = 1
@@ -124,13 +127,28 @@ def uniform_scaling(path: GeometricPath, v_max: float, w_max: float, *, wheel_ma
     T = max(r for r in ratios if not math.isnan(r))
     if not T > 0.0:
         raise PlanningError("the path neither moves nor turns: there is nothing to time")
-    tight = ("v", "w", "wheel")[int(np.nanargmax(ratios))]
+    tight = ("v", "w", "wheel")[max((i for i in range(3) if not math.isnan(ratios[i])), key=ratios.__getitem__)]
+    return T, span, tight, (ratios[0] / T, ratios[1] / T, ratios[2] / T)
+
+
+def _scaled(path: GeometricPath, T: float, span: float) -> Trajectory:
+    """The trajectory of the uniform law of duration T; it shares the path's x, y and theta arrays."""
     s_dot = span / T
     t = (path.s - path.s[0]) * (T / span)
     t[-1] = T
-    trajectory = Trajectory(t, path.x.copy(), path.y.copy(), path.theta.copy(), path.v * s_dot, path.w * s_dot)
-    return TimedPath(trajectory, path.s.copy(), np.full_like(path.s, s_dot), T, T / span, tight,
-                     (ratios[0] / T, ratios[1] / T, ratios[2] / T))
+    return Trajectory(t, path.x, path.y, path.theta, path.v * s_dot, path.w * s_dot)
+
+
+def uniform_scaling(path: GeometricPath, v_max: float, w_max: float, *, wheel_max: float | None = None,
+                    drive: DiffDrive | None = None) -> TimedPath:
+    """The uniform timing law s(tau) = s_i + (s_f - s_i) tau, tau = t / T, with the smallest T meeting (11.53)
+    (and the wheel bounds through (11.14) when given): (11.54), (11.55) with ds/dtau = s_f - s_i."""
+    _check_path(path)
+    v_max, w_max = _positive("v_max", v_max), _positive("w_max", w_max)
+    T, span, tight, ratios = _scaling(path, v_max, w_max, _wheel_bound(wheel_max, drive))
+    own = GeometricPath(path.s, path.x.copy(), path.y.copy(), path.theta.copy(), path.v, path.w)
+    return TimedPath(_scaled(own, T, span), path.s.copy(), np.full_like(path.s, span / T), T, T / span, tight,
+                     ratios)
 
 
 def plan_trajectory(path: GeometricPath, v_max: float, w_max: float, *, wheel_max: float | None = None,
@@ -143,9 +161,10 @@ def plan_trajectory(path: GeometricPath, v_max: float, w_max: float, *, wheel_ma
     _check_path(path)
     v_max, w_max = _positive("v_max", v_max), _positive("w_max", w_max)
     rho = v_max / w_max if rotation_radius is None else _positive("rotation_radius", rotation_radius)
-    reparam, keep, rate = _by_arc_length(path, rho)
-    timed = uniform_scaling(reparam, v_max, w_max, wheel_max=wheel_max, drive=drive)
-    sigma_dot = 1.0 / timed.scale
+    reparam, keep, rate = _by_arc_length(path, rho)  # fresh arrays, checked by construction: the trajectory keeps them
+    T, span, tight, ratios = _scaling(reparam, v_max, w_max, _wheel_bound(wheel_max, drive))
+    scale = T / span
+    sigma_dot = 1.0 / scale
     with np.errstate(divide="ignore"):
         s_dot = np.where(rate > 0.0, sigma_dot / rate, 0.0)
-    return TimedPath(timed.trajectory, path.s[keep], s_dot, timed.duration, timed.scale, timed.tight, timed.ratios)
+    return TimedPath(_scaled(reparam, T, span), path.s[keep], s_dot, T, scale, tight, ratios)
