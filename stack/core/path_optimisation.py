@@ -393,8 +393,10 @@ def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: A
                 sizes.append(h)
             counts.append(n)
         candidates = np.array(centres)[:, None, :] + np.array(sizes)[:, None, None] * directions
-        np.maximum(candidates, lo, out=candidates)  # clipped to the box, as np.clip
-        np.minimum(candidates, hi, out=candidates)
+        if any(position[i][d] - steps[i] < low[d] or position[i][d] + steps[i] > high[d] for i in active
+               for d in range(dim)):  # else every neighbour is inside the box
+            np.maximum(candidates, lo, out=candidates)  # clipped to the box, as np.clip
+            np.minimum(candidates, hi, out=candidates)
         batch = candidates.reshape(-1, dim)
         n_rows = len(candidates)
         stretch = [j for j, i in enumerate(active) if streak[i] >= 2 and steps[i] <= quarter] if extrapolate else []
@@ -413,11 +415,12 @@ def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: A
         else:
             values = np.asarray(f(batch), dtype=np.float64)
         evaluations += len(values)
-        stencil = values[:n_rows * n_dir].reshape(n_rows, n_dir)
-        best, best_value = stencil.argmin(axis=1).tolist(), stencil.min(axis=1).tolist()
+        best = values[:n_rows * n_dir].reshape(n_rows, n_dir).argmin(axis=1).tolist()
+        listed = values.tolist()
+        best_value = [listed[r * n_dir + b] for r, b in enumerate(best)]
         extras: dict[int, tuple[float, list[float]]] = {}  # per row of `active`: its best extrapolation
         if extra:
-            tried = values[n_rows * n_dir:].tolist()
+            tried = listed[n_rows * n_dir:]
             for r, j in enumerate(stretch):
                 mine = tried[r * n_extra:(r + 1) * n_extra]
                 v = min(mine)
