@@ -73,9 +73,8 @@ def make_plan(cfg: Config, goal: Any, odom: Any, planner: str, params: dict[str,
 
 def path_message(p: Plan, t0: float, frame: str) -> Any:
     traj = p.trajectory
-    poses = [msgs.pose_stamped(t0 + float(t), frame, float(x), float(y), float(th))
-             for t, x, y, th in zip(traj.t, traj.x, traj.y, traj.theta, strict=True)]
-    return msgs.msg_class(msgs.PATH)(header=msgs.header(t0, frame), poses=poses)
+    poses = list(zip(traj.x.tolist(), traj.y.tolist(), traj.theta.tolist(), strict=True))
+    return msgs.path(t0, frame, poses, stamps=(t0 + traj.t).tolist())
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:

@@ -251,12 +251,6 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     return cfg
 
 
-def config_from_dict(data: dict[str, Any]) -> Config:
-    cfg = _merge(Config(), data, "")
-    validate(cfg)
-    return cfg
-
-
 def validate(cfg: Config) -> None:
     positive = {
         "robot.wheel_radius": cfg.robot.wheel_radius,

@@ -157,8 +157,11 @@ def wheel_ticks(
     )
 
 
-def path(t: float, frame_id: str, poses: list[tuple[float, float, float]]) -> Any:
-    return msg_class(PATH)(header=header(t, frame_id), poses=[pose_stamped(t, frame_id, *p) for p in poses])
+def path(t: float, frame_id: str, poses: list[tuple[float, float, float]], stamps: list[float] | None = None) -> Any:
+    """nav_msgs/Path stamped t; each pose stamped with its own time when `stamps` is given, else with t."""
+    times = stamps if stamps is not None else [t] * len(poses)
+    return msg_class(PATH)(header=header(t, frame_id),
+                           poses=[pose_stamped(ti, frame_id, *p) for ti, p in zip(times, poses, strict=True)])
 
 
 def can_frame(t: float, arbitration_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False,
