@@ -65,3 +65,4 @@ def test_killed_launcher_leaves_no_orphans(tmp_path):
     proc.kill()
     proc.wait(timeout=10)
     assert wait_gone(endpoint, 15.0) == []
+

@@ -31,7 +31,7 @@ from mcap.reader import make_reader
 
 from stack.core.geometry import Pose2D, wrap_angle
 from trundle import msgs, topics
-from trundle.component import add_common_args, config_from_args, setup_logging
+from trundle.component import add_common_args, config_from_args, setup_logging, stop_on_signals
 from trundle.config import Config, ConfigError
 from trundle.transport import ALIVE_PREFIX, Counter, EndpointInUseError, Publisher, open_session, subscribe
 
@@ -317,12 +317,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     goal = Pose2D(*cfg.scenario.goal)
     launcher = Launcher(cfg, args)
 
-    def on_signal(signum: int, _frame: Any) -> None:
-        log.info("received %s: stopping every component", signal.Signals(signum).name)
-        launcher.stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop_on_signals(launcher.stop, "launcher")
     try:
         launcher.open()
     except EndpointInUseError as exc:

@@ -40,6 +40,25 @@ def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(message)s")
 
 
+def stop_on_signals(stop: threading.Event, name: str) -> None:
+    """SIGINT and SIGTERM set `stop`, once.
+
+    A second signal can arrive while the handler is inside Event.set() holding its lock (PR_SET_PDEATHSIG, Ctrl-C
+    pressed twice); re-entering Event.set() there deadlocks the process, so later signals only see the flag.
+    """
+    signalled = [False]
+
+    def handler(signum: int, _frame: Any) -> None:
+        if signalled[0]:
+            return
+        signalled[0] = True
+        log.info("%s: received %s, stopping", name, signal.Signals(signum).name)
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
 class Latest:
     """The newest message of one subscription and its monotonic receive time; written by a callback thread."""
 
@@ -79,12 +98,7 @@ class Component:
         self._token: Any = None
         self._subs: list[Any] = []
         self.loops: list[FixedRate] = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, signum: int, _frame: Any) -> None:
-        log.info("%s: received %s, stopping", self.name, signal.Signals(signum).name)
-        self.stop.set()
+        stop_on_signals(self.stop, name)
 
     def key(self, topic: topics.Topic) -> str:
         return topics.robot_key(self.ns, topic)
