@@ -39,7 +39,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation),
         cfg.robot.counts_per_wheel_turn,
         loc.method,
-        Pose2D(0.0, 0.0, 0.0),
+        Pose2D(*(float(v) for v in loc.initial_pose)),
         Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
     )
     inbox: deque[Any] = deque(maxlen=1000)

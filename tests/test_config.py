@@ -14,10 +14,10 @@ def test_defaults_are_valid_and_loopback():
 
 def test_file_and_overrides(tmp_path):
     f = tmp_path / "robot.toml"
-    f.write_text('[can]\ninterface = "socketcan"\nchannel = "can0"\n[control]\nk1 = 0.5\n')
-    cfg = load_config(f, ["control.k2=4", "robot.left.direction=-1", 'scenario.goal=[1.0, 2.0, 0.5]'])
+    f.write_text('[can]\ninterface = "socketcan"\nchannel = "can0"\n[control.params.posture]\nk1 = 0.5\n')
+    cfg = load_config(f, ["control.params.posture.k2=4", "robot.left.direction=-1", 'scenario.goal=[1.0, 2.0, 0.5]'])
     assert (cfg.can.interface, cfg.can.channel) == ("socketcan", "can0")
-    assert (cfg.control.k1, cfg.control.k2) == (0.5, 4.0)
+    assert cfg.control.params["posture"] == {"k1": 0.5, "k2": 4}
     assert cfg.robot.left.direction == -1
     assert cfg.scenario.goal == [1.0, 2.0, 0.5]
 
@@ -31,8 +31,12 @@ def test_tables_merge_key_by_key():
 
 @pytest.mark.parametrize("override, message", [
     ("control.k9=1", "unknown config key 'control.k9'"),
-    ("control.k1=-1", "must be > 0"),
-    ("control.k1=abc", "must be a number"),
+    ("control.params.posture.k1=-1", "k1 must be > 0"),
+    ("control.params.posture.k1=abc", "k1 must be a finite number"),
+    ("control.params.posture.k9=1", "has no gain k9"),
+    ("control.params.pid.k1=1", "not a controller"),
+    ("control.controller=pid", "unknown controller 'pid'"),
+    ("control.params.io_linearization.b=0", "b must be non-zero"),
     ("robot.right.node_id=0", "must differ"),
     ("localization.method=magic", "euler, rk2 or exact"),
     ("scenario.goal=[1, 2]", "[x, y, theta]"),

@@ -111,11 +111,15 @@ class LocalizationConfig:
     left_radius_scale: float = 1.0
     right_radius_scale: float = 1.0
     separation_scale: float = 1.0
+    # Pose of base_link in frame odom at start [x m, y m, theta rad]; set it to emulator.initial_pose to make odom
+    # coincide with the emulator's world frame.
+    initial_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 @dataclass
 class PlanningConfig:
-    # One of stack.core.planners.PLANNERS: cubic, chained, parameterized, optimal_cubic, reeds_shepp.
+    # One of stack.core.planners.PLANNERS: cubic, chained, parameterized, optimal_cubic, reeds_shepp; or "none": the
+    # goal goes straight to a regulation controller, with no path.
     planner: str = "cubic"
     # Parameters per planner, e.g. {cubic = {k_i = 3.0}, chained = {transform = "11.23"}}; see `trundle plan --help`.
     params: dict[str, Any] = field(default_factory=lambda: {"cubic": {"k_i": 3.0}})
@@ -127,13 +131,14 @@ class PlanningConfig:
 @dataclass
 class ControlConfig:
     rate_hz: float = 50.0
-    # Posture regulation (11.81)(11.82), the chapter's Fig. 11.20 gains.
-    k1: float = 1.0
-    k2: float = 2.5
-    k3: float = 3.0
-    goal_tolerance: float = 0.01  # [m] position tolerance at which the goal counts as reached
+    # One of stack.core.controllers.CONTROLLERS: approx_linearization, nonlinear, io_linearization (track the
+    # planning reference), cartesian, posture (regulate to the planned goal).
+    controller: str = "posture"
+    # Gains per controller, merged over the chapter's (see `trundle controllers`), e.g. {nonlinear = {k2 = 2.0}}.
+    params: dict[str, Any] = field(default_factory=dict)
+    goal_tolerance: float = 0.01  # [m] position tolerance at which a regulator's goal counts as reached
     heading_tolerance: float = math.radians(1.0)  # [rad]
-    stale_periods: int = 3  # commands go to zero after this many periods without odometry
+    stale_periods: int = 3  # commands go to zero after this many periods without odometry (or reference)
 
 
 @dataclass
@@ -269,8 +274,8 @@ def validate(cfg: Config) -> None:
         "localization.separation_scale": cfg.localization.separation_scale,
         "planning.rate_hz": cfg.planning.rate_hz,
         "control.rate_hz": cfg.control.rate_hz,
-        "control.k1": cfg.control.k1,
-        "control.k2": cfg.control.k2,
+        "control.goal_tolerance": cfg.control.goal_tolerance,
+        "control.heading_tolerance": cfg.control.heading_tolerance,
     }
     for name, value in positive.items():
         if not value > 0:
@@ -282,12 +287,28 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"CAN node id {side.node_id} out of range 0..63")
         if side.direction not in (1, -1):
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
+    _validate_controller(cfg.control)
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
         raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
     if not cfg.planning.reference_rate_hz > 0 or not cfg.planning.dt > 0:
         raise ConfigError("planning.reference_rate_hz and planning.dt must be > 0")
-    for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose)):
+    for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose),
+                       ("localization.initial_pose", cfg.localization.initial_pose)):
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
             raise ConfigError(f"config '{name}' must be [x, y, theta] (m, m, rad), got {pose!r}")
+
+
+def _validate_controller(c: ControlConfig) -> None:
+    from stack.core.controllers import CONTROLLERS, ControllerError, make_controller
+
+    unknown = sorted(set(c.params) - set(CONTROLLERS))
+    if unknown:
+        raise ConfigError(f"control.params.{unknown[0]}: not a controller; gains are keyed by controller "
+                          f"({', '.join(CONTROLLERS)})")
+    for name in {c.controller, *c.params}:
+        try:
+            make_controller(name, c.params.get(name, {}))
+        except ControllerError as exc:
+            raise ConfigError(f"config control: {exc}") from None

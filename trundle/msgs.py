@@ -164,6 +164,18 @@ def path(t: float, frame_id: str, poses: list[tuple[float, float, float]], stamp
                            poses=[pose_stamped(ti, frame_id, *p) for ti, p in zip(times, poses, strict=True)])
 
 
+def path_samples(msg: Any) -> tuple[list[float], list[float], list[float], list[float]]:
+    """(stamps [s], x, y, theta) of a nav_msgs/Path, pose by pose."""
+    stamps, xs, ys, ths = [], [], [], []
+    for ps in msg.poses:
+        x, y, th = pose_xytheta(ps.pose)
+        stamps.append(to_seconds(ps.header.stamp))
+        xs.append(x)
+        ys.append(y)
+        ths.append(th)
+    return stamps, xs, ys, ths
+
+
 def can_frame(t: float, arbitration_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False,
               is_error: bool = False, dlc: int | None = None) -> Any:
     payload = np.zeros(8, dtype=np.uint8)

@@ -36,6 +36,8 @@ CAN_RX = Topic("can/rx", msgs.CAN_FRAME, "~400 Hz", "bridge", "every raw frame r
 CAN_TX = Topic("can/tx", msgs.CAN_FRAME, "~200 Hz", "bridge", "every raw frame sent to the bus")
 ODOM = Topic("odom", msgs.ODOMETRY, "100 Hz", "localization", "odometric pose in frame odom, exact integration")
 GOAL_POSE = Topic("goal_pose", msgs.POSE_STAMPED, "on demand", "user / launcher", "goal request (frame odom)")
+REFERENCE_PATH = Topic("reference_path", msgs.PATH, "on demand", "user / launcher",
+                       "a trajectory to track: poses stamped with their time on it, frame odom (starts on arrival)")
 PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "5 Hz", "planning", "the goal being planned for")
 PLAN = Topic("planning/path", msgs.PATH, "5 Hz", "planning",
              "planned path, each pose stamped with its time on the trajectory (section 11.5)")
@@ -43,14 +45,14 @@ REFERENCE = Topic("planning/reference", msgs.ODOMETRY, "50 Hz", "planning",
                   "reference trajectory sampled at the odometry stamp: pose, v_d, w_d (frame odom)")
 CMD_VEL = Topic("cmd_vel", msgs.TWIST_STAMPED, "50 Hz", "control", "body twist command v [m/s], omega [rad/s]")
 CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "control",
-                       "regulation state, rho/gamma/delta (11.80), goal reached flag")
+                       "controller state, the error it acts on and its heading error, saturation scale")
 DIAGNOSTICS = Topic("diagnostics", msgs.DIAGNOSTIC_ARRAY, "1 Hz per process", "every component",
                     "loop count, overruns, bad-input counters")
 GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",
                      "plant pose in frame world (under sim/, never read by the stack)")
 
-ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, PLANNED_GOAL,
-                PLAN, REFERENCE, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
+ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, REFERENCE_PATH,
+                PLANNED_GOAL, PLAN, REFERENCE, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
 
 # Queryable of the planning process: payload a goal (PoseStamped, CDR), selector parameters the planner and its
 # parameters (planner=reeds_shepp;v_max=0.4); replies the Path, or an error naming what is wrong.

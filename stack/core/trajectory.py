@@ -80,5 +80,26 @@ class Trajectory:
             return Twist2D(0.0, 0.0)
         return Twist2D(float(np.interp(t, self.t, self.v)), float(np.interp(t, self.t, self.w)))
 
+    @classmethod
+    def from_poses(cls, t: Array, x: Array, y: Array, theta: Array) -> Trajectory:
+        """A trajectory from timed poses alone (a received nav_msgs/Path): the inputs by finite differences.
+
+        Over each interval [t_k, t_k+1] the unicycle (11.13) moves along the chord: v_k = +-|p_k+1 - p_k| / dt, signed
+        by the chord's projection on the mean heading (backward motion), w_k = (theta_k+1 - theta_k) / dt with theta
+        unwrapped. The last sample repeats the last interval's inputs; times are shifted so t[0] = 0.
+        """
+        t = np.asarray(t, dtype=np.float64) - float(t[0])
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        theta = np.unwrap(np.asarray(theta, dtype=np.float64))
+        dt = np.diff(t)
+        if len(t) < 2 or not (dt > 0).all():
+            raise ValueError("a trajectory needs at least two poses with strictly increasing stamps")
+        dx, dy, dth = np.diff(x), np.diff(y), np.diff(theta)
+        mid = theta[:-1] + dth / 2
+        sign = np.where(dx * np.cos(mid) + dy * np.sin(mid) < 0.0, -1.0, 1.0)
+        v = sign * np.hypot(dx, dy) / dt
+        w = dth / dt
+        return cls(t, x, y, theta, np.append(v, v[-1]), np.append(w, w[-1]))
+
     def peak_speeds(self) -> tuple[float, float]:
         return float(np.max(np.abs(self.v))), float(np.max(np.abs(self.w)))
