@@ -128,9 +128,11 @@ class Shell:
                                            is_extended=msg.is_extended_id))
 
     def send(self, frames: list[Frame]) -> None:
+        stamp = self.wall0 + self.sim_time  # the simulated instant the frames belong to (see the zenoh bus)
         for frame in frames:
             try:
-                self.bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
+                self.bus.send(can.Message(timestamp=stamp, arbitration_id=frame.arbitration_id, data=frame.data,
+                                          is_extended_id=False))
             except Exception as exc:  # a full TX queue or a dropped session must not stop the emulator
                 self.counters["send_errors"] += 1
                 self.logs.log(logging.ERROR, "CAN send of 0x%03X failed: %s", frame.arbitration_id, exc)

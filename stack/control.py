@@ -22,7 +22,7 @@ import math
 import time
 from typing import Any
 
-from stack.core.controllers import CONTROLLERS, Command, Tolerances, make_controller
+from stack.core.controllers import CONTROLLERS, Command, Controller, ControllerError, Tolerances, make_controller
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D
 from stack.core.reference import RefSample, advance
@@ -30,7 +30,7 @@ from stack.core.speed_limiter import SpeedLimits, limit
 from stack.core.tracking import NonPersistentReferenceError
 from trundle import msgs, topics
 from trundle.component import Component, run_main
-from trundle.config import Config
+from trundle.config import Config, ControlConfig
 
 log = logging.getLogger("control")
 
@@ -44,11 +44,28 @@ def reference_sample(msg: Any) -> RefSample:
     return RefSample(pose, v, w, v * math.cos(pose.theta), v * math.sin(pose.theta))
 
 
+def controller_from(c: ControlConfig) -> Controller:
+    """The configured controller; ControllerError (naming the key) for an unknown one or unusable gains of any."""
+    for name, gains in c.params.items():  # gains of the other controllers too: a typo is refused, not ignored
+        try:
+            make_controller(name, gains)
+        except ControllerError as exc:
+            raise ControllerError(f"control.params.{name}: {exc}") from None
+    try:
+        return make_controller(c.controller, c.params.get(c.controller, {}),
+                               Tolerances(c.goal_tolerance, c.heading_tolerance))
+    except ControllerError as exc:
+        raise ControllerError(f"control.controller: {exc}") from None
+
+
 def run(cfg: Config, _args: argparse.Namespace) -> int:
-    comp = Component("control", cfg)
     c = cfg.control
-    controller = make_controller(c.controller, c.params.get(c.controller, {}),
-                                 Tolerances(c.goal_tolerance, c.heading_tolerance))
+    try:
+        controller = controller_from(c)
+    except ControllerError as exc:
+        log.error("%s", exc)
+        return 2
+    comp = Component("control", cfg)
     spec = CONTROLLERS[c.controller]
     drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
     limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)

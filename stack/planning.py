@@ -85,7 +85,7 @@ def path_message(p: Plan, t0: float, frame: str) -> Any:
     if idx[-1] != len(traj.t) - 1:
         idx.append(len(traj.t) - 1)  # always end on the goal
     poses = [(float(traj.x[i]), float(traj.y[i]), float(traj.theta[i])) for i in idx]
-    return msgs.path(t0, frame, poses, stamps=[t0 + float(traj.t[i]) for i in idx])
+    return msgs.path(t0, frame, poses, offsets=[float(traj.t[i]) for i in idx])
 
 
 def received_plan(msg: Any) -> Plan:

@@ -31,12 +31,7 @@ def test_tables_merge_key_by_key():
 
 @pytest.mark.parametrize("override, message", [
     ("control.k9=1", "unknown config key 'control.k9'"),
-    ("control.params.posture.k1=-1", "k1 must be > 0"),
-    ("control.params.posture.k1=abc", "k1 must be a finite number"),
-    ("control.params.posture.k9=1", "has no gain k9"),
-    ("control.params.pid.k1=1", "not a controller"),
-    ("control.controller=pid", "unknown controller 'pid'"),
-    ("control.params.io_linearization.b=0", "b must be non-zero"),
+    ("control.goal_tolerance=0", "must be > 0"),
     ("robot.right.node_id=0", "must differ"),
     ("localization.method=magic", "euler, rk2 or exact"),
     ("scenario.goal=[1, 2]", "[x, y, theta]"),

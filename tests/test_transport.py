@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import can
 import pytest
@@ -88,6 +89,15 @@ def test_zenoh_can_bus_between_two_nodes(endpoint):
 
         assert until(got, poll)
         assert received[0].arbitration_id == 0x02D and bytes(received[0].data) == bytes(range(8))
+        # an unstamped frame is stamped with its send time; a stamped one keeps the sender's instant
+        assert abs(received[0].timestamp - time.time()) < 5.0
+        while b.recv(timeout=0.2) is not None:  # drain the repeats of the first frame
+            pass
+        stamped = can.Message(timestamp=1234.5, arbitration_id=0x009, data=bytes(8), is_extended_id=False)
+        a.send(stamped)
+        got_stamped = b.recv(timeout=5)
+        assert got_stamped is not None and got_stamped.arbitration_id == 0x009
+        assert got_stamped.timestamp == pytest.approx(1234.5, abs=1e-9)
         assert a.recv(timeout=0.2) is None  # no echo of one's own frames
         assert other.recv(timeout=0.2) is None  # channels are separate segments
         rtr = can.Message(arbitration_id=0x029, is_remote_frame=True, dlc=8, is_extended_id=False)

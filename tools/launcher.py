@@ -5,6 +5,11 @@ component announces readiness with a Zenoh liveliness token; the launcher waits 
 until control reports the goal reached (or the scenario times out), then stops the components in reverse data-flow
 order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and SIGTERM take the same path. Children get
 PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
+
+With --scenario NAME one of the chapter's cases runs instead (`stack.core.cases`, listed below): every process gets the
+case's configuration (`tools.scenarios.overrides`; your own --set still wins), the launcher sends the case's goal or
+reference path, runs for the case's duration in message time, and judges the recorded run against the pure
+simulation of the same case (summary.json, key "scenario").
 """
 
 from __future__ import annotations
@@ -29,7 +34,12 @@ from typing import Any
 import zenoh
 from mcap.reader import make_reader
 
+from stack.control import controller_from
+from stack.core.cases import CASES, Case, simulate_case
+from stack.core.controllers import ControllerError
+from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, wrap_angle
+from tools import scenarios
 from trundle import msgs, topics
 from trundle.component import add_common_args, config_from_args, setup_logging, stop_on_signals
 from trundle.config import Config, ConfigError
@@ -38,6 +48,7 @@ from trundle.transport import ALIVE_PREFIX, Counter, EndpointInUseError, Publish
 log = logging.getLogger("launcher")
 
 READY_TIMEOUT = 30.0  # [s] for every component to announce itself
+RESEND_AFTER = 3.0  # [s] before a goal or reference path that planning does not serve is sent again
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
 
 
@@ -78,6 +89,7 @@ class Observed:
     alive: set[str] = field(default_factory=set)
     control_state: str = ""
     planned_goal: Any = None
+    path_stamp: float | None = None  # header stamp (the start t0) of the latest planning/path
     diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
     truth: deque[tuple[float, Pose2D]] = field(default_factory=lambda: deque(maxlen=400))
     odom: tuple[float, Pose2D] | None = None
@@ -162,14 +174,21 @@ class Launcher:
             with obs.lock:
                 obs.planned_goal = msg
 
+        def on_path(msg: Any) -> None:
+            with obs.lock:
+                obs.path_stamp = msgs.to_seconds(msg.header.stamp)
+
         self._handles.append(self.session.liveliness().declare_subscriber(f"{prefix}*", on_alive, history=True))
         for topic, cb in ((topics.CONTROL_STATUS, on_status), (topics.DIAGNOSTICS, on_diag), (topics.ODOM, on_odom),
-                          (topics.PLANNED_GOAL, on_goal)):
+                          (topics.PLANNED_GOAL, on_goal), (topics.PLAN, on_path)):
             self._handles.append(subscribe(self.session, topics.robot_key(self.ns, topic), topic.type, cb,
                                            self.counters))
         self._handles.append(subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
                                        on_truth, self.counters))
-        self.goal_pub = Publisher(self.session, topics.robot_key(self.ns, topics.GOAL_POSE), topics.GOAL_POSE.type)
+        self.goal_pub = Publisher(self.session, topics.robot_key(self.ns, topics.GOAL_POSE), topics.GOAL_POSE.type,
+                                  block=True)
+        self.reference_pub = Publisher(self.session, topics.robot_key(self.ns, topics.REFERENCE_PATH),
+                                       topics.REFERENCE_PATH.type, block=True)
 
     def close(self) -> None:
         for h in self._handles:
@@ -258,6 +277,53 @@ class Launcher:
             time.sleep(0.05)  # polling the observed state
         return False
 
+    def drive_case(self, case: Case) -> bool:
+        """Send the case's goal or reference path once planning serves nothing, then run for its duration."""
+        drive = DiffDrive(self.cfg.robot.wheel_radius, self.cfg.robot.wheel_separation)
+        duration = case.run_duration(drive)
+        start = time.monotonic()
+        last_send = -math.inf
+        while not self.stop.is_set():
+            now = time.monotonic()
+            with self.observed.lock:
+                planned, path_stamp, odom = self.observed.planned_goal, self.observed.path_stamp, self.observed.odom
+            served = planned is not None and (case.kind == "regulate" or path_stamp is not None)
+            if not served and now - last_send > RESEND_AFTER:
+                if case.kind == "track":
+                    self.reference_pub.put(scenarios.reference_path(case, time.time(), drive))
+                    log.info("reference path sent: %s, %.1f s", case.reference_name, duration)
+                else:
+                    assert case.goal is not None
+                    self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *case.goal))
+                    log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *case.goal)
+                last_send = now
+            if served and odom is not None:
+                t0 = msgs.to_seconds(planned.header.stamp) if case.kind == "regulate" else path_stamp
+                assert t0 is not None
+                if odom[0] - t0 >= duration:
+                    log.info("case %s ran for %.1f s of message time", case.name, odom[0] - t0)
+                    return True
+            dead = self.dead_child()
+            if dead is not None:
+                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
+                return False
+            if now - start > duration + self.cfg.scenario.timeout:
+                log.error("case %s did not run its %.1f s within %.0f s (control state '%s')", case.name, duration,
+                          duration + self.cfg.scenario.timeout, self.observed.control_state)
+                return False
+            time.sleep(0.05)  # polling the observed state
+        return False
+
+    def judge(self, case: Case) -> dict[str, Any]:
+        """The recorded run of `case` against its pure simulation (call after the recorder has stopped)."""
+        drive = DiffDrive(self.cfg.robot.wheel_radius, self.cfg.robot.wheel_separation)
+        closed = scenarios.load_run(self.run_dir / "run.mcap", case, drive, self.ns)
+        if closed is None:
+            return {"name": case.name, "error": "the log holds no start of the case or no ground truth after it"}
+        pure = simulate_case(case, drive)
+        return {"name": case.name, "figure": case.figure, "closed_loop": closed.metrics()._asdict(),
+                "pure_simulation": pure.metrics()._asdict(), **scenarios.comparison(closed, pure)}
+
     def summary(self, goal: Pose2D, reached: bool) -> dict[str, Any]:
         with self.observed.lock:
             truth = list(self.observed.truth)
@@ -305,6 +371,18 @@ def print_summary(result: dict[str, Any]) -> None:
     if "odom_vs_truth_position_m" in result:
         print(f"odometry vs ground truth       : {1000 * result['odom_vs_truth_position_m']:.3f} mm, "
               f"{math.degrees(result['odom_vs_truth_heading_rad']):.3f} deg")
+    case = result.get("scenario")
+    if case and "closed_loop" in case:
+        closed, pure = case["closed_loop"], case["pure_simulation"]
+        print(f"scenario {case['name']} (Fig. {case['figure']}), {case['t_end_s']:.1f} s:")
+        print(f"  {'':16} {'final err':>10} {'peak err':>10} {'t(<5 cm)':>9} {'peak |v|':>9} {'peak |w|':>9}")
+        for label, m in (("closed loop", closed), ("pure simulation", pure)):
+            print(f"  {label:16} {100 * m['final_error']:8.2f}cm {100 * m['peak_error']:8.1f}cm "
+                  f"{m['time_to_5cm']:8.2f}s {m['peak_v']:7.2f}m/s {m['peak_w']:5.2f}rad/s")
+        print(f"  closed loop ends {100 * case['final_vs_pure_m']:.2f} cm, "
+              f"{math.degrees(case['final_vs_pure_heading_rad']):.2f} deg from the pure simulation")
+    elif case:
+        print(f"scenario {case['name']}: {case['error']}")
     print("messages per topic (in run.mcap):")
     for topic, n in result["message_counts"].items():
         print(f"  {topic:<28} {n:>7}")
@@ -314,7 +392,12 @@ def print_summary(result: dict[str, Any]) -> None:
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
-    goal = Pose2D(*cfg.scenario.goal)
+    case = CASES[args.scenario] if args.scenario else None
+    goal = case.goal if case is not None and case.goal is not None else Pose2D(*cfg.scenario.goal)
+    if case is not None and case.kind == "track":
+        ref = case.build_reference(DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation))
+        assert ref is not None
+        goal = ref.sample(case.run_duration()).pose  # where the reference is at the end of the case
     launcher = Launcher(cfg, args)
 
     stop_on_signals(launcher.stop, "launcher")
@@ -330,10 +413,13 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         if ok:
             pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
             log.info("all components ready (%s)", pids)
-            reached = launcher.drive(goal)
+            reached = launcher.drive_case(case) if case is not None else launcher.drive(goal)
     finally:
         launcher.stop_all()
         result = launcher.summary(goal, reached)
+        if case is not None:
+            result["scenario"] = launcher.judge(case)
+            (launcher.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         launcher.close()
     print_summary(result)
     if launcher.stop.is_set():
@@ -341,16 +427,27 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     return 0 if reached else 1
 
 
+def scenario_help() -> str:
+    lines = ["scenarios (the chapter's simulation cases, `trundle report` runs them all):"]
+    lines += [f"  {c.name:<24} Fig. {c.figure:<6} {c.title}" for c in CASES.values()]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="trundle run", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        prog="trundle run", description=__doc__, epilog=scenario_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
     parser.add_argument("--out-dir", default="runs", help="parent directory of the run directory (default: runs)")
     parser.add_argument("--viewer", choices=["none", "web"], default="none",
                         help="none: write run.rrd only; web: also serve the Rerun web viewer on 127.0.0.1")
     parser.add_argument("--goal", metavar="X,Y,THETA", help="goal pose [m, m, rad] (default: scenario.goal)")
+    parser.add_argument("--scenario", metavar="NAME", choices=sorted(CASES),
+                        help="run one of the chapter's cases (listed below) instead of a goal")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "launcher")
+    if args.goal and args.scenario:
+        parser.error("--goal and --scenario exclude each other: a scenario brings its own goal or reference")
     if args.goal:
         try:
             x, y, th = (float(v) for v in args.goal.split(","))
@@ -359,7 +456,12 @@ def main(argv: list[str] | None = None) -> int:
         args.overrides.append(f"scenario.goal=[{x}, {y}, {th}]")
     try:
         cfg = config_from_args(args)
-    except ConfigError as exc:
+        if args.scenario:
+            # the case's setup first, so the user's own --set still wins
+            args.overrides = scenarios.overrides(CASES[args.scenario], cfg) + list(args.overrides)
+            cfg = config_from_args(args)
+        controller_from(cfg.control)  # refuse bad gains here, not after the whole stack has started
+    except (ConfigError, ControllerError) as exc:
         log.error("%s", exc)
         return 2
     os.environ.setdefault("PYTHONUNBUFFERED", "1")

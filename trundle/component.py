@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML file overriding the embedded defaults")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override one config value, e.g. --set control.k1=0.8 (repeatable)")
+                        help="override one config value, e.g. --set control.params.posture.k1=0.8 (repeatable)")
     parser.add_argument("--zenoh", metavar="ENDPOINT", help="Zenoh rendezvous endpoint (default tcp/127.0.0.1:7447)")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -160,7 +160,8 @@ class Component:
 
 def run_main(name: str, build: Any, argv: list[str] | None, description: str, extra_args: Any = None) -> int:
     """Parse args, build the component's runner and run it; config errors exit 2 with the reason."""
-    parser = argparse.ArgumentParser(prog=f"trundle {name}", description=description)
+    parser = argparse.ArgumentParser(prog=f"trundle {name}", description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
     if extra_args is not None:
         extra_args(parser)

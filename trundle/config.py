@@ -287,7 +287,6 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"CAN node id {side.node_id} out of range 0..63")
         if side.direction not in (1, -1):
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
-    _validate_controller(cfg.control)
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
@@ -299,16 +298,3 @@ def validate(cfg: Config) -> None:
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
             raise ConfigError(f"config '{name}' must be [x, y, theta] (m, m, rad), got {pose!r}")
 
-
-def _validate_controller(c: ControlConfig) -> None:
-    from stack.core.controllers import CONTROLLERS, ControllerError, make_controller
-
-    unknown = sorted(set(c.params) - set(CONTROLLERS))
-    if unknown:
-        raise ConfigError(f"control.params.{unknown[0]}: not a controller; gains are keyed by controller "
-                          f"({', '.join(CONTROLLERS)})")
-    for name in {c.controller, *c.params}:
-        try:
-            make_controller(name, c.params.get(name, {}))
-        except ControllerError as exc:
-            raise ConfigError(f"config control: {exc}") from None

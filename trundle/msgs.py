@@ -157,19 +157,37 @@ def wheel_ticks(
     )
 
 
-def path(t: float, frame_id: str, poses: list[tuple[float, float, float]], stamps: list[float] | None = None) -> Any:
-    """nav_msgs/Path stamped t; each pose stamped with its own time when `stamps` is given, else with t."""
-    times = stamps if stamps is not None else [t] * len(poses)
-    return msg_class(PATH)(header=header(t, frame_id),
-                           poses=[pose_stamped(ti, frame_id, *p) for ti, p in zip(times, poses, strict=True)])
+def stamp_after(t: float, offset: float) -> Any:
+    """builtin_interfaces/Time of t + offset, added in integer nanoseconds: an epoch-sized t as a float resolves only
+    ~0.2 us, so t + offset computed in floats would jitter the spacing of closely spaced stamps."""
+    base = stamp(t)
+    total = int(base.sec) * 1_000_000_000 + int(base.nanosec) + round(offset * 1e9)
+    return msg_class("builtin_interfaces/msg/Time")(sec=total // 1_000_000_000, nanosec=total % 1_000_000_000)
+
+
+def path(t: float, frame_id: str, poses: list[tuple[float, float, float]], offsets: list[float] | None = None) -> Any:
+    """nav_msgs/Path stamped t; each pose stamped t + its offset [s] when `offsets` is given, else with t."""
+    times = offsets if offsets is not None else [0.0] * len(poses)
+    out = []
+    for dt, p in zip(times, poses, strict=True):
+        ps = pose_stamped(t, frame_id, *p)
+        ps.header.stamp = stamp_after(t, dt)
+        out.append(ps)
+    return msg_class(PATH)(header=header(t, frame_id), poses=out)
 
 
 def path_samples(msg: Any) -> tuple[list[float], list[float], list[float], list[float]]:
-    """(stamps [s], x, y, theta) of a nav_msgs/Path, pose by pose."""
+    """(time of each pose since the first [s], x, y, theta) of a nav_msgs/Path.
+
+    The times are differences of the integer (sec, nanosec) stamps, so epoch-sized stamps keep nanosecond resolution
+    (a float of ~1.7e9 s resolves only ~0.2 us, which finite differences over 20 ms would turn into 1e-5 errors).
+    """
     stamps, xs, ys, ths = [], [], [], []
+    first = msg.poses[0].header.stamp if msg.poses else None
     for ps in msg.poses:
         x, y, th = pose_xytheta(ps.pose)
-        stamps.append(to_seconds(ps.header.stamp))
+        st = ps.header.stamp
+        stamps.append((int(st.sec) - int(first.sec)) + (int(st.nanosec) - int(first.nanosec)) * 1e-9)
         xs.append(x)
         ys.append(y)
         ths.append(th)

@@ -115,12 +115,18 @@ class Counter:
 
 
 class Publisher:
-    """Publishes one ROS 2 type on one key, CDR encoded."""
+    """Publishes one ROS 2 type on one key, CDR encoded.
 
-    def __init__(self, session: zenoh.Session, key: str, typename: str) -> None:
+    Streams drop a sample rather than wait when a link's queue is full (Zenoh's default for puts: the next sample
+    supersedes it). A command sent once (a goal, a whole reference path of a few hundred kB) must not be lost that
+    way: `block=True` waits for queue space instead.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, typename: str, block: bool = False) -> None:
         self.key = key
         self.typename = typename
-        self._pub = session.declare_publisher(key, encoding=encoding_for(typename))
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._pub = session.declare_publisher(key, encoding=encoding_for(typename), congestion_control=congestion)
 
     def put(self, msg: Any) -> None:
         self._pub.put(msgs.encode(msg, self.typename))

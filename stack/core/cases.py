@@ -45,6 +45,8 @@ DEFAULT_DRIVE = DiffDrive(0.05, 0.30)  # the default robot's r and d (trundle.co
 ROBOT_LIMITS = SpeedLimits(0.5, 2.0, 10.0)  # the default robot's bounds [m/s, rad/s, rad/s at the wheel]
 CHAPTER_LIMITS = SpeedLimits(2.0, 8.0, 50.0)  # the chapter's control cases, see the module docstring
 REGULATION_TOLERANCE = Tolerances(1e-3, math.radians(0.1))  # arrival inside the figures' 1 cm / 1 degree verdicts
+TRACK_SETTLE = 20.0  # [s] circle and eight: below 1 cm from then on (issue's bound; the chapter shows convergence)
+IO_TRANSIENT = 3.0  # [s] square: B's error decays as exp(-2 t), from ~1.1 m to under 3 mm by then
 
 
 @dataclass(frozen=True)
@@ -204,6 +206,21 @@ class CaseRun:
         th = np.unwrap(self.theta)
         return Pose2D(float(np.interp(t, self.t, self.x)), float(np.interp(t, self.t, self.y)),
                       wrap_angle(float(np.interp(t, self.t, th))))
+
+    def verdict(self) -> tuple[bool, str]:
+        """The chapter's claim for this kind of case, checked on this run: (holds, what was checked)."""
+        case, m = self.case, self.metrics()
+        if case.kind == "regulate":
+            ok = m.final_error < 0.01 and (case.controller != "posture" or m.final_heading_error < math.radians(1))
+            return ok, "ends < 1 cm" + (" and < 1 deg" if case.controller == "posture" else "") + " from the goal"
+        if case.controller == "io_linearization":
+            late = self.error[self.t >= IO_TRANSIENT]
+            return bool(len(late) and late.max() < 0.05), f"point B within 5 cm after {IO_TRANSIENT:.0f} s"
+        if case.kind == "track":
+            late = self.error[self.t >= TRACK_SETTLE]
+            return bool(len(late) and late.max() < 0.01), f"error < 1 cm from {TRACK_SETTLE:.0f} s on"
+        assert case.goal is not None
+        return self.final.distance_to(case.goal) < 0.01, "ends < 1 cm from the planned goal"
 
     def metrics(self) -> Metrics:
         above = np.nonzero(self.error >= CONVERGED)[0]

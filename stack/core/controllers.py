@@ -69,10 +69,11 @@ class _Tracking:
     """Approximate linearization or nonlinear tracking; (11.62)(11.63) with (11.66)(11.67) or (11.71)(11.72)."""
 
     law: ApproximateLinearization | NonlinearTracking
+    name: str
     needs: str = "reference"
 
     def update(self, pose: Pose2D, reference: RefSample | None, goal: Pose2D | None) -> Command:
-        ref = _need(reference, "reference sample", type(self.law).__name__)
+        ref = _need(reference, "reference sample", self.name)
         error, heading = _cartesian_error(pose, ref)
         return Command(self.law.control(0.0, pose, ref), error, heading, False)
 
@@ -158,12 +159,13 @@ def _positive(name: str, params: Mapping[str, float], *keys: str) -> None:
 
 def _approx(p: dict[str, float], _tol: Tolerances) -> Controller:
     _positive("approx_linearization", p, "zeta", "a", "v_bar")
-    return _Tracking(ApproximateLinearization(LinearizationGains(zeta=p["zeta"], a=p["a"], v_bar=p["v_bar"])))
+    return _Tracking(ApproximateLinearization(LinearizationGains(zeta=p["zeta"], a=p["a"], v_bar=p["v_bar"])),
+                     "approx_linearization")
 
 
 def _nonlinear(p: dict[str, float], _tol: Tolerances) -> Controller:
     _positive("nonlinear", p, "zeta", "a", "k2")
-    return _Tracking(NonlinearTracking(NonlinearGains(zeta=p["zeta"], a=p["a"], k2=p["k2"])))
+    return _Tracking(NonlinearTracking(NonlinearGains(zeta=p["zeta"], a=p["a"], k2=p["k2"])), "nonlinear")
 
 
 def _io(p: dict[str, float], _tol: Tolerances) -> Controller:

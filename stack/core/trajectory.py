@@ -88,11 +88,14 @@ class Trajectory:
         by the chord's projection on the mean heading (backward motion), w_k = (theta_k+1 - theta_k) / dt with theta
         unwrapped. The last sample repeats the last interval's inputs; times are shifted so t[0] = 0.
         """
-        t = np.asarray(t, dtype=np.float64) - float(t[0])
+        t = np.asarray(t, dtype=np.float64)
+        if len(t) < 2:
+            raise ValueError("a trajectory needs at least two poses with strictly increasing stamps")
+        t = t - t[0]
         x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
         theta = np.unwrap(np.asarray(theta, dtype=np.float64))
         dt = np.diff(t)
-        if len(t) < 2 or not (dt > 0).all():
+        if not (dt > 0).all():
             raise ValueError("a trajectory needs at least two poses with strictly increasing stamps")
         dx, dy, dth = np.diff(x), np.diff(y), np.diff(theta)
         mid = theta[:-1] + dth / 2

@@ -5,6 +5,12 @@ machine. Every bus instance publishes on ``vcan/<channel>/<instance id>`` and su
 dropping its own frames, so it behaves like a node on a shared CAN segment (no echo unless receive_own_messages).
 Frames travel as can_msgs/msg/Frame in CDR, the same schema the bridge logs. Registered through the ``can.interface``
 entry point, so ``can.Bus(interface="zenoh", channel="vcan0")`` works anywhere python-can does.
+
+Time on the wire: the frame carries its transmit time in the header stamp, the sender's ``Message.timestamp`` when it
+sets one (the emulator stamps each frame with the simulated instant it was produced at) and the send time otherwise.
+A receiver gets that stamp as the frame's timestamp, the way a kernel CAN stack timestamps a frame at reception on a
+bus with no queueing delay; so an encoder sample's stamp is its measurement instant, not the moment a busy process
+got round to reading it.
 """
 
 from __future__ import annotations
@@ -56,8 +62,9 @@ class ZenohBus(can.BusABC):
             dlc = int(frame.dlc)
             if dlc > 8:
                 raise ValueError(f"dlc {dlc} > 8")
+            stamp = msgs.to_seconds(frame.header.stamp)
             message = can.Message(
-                timestamp=time.time(),
+                timestamp=stamp if stamp > 0.0 else time.time(),
                 arbitration_id=int(frame.id),
                 is_extended_id=bool(frame.is_extended),
                 is_remote_frame=bool(frame.is_rtr),
@@ -75,7 +82,7 @@ class ZenohBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         frame = msgs.can_frame(
-            time.time(),
+            msg.timestamp if msg.timestamp > 0.0 else time.time(),
             msg.arbitration_id,
             b"" if msg.is_remote_frame else bytes(msg.data),
             is_rtr=msg.is_remote_frame,

@@ -1,0 +1,365 @@
+"""The control process over real Zenoh: tracking, refusal, staleness, saturation and a bad controller name.
+
+The test plays localization (`odom`) and planning (`planning/reference`, `planning/goal`) from a feeder thread at
+100 Hz (control goes stale after 3 periods of 20 ms without input) and reads `cmd_vel`, `wheels/cmd`,
+`control/status` and `diagnostics`. A control output carries the stamp of the odometry it used, so each output is
+told apart by the stamp of the inputs that produced it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from stack.core.controllers import CONTROLLERS, make_controller
+from stack.core.diff_drive import DiffDrive
+from stack.core.geometry import Pose2D, Twist2D
+from stack.core.reference import RefSample
+from stack.core.speed_limiter import SpeedLimits, limit
+from tests.test_e2e import free_port
+from trundle import msgs, topics
+from trundle.config import RobotConfig, ZenohConfig
+from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+
+pytestmark = pytest.mark.e2e
+NS = "robot"
+ROBOT = RobotConfig()
+DRIVE = DiffDrive(ROBOT.wheel_radius, ROBOT.wheel_separation)
+LIMITS = SpeedLimits(ROBOT.max_linear_speed, ROBOT.max_angular_speed, ROBOT.max_wheel_speed)
+
+
+class Stream:
+    """Every message of one topic, in arrival order; `wait_for` blocks until one matches (or a deadline)."""
+
+    def __init__(self, session: Any, topic: topics.Topic) -> None:
+        self.items: list[Any] = []
+        self.cond = threading.Condition()
+        self.sub = subscribe(session, topics.robot_key(NS, topic), topic.type, self._on, Counter())
+
+    def _on(self, msg: Any) -> None:
+        with self.cond:
+            self.items.append(msg)
+            self.cond.notify_all()
+
+    def count(self) -> int:
+        with self.cond:
+            return len(self.items)
+
+    def snapshot(self, start: int = 0) -> list[Any]:
+        with self.cond:
+            return list(self.items[start:])
+
+    def wait_index(self, pred: Callable[[Any], bool], timeout: float = 30.0, start: int = 0) -> int | None:
+        """The index of the first message from `start` on that satisfies `pred`, or None at the deadline."""
+        deadline = time.monotonic() + timeout
+        i = start
+        with self.cond:
+            while True:
+                while i < len(self.items):
+                    if pred(self.items[i]):
+                        return i
+                    i += 1
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self.cond.wait(remaining)
+
+    def wait_for(self, pred: Callable[[Any], bool], timeout: float = 30.0, start: int = 0) -> Any:
+        """The first message from index `start` on that satisfies `pred`, or None at the deadline."""
+        i = self.wait_index(pred, timeout, start)
+        return None if i is None else self.snapshot(i)[0]
+
+    def wait_count(self, n: int, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            return self.cond.wait_for(lambda: len(self.items) >= n, max(0.0, deadline - time.monotonic()))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+@contextlib.contextmanager
+def launched(component: str, log_file: Path, *overrides: str) -> Iterator[Any]:
+    """`trundle <component>` on a free endpoint, ready (liveliness token seen); SIGINT at the end must exit 0."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = open_session(ZenohConfig(endpoint=endpoint))
+    cmd = [sys.executable, "-m", "trundle", component, "--zenoh", endpoint]
+    for override in overrides:
+        cmd += ["--set", override]
+    with open(log_file, "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True)
+    ready = threading.Event()
+    token_sub = session.liveliness().declare_subscriber(alive_key(NS, component), lambda _s: ready.set(),
+                                                        history=True)
+    try:
+        assert ready.wait(60), f"{component} did not announce itself:\n{log_file.read_text()}"
+        yield session
+    finally:
+        token_sub.undeclare()
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            code = proc.wait(timeout=10)
+        session.close()
+        assert code == 0, f"{component} exited {code}:\n{log_file.read_text()}"
+
+
+class Feeder:
+    """Publishes the latest goal, reference and odometry (in that order) every 10 ms from a thread."""
+
+    ORDER = (topics.PLANNED_GOAL, topics.REFERENCE, topics.ODOM)
+
+    def __init__(self, session: Any) -> None:
+        self.pubs = {t.key: Publisher(session, topics.robot_key(NS, t), t.type) for t in self.ORDER}
+        self.lock = threading.Lock()
+        self.current: dict[str, Any] = {}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def feed(self, odom: Any = None, reference: Any = None, goal: Any = None) -> None:
+        """From now on publish these (None: not that topic)."""
+        with self.lock:
+            self.current = {topics.ODOM.key: odom, topics.REFERENCE.key: reference, topics.PLANNED_GOAL.key: goal}
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            with self.lock:
+                current = dict(self.current)
+            for t in self.ORDER:
+                if current.get(t.key) is not None:
+                    self.pubs[t.key].put(current[t.key])
+            self.stop.wait(0.01)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
+class Rig:
+    """A running control process with the feeder and the streams it answers on."""
+
+    def __init__(self, session: Any) -> None:
+        self.session = session
+        self.cmd_vel = Stream(session, topics.CMD_VEL)
+        self.wheels = Stream(session, topics.WHEEL_CMD)
+        self.status = Stream(session, topics.CONTROL_STATUS)
+        self.diagnostics = Stream(session, topics.DIAGNOSTICS)
+        self.feeder = Feeder(session)
+
+    def close(self) -> None:
+        self.feeder.close()
+        for s in (self.cmd_vel, self.wheels, self.status, self.diagnostics):
+            s.close()
+
+    def output_at(self, stream: Stream, stamp: Any, timeout: float = 5.0) -> Any:
+        """The newest message of `stream` stamped `stamp` (waiting for one)."""
+        first = stream.wait_for(lambda m: stamp_key(m) == stamp_key(stamp), timeout)
+        assert first is not None, f"no {stream.sub.key_expr} stamped {msgs.to_seconds(stamp)}"
+        return [m for m in stream.snapshot() if stamp_key(m) == stamp_key(stamp)][-1]
+
+
+@pytest.fixture
+def control(tmp_path):
+    """start(*overrides) -> Rig: the control process with `--set` overrides, stopped (exit 0 asserted) at the end."""
+    with contextlib.ExitStack() as stack:
+
+        def start(*overrides: str) -> Rig:
+            session = stack.enter_context(launched("control", tmp_path / "control.log", *overrides))
+            rig = Rig(session)
+            stack.callback(rig.close)
+            return rig
+
+        yield start
+
+
+def stamp_key(m: Any) -> tuple[int, int]:
+    s = m if hasattr(m, "nanosec") else m.header.stamp
+    return int(s.sec), int(s.nanosec)
+
+
+def state(status_msg: Any) -> str:
+    return status_msg.status[0].message
+
+
+def values(status_msg: Any) -> dict[str, str]:
+    return msgs.diagnostic_values(status_msg.status[0])
+
+
+def vw(cmd: Any) -> tuple[float, float]:
+    return cmd.twist.linear.x, cmd.twist.angular.z
+
+
+def odometry(t: float, x: float, y: float, theta: float) -> Any:
+    return msgs.odometry(t, "odom", "base_link", x, y, theta, 0.0, 0.0)
+
+
+def reference(t: float, x: float, y: float, theta: float, v: float, w: float) -> Any:
+    return msgs.odometry(t, "odom", "base_link", x, y, theta, v, w)
+
+
+def control_diagnostics(pred: Callable[[dict[str, str]], bool]) -> Callable[[Any], bool]:
+    return lambda m: m.status[0].name == "control" and pred(msgs.diagnostic_values(m.status[0]))
+
+
+def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(control):
+    rig = control("control.controller=nonlinear")
+    v_d, w_d, xd, yd, thd = 0.3, 0.1, 1.0, 2.0, 0.3
+    s1 = 1000.25
+    rig.feeder.feed(odom=odometry(s1, xd, yd, thd), reference=reference(s1, xd, yd, thd, v_d, w_d))
+    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s1))
+                               and vw(m) == pytest.approx((v_d, w_d), abs=1e-3))
+    assert cmd is not None, f"cmd_vel never reached the feedforward: last {rig.cmd_vel.snapshot()[-1:]}"
+    assert stamp_key(cmd) == stamp_key(msgs.stamp(s1))  # the stamp of the odometry it used
+    status = rig.output_at(rig.status, cmd.header.stamp)
+    assert state(status) == "tracking"
+    assert float(values(status)["error"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(values(status)["scale"]) == 1.0
+    wheels = rig.output_at(rig.wheels, cmd.header.stamp)
+    assert list(wheels.name) == list(topics.WHEEL_JOINTS)
+    expected_wheels = DRIVE.wheel_speeds(Twist2D(v_d, w_d))
+    assert list(wheels.velocity) == pytest.approx([expected_wheels.left, expected_wheels.right], abs=1e-3)
+
+    # 0.2 m to the left of the reference (same heading), reference and odometry stamped alike: advance() is the
+    # identity, so the command is exactly the controller's on (pose, sample)
+    s2 = s1 + 1.0
+    x, y = xd - 0.2 * math.sin(thd), yd + 0.2 * math.cos(thd)
+    sample = RefSample(Pose2D(xd, yd, thd), v_d, w_d, v_d * math.cos(thd), v_d * math.sin(thd))
+    expected = make_controller("nonlinear").update(Pose2D(x, y, thd), sample, None)
+    # (11.71)(11.72): e1 = e3 = 0, e2 = -0.2 m: u1 = 0, u2 = -k2 v_d e2 = +0.06, so w = w_d - u2 < w_d (turn right,
+    # toward the reference) and v = v_d
+    assert (expected.twist.v, expected.twist.omega) == pytest.approx((v_d, w_d - 1.0 * v_d * 0.2), abs=1e-12)
+    rig.feeder.feed(odom=odometry(s2, x, y, thd), reference=reference(s2, xd, yd, thd, v_d, w_d))
+    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2))
+                               and vw(m) == pytest.approx((expected.twist.v, expected.twist.omega), abs=1e-6))
+    last = [m for m in rig.cmd_vel.snapshot() if stamp_key(m) == stamp_key(msgs.stamp(s2))][-1:]
+    assert cmd is not None, f"expected {expected.twist}, got {[vw(m) for m in last]}"
+    v, w = vw(rig.output_at(rig.cmd_vel, msgs.stamp(s2)))  # and it stays there
+    assert (v, w) == pytest.approx((expected.twist.v, expected.twist.omega), abs=1e-6)
+    assert w < w_d - 0.05 and v == pytest.approx(v_d, abs=1e-6)
+    status = rig.output_at(rig.status, msgs.stamp(s2))
+    assert state(status) == "tracking"
+    assert float(values(status)["error"]) == pytest.approx(0.2, abs=1e-6)
+
+
+def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
+    rig = control("control.controller=approx_linearization")
+    s = 2000.5
+    rig.feeder.feed(odom=odometry(s, 0.5, -0.5, 1.0), reference=reference(s, 0.5, -0.5, 1.0, 0.0, 0.5))
+    i = rig.status.wait_index(lambda m: state(m) == "refused_reference")
+    assert i is not None, f"never refused: states {sorted({state(m) for m in rig.status.snapshot()})}"
+    refused = rig.status.snapshot(i)[0]
+    assert stamp_key(refused) == stamp_key(msgs.stamp(s))
+    # still publishing, and every command so far (waiting or refused) is exactly zero
+    n = rig.cmd_vel.count()
+    assert rig.cmd_vel.wait_count(n + 25, timeout=10)
+    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot())
+    assert all(list(m.velocity) == [0.0, 0.0] for m in rig.wheels.snapshot())
+    assert {state(m) for m in rig.status.snapshot(i)} == {"refused_reference"}
+    diag = rig.diagnostics.wait_for(control_diagnostics(lambda v: int(v.get("refused_reference", 0)) >= 1
+                                                        and v.get("state") == "refused_reference"), timeout=10)
+    assert diag is not None, "the refusal is not counted in the control diagnostics"
+
+    # and a persistent reference is tracked again
+    s2 = s + 1.0
+    rig.feeder.feed(odom=odometry(s2, 0.5, -0.5, 1.0), reference=reference(s2, 0.5, -0.5, 1.0, 0.3, 0.5))
+    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2))
+                               and vw(m) == pytest.approx((0.3, 0.5), abs=1e-6))
+    assert cmd is not None
+    assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
+
+
+def test_stale_odometry_commands_zero(control):
+    rig = control("control.controller=nonlinear")
+    s = 3000.0
+    ref = reference(s, 0.0, 0.0, 0.0, 0.3, 0.0)
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)
+    assert rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6)) is not None
+
+    rig.feeder.feed(reference=ref)  # odometry stops, the reference keeps coming
+    start, stopped_at = rig.status.count(), time.monotonic()
+    i = rig.status.wait_index(lambda m: state(m) == "stale_odometry", timeout=5.0, start=start)
+    assert i is not None, f"never stale: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
+    stale = rig.status.snapshot(i)[0]
+    assert time.monotonic() - stopped_at < 2.0  # 3 periods of 20 ms, plus the transport
+    assert vw(rig.output_at(rig.cmd_vel, stale.header.stamp)) == (0.0, 0.0)
+    assert list(rig.output_at(rig.wheels, stale.header.stamp).velocity) == [0.0, 0.0]
+    assert rig.status.wait_count(i + 20, timeout=10)
+    later = rig.status.snapshot(i)
+    assert {state(m) for m in later} == {"stale_odometry"}
+    stamps = {stamp_key(m) for m in later}
+    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot() if stamp_key(m) in stamps)
+    diag = rig.diagnostics.wait_for(control_diagnostics(lambda v: int(v.get("stale_odometry", 0)) >= 1), timeout=10)
+    assert diag is not None, "the stale odometry is not counted in the control diagnostics"
+
+    # fresh odometry: tracking again
+    s2 = s + 5.0
+    rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0), reference=reference(s2, 0.0, 0.0, 0.0, 0.3, 0.0))
+    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2)), timeout=10)
+    assert cmd is not None
+    assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
+
+
+def test_no_odometry_ever_waits_with_zero_commands(control):
+    rig = control()  # posture, the default
+    rig.feeder.feed(goal=msgs.pose_stamped(10.0, "odom", 1.0, 0.5, 0.0))
+    assert rig.status.wait_count(1, timeout=30), "no control/status at all"
+    start = rig.status.count()
+    assert rig.status.wait_count(start + 40, timeout=10)  # ~0.8 s of control periods with the goal published
+    assert {state(m) for m in rig.status.snapshot()} == {"waiting_for_odometry"}
+    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot())
+    assert all(list(m.velocity) == [0.0, 0.0] for m in rig.wheels.snapshot())
+
+    # the goal was there all along: odometry is all it lacked
+    s = 4000.0
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), goal=msgs.pose_stamped(10.0, "odom", 1.0, 0.5, 0.0))
+    status = rig.status.wait_for(lambda m: state(m) == "regulating", timeout=10)
+    assert status is not None
+    assert vw(rig.output_at(rig.cmd_vel, status.header.stamp))[0] > 0.0
+
+
+def test_posture_saturates_a_far_goal(control):
+    rig = control()  # posture, the default
+    s = 5000.0
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), goal=msgs.pose_stamped(s, "odom", 5.0, 0.0, 0.0))
+    status = rig.status.wait_for(lambda m: state(m) == "regulating" and stamp_key(m) == stamp_key(msgs.stamp(s)))
+    assert status is not None, f"states {sorted({state(m) for m in rig.status.snapshot()})}"
+    raw = make_controller("posture").update(Pose2D(0.0, 0.0, 0.0), None, Pose2D(5.0, 0.0, 0.0))
+    expected, expected_wheels, expected_scale = limit(raw.twist, DRIVE, LIMITS)
+    assert raw.twist.v > LIMITS.v_max and expected_scale < 1.0  # the law asks for more than the robot may do
+    v, w = vw(rig.output_at(rig.cmd_vel, status.header.stamp))
+    assert 0.0 < v <= LIMITS.v_max + 1e-9
+    assert abs(w) <= LIMITS.omega_max + 1e-9
+    assert (v, w) == pytest.approx((expected.v, expected.omega), abs=1e-6)
+    wheels = list(rig.output_at(rig.wheels, status.header.stamp).velocity)
+    assert max(abs(x) for x in wheels) <= LIMITS.wheel_max + 1e-9
+    assert wheels == pytest.approx([expected_wheels.left, expected_wheels.right], abs=1e-6)
+    scale = float(values(status)["scale"])
+    assert scale < 1.0
+    assert scale == pytest.approx(expected_scale, abs=1e-4)
+    assert float(values(status)["error"]) == pytest.approx(5.0, abs=1e-6)
+
+
+def test_unknown_controller_exits_nonzero_naming_the_known_ones():
+    started = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "trundle", "control", "--zenoh", f"tcp/127.0.0.1:{free_port()}",
+                           "--set", "control.controller=pid"], capture_output=True, text=True, timeout=60)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode != 0, output
+    assert time.monotonic() - started < 30
+    assert "'pid'" in output
+    for name in CONTROLLERS:
+        assert name in output, output
+    assert "Traceback" not in output

@@ -1,0 +1,129 @@
+"""Closed loop through the whole stack (`trundle run --scenario NAME`) against the pure simulation of the same case.
+
+Two of the chapter's cases, run as real processes over Zenoh and the virtual CAN bus:
+- the figure of eight with nonlinear tracking (Fig. 11.15): one whole eight, 94 s;
+- parking by posture regulation from behind (Fig. 11.20).
+Each must end within 5 cm of the pure simulation (`stack.core.cases.simulate_case`), judged from the recorded MCAP.
+
+The eight also bounds the odometry's drift with integer ticks. The emulator stamps each encoder frame with the
+instant it sampled it, so odometry and ground truth share stamps and are compared sample by sample. Exact
+integration telescopes: the heading is (r / d) (n_R - n_L) times the count size, so its error is only the
+quantisation of the current counts, at most 2 counts x (r / d) x 2 pi / 81920 = 2.6e-5 rad, with no accumulation
+(bound: 3e-5 rad). Position error accumulates that heading error along the path: at worst, every sample's error
+aligned, L x 2.6e-5 = 0.8 mm over the eight's L = 29 m; treating the wheel speeds as constant over each 10 ms tick
+interval adds O(v T^2 dw/dt) per sample, under a micrometre over the run. Bound: 1 mm all along the run (measured:
+5 um and 1.3e-5 rad, the quantisation errors being zero-mean rather than aligned).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
+from tests.test_e2e import free_port, processes_mentioning
+from tools.scenarios import load_run
+from trundle import msgs
+
+pytestmark = pytest.mark.e2e
+
+HEADING_DRIFT_BOUND = 3e-5  # [rad]
+POSITION_DRIFT_BOUND = 1e-3  # [m]
+
+
+def run_scenario(name: str, out: Path) -> tuple[subprocess.CompletedProcess[str], Path, str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run([sys.executable, "-m", "trundle", "run", "--scenario", name, "--zenoh", endpoint,
+                           "--out-dir", str(out)], capture_output=True, text=True, timeout=400)
+    run_dirs = sorted(out.iterdir())
+    assert len(run_dirs) == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return proc, run_dirs[0], endpoint
+
+
+@pytest.fixture(scope="module")
+def eight(tmp_path_factory):
+    return run_scenario("eight", tmp_path_factory.mktemp("eight"))
+
+
+@pytest.fixture(scope="module")
+def parking(tmp_path_factory):
+    return run_scenario("parking_behind", tmp_path_factory.mktemp("parking"))
+
+
+def judged(result) -> dict:
+    proc, run_dir, endpoint = result
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+    assert processes_mentioning(endpoint) == []
+    return json.loads((run_dir / "summary.json").read_text())["scenario"]
+
+
+@pytest.mark.parametrize("fixture", ["eight", "parking"])
+def test_closed_loop_ends_within_5_cm_of_the_pure_simulation(fixture, request):
+    result = request.getfixturevalue(fixture)
+    scenario = judged(result)
+    case = CASES[scenario["name"]]
+    # judged again here from the log, so the test does not only trust the launcher's summary
+    closed = load_run(result[1] / "run.mcap", case, DEFAULT_DRIVE)
+    assert closed is not None
+    assert closed.t[-1] >= case.run_duration() - 0.05  # the whole case ran
+    pure = simulate_case(case)
+    end = pure.pose_at(float(closed.t[-1]))
+    assert closed.final.distance_to(end) < 0.05
+    assert scenario["final_vs_pure_m"] == pytest.approx(closed.final.distance_to(end), abs=1e-9)
+    # and the closed loop meets the chapter's claim by itself
+    ok, claim = closed.verdict()
+    assert ok, f"{claim}: {closed.metrics()}"
+
+
+def test_eight_reference_path_is_recorded_and_tracked_below_1_cm_after_20_s(eight):
+    _, run_dir, _ = eight
+    scenario = judged(eight)
+    with open(run_dir / "run.mcap", "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+        f.seek(0)
+        summary = make_reader(f).get_summary()
+    counts = {summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()}
+    assert counts.get("/robot/reference_path") == 1  # sent once, served from then on
+    assert scenario["closed_loop"]["time_to_5cm"] < 20.0
+
+
+def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per common stamp: position and heading error of odometry against ground truth; and the number compared."""
+    series: dict[str, dict[float, tuple[float, float, float]]] = {"/robot/odom": {}, "/sim/ground_truth": {}}
+    with open(run_dir / "run.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _s, channel, _m, decoded in reader.iter_decoded_messages(topics=list(series)):
+            series[channel.topic][round(msgs.to_seconds(decoded.header.stamp), 6)] = msgs.pose_xytheta(
+                decoded.pose.pose)
+    odom, truth = series["/robot/odom"], series["/sim/ground_truth"]
+    common = sorted(set(odom) & set(truth))
+    pos = np.array([math.hypot(odom[t][0] - truth[t][0], odom[t][1] - truth[t][1]) for t in common])
+    head = np.array([abs(math.remainder(odom[t][2] - truth[t][2], 2 * math.pi)) for t in common])
+    return pos, head, len(common)
+
+
+def test_eight_odometry_drift_with_integer_ticks_stays_within_the_stated_bound(eight):
+    judged(eight)
+    pos, head, n = odometry_vs_truth(eight[1])
+    assert n > 0.8 * 94 * 100  # nearly every 10 ms sample of the eight has a ground-truth twin at the same stamp
+    assert pos.max() < POSITION_DRIFT_BOUND, f"max {pos.max():.6f} m"
+    assert head.max() < HEADING_DRIFT_BOUND, f"max {head.max():.2e} rad"
+
+
+def test_parking_arrives_forward_within_1_cm_and_1_degree_after_one_inversion(parking):
+    scenario = judged(parking)
+    m = scenario["closed_loop"]
+    assert m["final_error"] < 0.01 and m["final_heading_error"] < math.radians(1.0)
+    closed = load_run(parking[1] / "run.mcap", CASES["parking_behind"], DEFAULT_DRIVE)
+    assert closed is not None
+    moving = closed.v[np.abs(closed.v) > 1e-3]
+    assert moving[-1] > 0  # the final approach is forward
+    assert np.count_nonzero(np.diff(np.sign(moving)) != 0) <= 1  # with at most one motion inversion (Fig. 11.20)
