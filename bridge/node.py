@@ -111,7 +111,7 @@ class Bridge:
             log.error("rejecting non-finite wheel command %s", speeds)
             return
         limit = self.cfg.robot.max_wheel_speed
-        if any(abs(s) > limit for s in speeds):
+        if any(abs(s) > limit * (1 + 1e-9) for s in speeds):  # not for the last-bit rounding of a saturated command
             self.comp.counters.inc("clamped_command")
             log.warning("wheel command %s exceeds robot.max_wheel_speed=%.3f rad/s: clamped", speeds, limit)
             speeds = [max(-limit, min(limit, s)) for s in speeds]

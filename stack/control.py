@@ -20,10 +20,10 @@ import argparse
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 from stack.core.controllers import CONTROLLERS, Command, Controller, ControllerError, Tolerances, make_controller
-from stack.core.diff_drive import DiffDrive
+from stack.core.diff_drive import DiffDrive, WheelSpeeds
 from stack.core.geometry import Pose2D, Twist2D
 from stack.core.reference import RefSample, advance
 from stack.core.speed_limiter import SpeedLimits, limit
@@ -58,88 +58,148 @@ def controller_from(c: ControlConfig) -> Controller:
         raise ControllerError(f"control.controller: {exc}") from None
 
 
+class Tick(NamedTuple):
+    """What one control tick acts on: the newest messages and whether each is fresh (younger than the stale limit)."""
+
+    stamp: float  # the odometry stamp when it is fresh, else the wall-clock time of the tick [s]
+    odom: Any  # nav_msgs/Odometry or None
+    odom_fresh: bool
+    reference: Any  # planning/reference (nav_msgs/Odometry) or None
+    reference_fresh: bool
+    goal: Any  # planning/goal (geometry_msgs/PoseStamped) or None
+
+
+class Output(NamedTuple):
+    stamp: float
+    twist: Twist2D  # saturated
+    wheels: WheelSpeeds
+    scale: float
+    state: str
+    command: Command  # before saturation, with its error
+    used: dict[str, str]  # stamps [ns] of the odometry, reference and goal acted on ("" if none)
+
+
+class ControlCore:
+    """One control tick as a function of its inputs (`Tick`), with the state that carries over between ticks (the
+    goal being regulated to, arrival, the last state for logging once). Deterministic: `tools.resim` runs it on a
+    log's recorded ticks and gets the recorded commands back bit for bit."""
+
+    def __init__(self, cfg: Config, counters: Any) -> None:
+        c = cfg.control
+        self.name = c.controller
+        self.spec = CONTROLLERS[c.controller]
+        self.controller = controller_from(c)
+        self.drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
+        self.limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
+        self.stale_after = c.stale_periods / c.rate_hz
+        self.counters = counters
+        self.goal: Pose2D | None = None
+        self.state = "idle"
+
+    def _enter(self, new_state: str, level: int, message: str, *fmt: Any) -> None:
+        if new_state != self.state:
+            self.counters.inc(new_state)
+            log.log(level, message, *fmt)
+        self.state = new_state
+
+    def step(self, tick: Tick) -> Output:
+        cmd, stamp = IDLE, tick.stamp
+        used = {"odom_stamp": "", "reference_stamp": "", "goal_stamp": ""}
+        if tick.odom is None:
+            self.state = "waiting_for_odometry"
+        elif not tick.odom_fresh:
+            self._enter("stale_odometry", logging.WARNING, "odometry stale for more than %.3f s: commanding zero",
+                        self.stale_after)
+        else:
+            stamp = msgs.to_seconds(tick.odom.header.stamp)
+            used["odom_stamp"] = str(msgs.to_nanoseconds(tick.odom.header.stamp))
+            pose = Pose2D(*msgs.pose_xytheta(tick.odom.pose.pose))
+            if self.spec.needs == "goal":
+                cmd = self._regulate(pose, tick.goal, used)
+            else:
+                cmd = self._track(pose, stamp, tick, used)
+        twist, wheels, scale = limit(cmd.twist, self.drive, self.limits)
+        if scale == 0.0:
+            self.counters.inc("non_finite_command")
+        return Output(stamp, twist, wheels, scale, self.state, cmd, used)
+
+    def _regulate(self, pose: Pose2D, goal_msg: Any, used: dict[str, str]) -> Command:
+        if goal_msg is not None:
+            used["goal_stamp"] = str(msgs.to_nanoseconds(goal_msg.header.stamp))
+            if Pose2D(*msgs.pose_xytheta(goal_msg.pose)) != self.goal:
+                self.goal = Pose2D(*msgs.pose_xytheta(goal_msg.pose))
+                self.controller.reset()
+                log.info("regulating to goal (%.3f, %.3f, %.3f)", *self.goal)
+        if self.goal is None:
+            self.state = "idle"
+            return IDLE
+        cmd = self.controller.update(pose, None, self.goal)
+        if cmd.arrived and self.state != "arrived":
+            log.info("goal reached: %.4f m from it", cmd.error)
+        self.state = "arrived" if cmd.arrived else "regulating"
+        return cmd
+
+    def _track(self, pose: Pose2D, stamp: float, tick: Tick, used: dict[str, str]) -> Command:
+        ref_msg = tick.reference
+        if ref_msg is None:
+            self.state = "waiting_for_reference"
+            return IDLE
+        if not tick.reference_fresh:
+            self._enter("stale_reference", logging.WARNING, "reference stale for more than %.3f s: commanding zero",
+                        self.stale_after)
+            return IDLE
+        used["reference_stamp"] = str(msgs.to_nanoseconds(ref_msg.header.stamp))
+        sample = advance(reference_sample(ref_msg), stamp - msgs.to_seconds(ref_msg.header.stamp))
+        try:
+            cmd = self.controller.update(pose, sample, None)
+        except NonPersistentReferenceError as exc:
+            self._enter("refused_reference", logging.ERROR, "%s: commanding zero", exc)
+            return IDLE
+        self.state = "tracking"
+        return cmd
+
+    def messages(self, out: Output) -> tuple[Any, Any, Any]:
+        """cmd_vel, wheels/cmd and control/status of one tick, all stamped with the odometry stamp used."""
+        status = msgs.diagnostic_array(out.stamp, [(
+            msgs.OK, "control", out.state, self.name,
+            {"state": out.state, "error": f"{out.command.error:.6f}",
+             "heading_error": f"{out.command.heading_error:.6f}", "scale": f"{out.scale:.4f}", **out.used},
+        )])
+        return (msgs.twist_stamped(out.stamp, "base_link", out.twist.v, out.twist.omega),
+                msgs.joint_state(out.stamp, list(topics.WHEEL_JOINTS), velocity=[out.wheels.left, out.wheels.right]),
+                status)
+
+
 def run(cfg: Config, _args: argparse.Namespace) -> int:
-    c = cfg.control
     try:
-        controller = controller_from(c)
+        controller_from(cfg.control)
     except ControllerError as exc:
         log.error("%s", exc)
         return 2
     comp = Component("control", cfg)
-    spec = CONTROLLERS[c.controller]
-    drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
-    limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
+    core = ControlCore(cfg, comp.counters)
     odometry = comp.latest(topics.ODOM)
     goals = comp.latest(topics.PLANNED_GOAL)
     references = comp.latest(topics.REFERENCE)
     cmd_vel = comp.publisher(topics.CMD_VEL)
     wheel_cmd = comp.publisher(topics.WHEEL_CMD)
     status_pub = comp.publisher(topics.CONTROL_STATUS)
-    loop = comp.rate(c.rate_hz)
-    stale_after = c.stale_periods * loop.period
-    gains = {**spec.defaults, **c.params.get(c.controller, {})}
-    log.info("%s: %s, gains %s", c.controller, spec.description, gains)
+    loop = comp.rate(cfg.control.rate_hz)
+    gains = {**core.spec.defaults, **cfg.control.params.get(core.name, {})}
+    log.info("%s: %s, gains %s", core.name, core.spec.description, gains)
     comp.ready()
-    goal: Pose2D | None = None
-    state = "idle"
-
-    def enter(new_state: str, level: int, message: str, *fmt: Any) -> None:
-        nonlocal state
-        if new_state != state:
-            comp.counters.inc(new_state)
-            log.log(level, message, *fmt)
-        state = new_state
-
     try:
         while not comp.stop.is_set():
             odom, odom_received = odometry.get()
-            cmd, stamp = IDLE, time.time()
-            if odom is None:
-                state = "waiting_for_odometry"
-            elif time.monotonic() - odom_received > stale_after:
-                enter("stale_odometry", logging.WARNING, "odometry stale for more than %.3f s: commanding zero",
-                      stale_after)
-            else:
-                stamp = msgs.to_seconds(odom.header.stamp)
-                pose = Pose2D(*msgs.pose_xytheta(odom.pose.pose))
-                if spec.needs == "goal":
-                    goal_msg = goals.get()[0]
-                    if goal_msg is not None and Pose2D(*msgs.pose_xytheta(goal_msg.pose)) != goal:
-                        goal = Pose2D(*msgs.pose_xytheta(goal_msg.pose))
-                        controller.reset()
-                        log.info("regulating to goal (%.3f, %.3f, %.3f)", *goal)
-                    if goal is None:
-                        state = "idle"
-                    else:
-                        cmd = controller.update(pose, None, goal)
-                        if cmd.arrived and state != "arrived":
-                            log.info("goal reached: %.4f m from it", cmd.error)
-                        state = "arrived" if cmd.arrived else "regulating"
-                else:
-                    ref_msg, ref_received = references.get()
-                    if ref_msg is None:
-                        state = "waiting_for_reference"
-                    elif time.monotonic() - ref_received > stale_after:
-                        enter("stale_reference", logging.WARNING,
-                              "reference stale for more than %.3f s: commanding zero", stale_after)
-                    else:
-                        sample = advance(reference_sample(ref_msg), stamp - msgs.to_seconds(ref_msg.header.stamp))
-                        try:
-                            cmd = controller.update(pose, sample, None)
-                            state = "tracking"
-                        except NonPersistentReferenceError as exc:
-                            enter("refused_reference", logging.ERROR, "%s: commanding zero", exc)
-            twist, wheels, scale = limit(cmd.twist, drive, limits)
-            if scale == 0.0:
-                comp.counters.inc("non_finite_command")
-            cmd_vel.put(msgs.twist_stamped(stamp, "base_link", twist.v, twist.omega))
-            wheel_cmd.put(msgs.joint_state(stamp, list(topics.WHEEL_JOINTS), velocity=[wheels.left, wheels.right]))
-            status_pub.put(msgs.diagnostic_array(stamp, [(
-                msgs.OK, "control", state, c.controller,
-                {"state": state, "error": f"{cmd.error:.6f}", "heading_error": f"{cmd.heading_error:.6f}",
-                 "scale": f"{scale:.4f}"},
-            )]))
-            comp.diagnostics(extra={"state": state})
+            ref, ref_received = references.get()
+            now = time.monotonic()
+            fresh_odom = odom is not None and now - odom_received <= core.stale_after
+            fresh_ref = ref is not None and now - ref_received <= core.stale_after
+            stamp = msgs.to_seconds(odom.header.stamp) if fresh_odom else time.time()
+            out = core.step(Tick(stamp, odom, fresh_odom, ref, fresh_ref, goals.get()[0]))
+            for pub, msg in zip((cmd_vel, wheel_cmd, status_pub), core.messages(out), strict=True):
+                pub.put(msg)
+            comp.diagnostics(extra={"state": out.state})
             loop.sleep()
     finally:
         comp.close()

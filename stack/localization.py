@@ -32,16 +32,55 @@ def wheel_indices(names: list[str]) -> tuple[int, int] | None:
         return None
 
 
+class LocalizationCore:
+    """Odometry from a stream of wheel-tick messages: `on_ticks` integrates one, `output` is the odometry message of
+    the state after the last one. Deterministic in the messages alone (their stamps and counts), which is what lets
+    `tools.resim` re-run it on a log and get the recorded odometry back bit for bit."""
+
+    def __init__(self, cfg: Config, counters: Any) -> None:
+        loc = cfg.localization
+        self.cfg = cfg
+        self.counters = counters
+        self.odometry = TickOdometry(
+            DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation),
+            cfg.robot.counts_per_wheel_turn,
+            loc.method,
+            Pose2D(*(float(v) for v in loc.initial_pose)),
+            Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
+        )
+
+    def on_ticks(self, ticks: Any) -> None:
+        idx = wheel_indices(list(ticks.name))
+        if idx is None or len(ticks.shadow_count) != len(ticks.name):
+            self.counters.inc("bad_ticks")
+            log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, list(ticks.name))
+            return
+        robot = self.cfg.robot
+        cpt = [float(c) for c in ticks.counts_per_wheel_turn]
+        if cpt and any(not math.isclose(c, robot.counts_per_wheel_turn) for c in cpt):
+            self.counters.inc("cpr_mismatch")
+            log.error("ticks report %s counts per wheel turn, config says %.0f: fix robot.encoder_cpr/gear_ratio",
+                      cpt, robot.counts_per_wheel_turn)
+        stamp = msgs.to_seconds(ticks.header.stamp)
+        # raw counts are motor-side; the mount direction makes them positive forward (modular arithmetic stays exact)
+        left = robot.left.direction * int(ticks.shadow_count[idx[0]])
+        right = robot.right.direction * int(ticks.shadow_count[idx[1]])
+        if not self.odometry.update(left, right, stamp):
+            self.counters.inc("out_of_order")
+            log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, self.odometry.stamp)
+
+    def output(self) -> Any:
+        """nav_msgs/Odometry of the current state, stamped with the last ticks integrated; None before any."""
+        o = self.odometry
+        if o.stamp is None:
+            return None
+        p, tw = o.pose, o.twist
+        return msgs.odometry(o.stamp, ODOM_FRAME, BASE_FRAME, p.x, p.y, p.theta, tw.v, tw.omega)
+
+
 def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp = Component("localization", cfg)
-    loc = cfg.localization
-    odometry = TickOdometry(
-        DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation),
-        cfg.robot.counts_per_wheel_turn,
-        loc.method,
-        Pose2D(*(float(v) for v in loc.initial_pose)),
-        Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
-    )
+    core = LocalizationCore(cfg, comp.counters)
     inbox: deque[Any] = deque(maxlen=1000)
     comp.subscribe(topics.WHEEL_TICKS, inbox.append)
     pub = comp.publisher(topics.ODOM)
@@ -52,36 +91,16 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     try:
         while not comp.stop.is_set():
             while inbox:
-                integrate(odometry, inbox.popleft(), comp)
-            if odometry.stamp is not None:
-                p, tw = odometry.pose, odometry.twist
-                pub.put(msgs.odometry(odometry.stamp, ODOM_FRAME, BASE_FRAME, p.x, p.y, p.theta, tw.v, tw.omega))
+                core.on_ticks(inbox.popleft())
+            msg = core.output()
+            if msg is not None:
+                pub.put(msg)
                 comp.counters.inc("published")
             comp.diagnostics()
             loop.sleep()
     finally:
         comp.close()
     return 0
-
-
-def integrate(odometry: TickOdometry, ticks: Any, comp: Component) -> None:
-    idx = wheel_indices(list(ticks.name))
-    if idx is None or len(ticks.shadow_count) != len(ticks.name):
-        comp.counters.inc("bad_ticks")
-        log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, list(ticks.name))
-        return
-    cpt = [float(c) for c in ticks.counts_per_wheel_turn]
-    if cpt and any(not math.isclose(c, comp.cfg.robot.counts_per_wheel_turn) for c in cpt):
-        comp.counters.inc("cpr_mismatch")
-        log.error("ticks report %s counts per wheel turn, config says %.0f: fix robot.encoder_cpr/gear_ratio",
-                  cpt, comp.cfg.robot.counts_per_wheel_turn)
-    stamp = msgs.to_seconds(ticks.header.stamp)
-    # raw counts are motor-side; the mount direction makes them positive forward (modular arithmetic stays exact)
-    left = comp.cfg.robot.left.direction * int(ticks.shadow_count[idx[0]])
-    right = comp.cfg.robot.right.direction * int(ticks.shadow_count[idx[1]])
-    if not odometry.update(left, right, stamp):
-        comp.counters.inc("out_of_order")
-        log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, odometry.stamp)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,3 +137,13 @@ def test_mirrored_left_motor_is_a_config_change(tmp_path):
     summary = json.loads(next(tmp_path.iterdir()).joinpath("summary.json").read_text())
     assert summary["goal_position_error_m"] < 0.05
     assert summary["odom_vs_truth_position_m"] < 0.02
+
+
+def test_mcap_metadata_records_revision_host_and_every_components_config(run_result):
+    _, _, run_dirs = run_result
+    with open(run_dirs[0] / "run.mcap", "rb") as f:
+        metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    assert metadata["trundle"]["git_revision"] and metadata["trundle"]["host"] and metadata["trundle"]["start_time"]
+    launched = json.loads((run_dirs[0] / "config.json").read_text())
+    for name in ("firmware_emu", "bridge", "localization", "planning", "control", "viewer", "recorder"):
+        assert json.loads(metadata[f"config/{name}"]["config"]) == launched, name  # what each process ran with

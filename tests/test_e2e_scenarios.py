@@ -4,6 +4,8 @@ Two of the chapter's cases, run as real processes over Zenoh and the virtual CAN
 - the figure of eight with nonlinear tracking (Fig. 11.15): one whole eight, 94 s;
 - parking by posture regulation from behind (Fig. 11.20).
 Each must end within 5 cm of the pure simulation (`stack.core.cases.simulate_case`), judged from the recorded MCAP.
+Both logs are then re-simulated (`tools.resim`): localization and control re-run on their recorded inputs must give
+the recorded outputs bit for bit, and a calibration change must show in the diff where (11.14) says it does.
 
 The eight also bounds the odometry's drift with integer ticks. The emulator stamps each encoder frame with the
 instant it sampled it, so odometry and ground truth share stamps and are compared sample by sample. Exact
@@ -30,6 +32,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
 from tests.test_e2e import free_port, processes_mentioning
+from tools import resim
 from tools.scenarios import load_run
 from trundle import msgs
 
@@ -127,3 +130,39 @@ def test_parking_arrives_forward_within_1_cm_and_1_degree_after_one_inversion(pa
     moving = closed.v[np.abs(closed.v) > 1e-3]
     assert moving[-1] > 0  # the final approach is forward
     assert np.count_nonzero(np.diff(np.sign(moving)) != 0) <= 1  # with at most one motion inversion (Fig. 11.20)
+
+
+# --- re-simulation on the recorded logs (tools.resim): the cores are deterministic and stamp-driven -----------------
+
+@pytest.mark.parametrize("fixture, component", [("eight", "localization"), ("eight", "control"),
+                                                ("parking", "control")])
+def test_resim_of_unchanged_code_on_its_own_log_is_exactly_zero(fixture, component, request, tmp_path):
+    _, run_dir, _ = request.getfixturevalue(fixture)
+    out = tmp_path / "resim.mcap"
+    assert resim.main([str(run_dir / "run.mcap"), "--component", component, "--out", str(out), "--check"]) == 0
+    _, metadata = resim.read(run_dir / "run.mcap", [])
+    result = resim.RESIMS[component](run_dir / "run.mcap", resim.recorded_config(metadata, component, _no_args()),
+                                     None)
+    assert result.identical
+    assert min(d.compared for d in result.diffs) > 1000  # thousands of outputs compared, not a handful
+    with open(out, "rb") as f:  # the new outputs are a readable MCAP with as many messages
+        stats = make_reader(f).get_summary().statistics
+    assert stats.message_count == result.outputs * (2 if component == "control" else 1)
+
+
+def test_resim_shows_what_a_calibration_change_does_to_the_recorded_eight(eight):
+    _, run_dir, _ = eight
+    _, metadata = resim.read(run_dir / "run.mcap", [])
+    cfg = resim.recorded_config(metadata, "localization", _no_args(["localization.separation_scale=1.01"]))
+    result = resim.resim_localization(run_dir / "run.mcap", cfg, None)
+    diff = {d.field: d for d in result.diffs}
+    assert diff["v"].max_abs == 0.0  # v = r (w_R + w_L) / 2 does not depend on the separation d (11.14)
+    # omega = r (w_R - w_L) / d scales by 1/1.01: the eight's peak |omega| of ~0.4 rad/s changes by ~4 mrad/s
+    assert 1e-3 < diff["omega"].max_abs < 1e-2
+    assert diff["yaw"].max_abs > 1e-3 and diff["x"].max_abs > 1e-3
+
+
+def _no_args(overrides: list[str] | None = None):
+    import argparse
+
+    return argparse.Namespace(config=None, overrides=overrides or [])

@@ -4,7 +4,11 @@ Channels are ROS 2 topics (``/robot/odom``) with ros2msg schemas and CDR payload
 the mcap library's ROS 2 decoder open the file with no ROS installed. The type of each key is read from the sample's
 Zenoh encoding (``application/cdr;<type>``), so the recorder can join any running stack. Log time is the receive
 time, publish time the publisher's Zenoh timestamp. Chunks are zstd-compressed and flushed every second, so a hard
-kill loses at most the last second.
+kill loses at most the last second (`trundle log recover` rebuilds a finished file from the rest).
+
+Metadata: `trundle` (git revision, host, start time, recorded key expressions), `config` (the recorder's own) and,
+for every component that announces itself while recording, `config/<component>`: the configuration it runs with,
+asked of it over Zenoh (`<namespace>/_config/<component>`). `trundle resim` re-runs a component with that config.
 """
 
 from __future__ import annotations
@@ -19,17 +23,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import zenoh
 
-from trundle import msgs, topics
+from tools.mcap_log import McapSink
+from trundle import topics
 from trundle.component import Component, run_main
 from trundle.config import Config
-from trundle.transport import publish_time_ns, typename_of
+from trundle.transport import ALIVE_PREFIX, config_key, publish_time_ns, typename_of
 
 log = logging.getLogger("recorder")
 
-FLUSH_PERIOD = 1.0  # [s] bound on what a hard kill can lose
-
+CONFIG_QUERY_TIMEOUT = 2.0  # [s] for a component to answer with its configuration
 
 def git_revision() -> str:
     try:
@@ -38,51 +42,6 @@ def git_revision() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-class McapSink:
-    """Owns the MCAP writer: lazily registers one schema per type and one channel per key."""
-
-    def __init__(self, path: Path, metadata: dict[str, dict[str, str]]) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library="trundle")
-        for name, data in metadata.items():
-            self._writer.add_metadata(name, data)
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
-        self.counts: dict[str, int] = {}
-        self._last_flush = time.monotonic()
-
-    def channel(self, key: str, typename: str) -> int:
-        channel_id = self._channels.get(key)
-        if channel_id is None:
-            schema_id = self._schemas.get(typename)
-            if schema_id is None:
-                schema_id = self._writer.register_schema(typename, "ros2msg", msgs.msgdef(typename).encode())
-                self._schemas[typename] = schema_id
-            channel_id = self._writer.register_channel(f"/{key}", "cdr", schema_id)
-            self._channels[key] = channel_id
-        return channel_id
-
-    def write(self, key: str, typename: str, payload: bytes, log_time: int, publish_time: int) -> None:
-        channel_id = self.channel(key, typename)
-        seq = self._sequence.get(channel_id, 0)
-        self._sequence[channel_id] = seq + 1
-        self._writer.add_message(channel_id, log_time, payload, publish_time, seq)
-        self.counts[key] = self.counts.get(key, 0) + 1
-
-    def maybe_flush(self) -> None:
-        now = time.monotonic()
-        if now - self._last_flush >= FLUSH_PERIOD:
-            self._writer.flush()
-            self._last_flush = now
-
-    def close(self) -> None:
-        self._writer.finish()
-        self._file.close()
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
@@ -107,12 +66,23 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
                    publish_time_ns(sample) or received))
 
     subs = [comp.session.declare_subscriber(k, on_sample) for k in keys]
+    # every component that announces itself gets its configuration recorded, as metadata "config/<component>"
+    joined: queue.SimpleQueue[str] = queue.SimpleQueue()
+    alive = f"{cfg.robot.namespace}/{ALIVE_PREFIX}/"
+
+    def on_alive(sample: Any) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            joined.put(str(sample.key_expr)[len(alive):])
+
+    subs.append(comp.session.liveliness().declare_subscriber(f"{alive}*", on_alive, history=True))
+    configs_recorded: set[str] = set()
     loop = comp.rate(20.0)
     comp.ready()
     log.info("recording %s to %s", ", ".join(keys), out)
     try:
         while not comp.stop.is_set():
             drain(inbox, sink, comp)
+            record_configs(comp, joined, configs_recorded, sink)
             sink.maybe_flush()
             comp.diagnostics(extra={"messages": sum(sink.counts.values())})
             loop.sleep()
@@ -124,6 +94,25 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         log.info("wrote %d messages on %d topics to %s", sum(sink.counts.values()), len(sink.counts), out)
         comp.close()
     return 0
+
+
+def record_configs(comp: Component, joined: queue.SimpleQueue[str], done: set[str], sink: McapSink) -> None:
+    """Ask each newly announced component for its configuration (answered by `Component.ready`) and record it."""
+    while True:
+        try:
+            name = joined.get_nowait()
+        except queue.Empty:
+            return
+        if name in done:
+            continue
+        for reply in comp.session.get(config_key(comp.ns, name), timeout=CONFIG_QUERY_TIMEOUT):
+            if reply.ok is not None:
+                sink.add_metadata(f"config/{name}", {"config": reply.ok.payload.to_string()})
+                done.add(name)
+                break
+        else:
+            comp.counters.inc("config_not_recorded")
+            log.warning("%s announced itself but did not answer with its config", name)
 
 
 def drain(inbox: queue.SimpleQueue[Any], sink: McapSink, comp: Component) -> None:

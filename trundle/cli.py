@@ -18,6 +18,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("tools.report", "regenerate the chapter's simulation figures with verdicts, pure and closed loop"),
     "plan": ("tools.plan_cli", "plan one path offline with any planner of section 11.5, print it, draw it"),
     "record": ("tools.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
+    "replay": ("tools.replay", "republish a recorded MCAP on Zenoh (or its raw CAN frames onto a bus) at any speed"),
+    "resim": ("tools.resim", "re-run localization or control on a log's recorded inputs and diff the outputs"),
+    "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
     "view": ("tools.viewer", "log the run to Rerun (.rrd file, optional web viewer on 127.0.0.1)"),
     "topics": ("trundle.topics_cli", "print the table of topics"),
 }

@@ -16,7 +16,7 @@ from typing import Any
 from trundle import msgs, topics
 from trundle.config import Config, ConfigError, load_config
 from trundle.rate import FixedRate
-from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, subscribe
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +96,7 @@ class Component:
         self._diag = self.publisher(topics.DIAGNOSTICS)
         self._last_diag = 0.0
         self._token: Any = None
+        self._config_queryable: Any = None
         self._subs: list[Any] = []
         self.loops: list[FixedRate] = []
         stop_on_signals(self.stop, name)
@@ -125,7 +126,11 @@ class Component:
         return loop
 
     def ready(self) -> None:
-        """Announce readiness: the launcher waits for this liveliness token."""
+        """Announce readiness: the launcher waits for this liveliness token. The effective config is then served on
+        `<namespace>/_config/<name>` (JSON), so a recorder joining later records every component's configuration."""
+        config_json = self.cfg.to_json()
+        self._config_queryable = self.session.declare_queryable(
+            config_key(self.ns, self.name), lambda query: query.reply(query.key_expr, config_json))
         self._token = self.session.liveliness().declare_token(alive_key(self.ns, self.name))
         log.info("%s ready", self.name)
 
@@ -155,6 +160,8 @@ class Component:
             sub.undeclare()
         if self._token is not None:
             self._token.undeclare()
+        if self._config_queryable is not None:
+            self._config_queryable.undeclare()
         self.session.close()
 
 

@@ -234,9 +234,11 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
     return key.strip().split("."), value
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Defaults, then the TOML file at `path` (if any), then each `section.key=value` override."""
-    cfg = Config()
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+                base: dict[str, Any] | None = None) -> Config:
+    """Defaults, then `base` (a whole config as `Config.to_dict` gives it, e.g. one recorded in a log), then the TOML
+    file at `path` (if any), then each `section.key=value` override."""
+    cfg = Config() if base is None else _merge(Config(), base, "")
     if path is not None:
         p = Path(path)
         try:

@@ -86,6 +86,11 @@ def to_seconds(time_msg: Any) -> float:
     return time_msg.sec + time_msg.nanosec * 1e-9
 
 
+def to_nanoseconds(time_msg: Any) -> int:
+    """builtin_interfaces/Time as integer nanoseconds since the epoch (exact: a key to find a message by its stamp)."""
+    return int(time_msg.sec) * 1_000_000_000 + int(time_msg.nanosec)
+
+
 def header(t: float, frame_id: str = "") -> Any:
     return msg_class("std_msgs/msg/Header")(stamp=stamp(t), frame_id=frame_id)
 

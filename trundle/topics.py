@@ -7,6 +7,7 @@ generated from this list (``trundle topics``), so the two cannot disagree.
 
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 from trundle import msgs
@@ -18,6 +19,14 @@ class Topic(NamedTuple):
     rate: str
     publisher: str
     description: str
+
+    @property
+    def nominal_hz(self) -> float | None:
+        """The rate a healthy run publishes at in total [Hz]; None for topics sent on demand or at varying rates."""
+        match = re.fullmatch(r"(\d+(?:\.\d+)?) Hz( per axis)?", self.rate)
+        if match is None:
+            return None
+        return float(match.group(1)) * (len(WHEEL_JOINTS) if match.group(2) else 1)
 
 
 SIM_NAMESPACE = "sim"
@@ -58,6 +67,18 @@ ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_T
 # parameters (planner=reeds_shepp;v_max=0.4); replies the Path, or an error naming what is wrong.
 PLAN_SERVICE = "planning/plan"
 SIM_TOPICS = (GROUND_TRUTH,)
+
+
+def by_key(key: str, namespace: str = "robot") -> Topic | None:
+    """The topic a Zenoh key (or MCAP channel, with its leading slash) belongs to, if it is one of the table's."""
+    key = key.lstrip("/")
+    for topic in ROBOT_TOPICS:
+        if key == robot_key(namespace, topic):
+            return topic
+    for topic in SIM_TOPICS:
+        if key == sim_key(topic):
+            return topic
+    return None
 
 
 def robot_key(namespace: str, topic: Topic) -> str:

@@ -24,6 +24,7 @@ from trundle.config import ZenohConfig
 log = logging.getLogger(__name__)
 
 ALIVE_PREFIX = "_alive"
+CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answering the component's config as JSON
 
 
 def _host_of(endpoint: str) -> str:
@@ -159,3 +160,7 @@ def subscribe(
 
 def alive_key(namespace: str, component: str) -> str:
     return f"{namespace}/{ALIVE_PREFIX}/{component}"
+
+
+def config_key(namespace: str, component: str) -> str:
+    return f"{namespace}/{CONFIG_PREFIX}/{component}"

@@ -1,0 +1,66 @@
+"""The MCAP file a run is recorded to: ros2msg schemas, CDR payloads, zstd chunks flushed every FLUSH_PERIOD.
+
+Kept free of Zenoh so that the tools that only read or write logs (`trundle log`, `trundle resim`) need no session.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from trundle import msgs
+
+FLUSH_PERIOD = 1.0  # [s] bound on what a hard kill of the recorder can lose
+
+
+class McapSink:
+    """Owns the MCAP writer: lazily registers one schema per type and one channel per key."""
+
+    def __init__(self, path: Path, metadata: dict[str, dict[str, str]]) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="trundle")
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, data)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        self.counts: dict[str, int] = {}
+        self._last_flush = time.monotonic()
+
+    def channel(self, key: str, typename: str) -> int:
+        channel_id = self._channels.get(key)
+        if channel_id is None:
+            schema_id = self._schemas.get(typename)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(typename, "ros2msg", msgs.msgdef(typename).encode())
+                self._schemas[typename] = schema_id
+            channel_id = self._writer.register_channel(f"/{key}", "cdr", schema_id)
+            self._channels[key] = channel_id
+        return channel_id
+
+    def write(self, key: str, typename: str, payload: bytes, log_time: int, publish_time: int) -> None:
+        channel_id = self.channel(key, typename)
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(channel_id, log_time, payload, publish_time, seq)
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+
+    def flush(self) -> None:
+        """End the chunk in progress, so what was written so far survives a hard kill."""
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+
+    def maybe_flush(self) -> None:
+        if time.monotonic() - self._last_flush >= FLUSH_PERIOD:
+            self.flush()
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._file.close()
