@@ -147,3 +147,21 @@ def test_mcap_metadata_records_revision_host_and_every_components_config(run_res
     launched = json.loads((run_dirs[0] / "config.json").read_text())
     for name in ("firmware_emu", "bridge", "localization", "planning", "control", "viewer", "recorder"):
         assert json.loads(metadata[f"config/{name}"]["config"]) == launched, name  # what each process ran with
+
+
+def test_rerun_opens_the_mcap_every_channel_decoded_semantically(run_result, tmp_path):
+    """`rerun mcap convert` (the Rerun CLI bundled with rerun-sdk) turns every channel into entities through its ROS 2
+    decoders alone (the raw fallback is disabled), and the .rrd it writes verifies."""
+    _, _, run_dirs = run_result
+    rerun_cli = Path(sys.executable).parent / "rerun"
+    rrd = tmp_path / "converted.rrd"
+    proc = subprocess.run([str(rerun_cli), "mcap", "convert", str(run_dirs[0] / "run.mcap"), "-o", str(rrd),
+                           "-d", "ros2msg", "-d", "ros2_reflection", "--disable-raw-fallback"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(run_dirs[0] / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    for channel in summary.channels.values():
+        assert f"    {channel.topic}," in proc.stderr + proc.stdout, channel.topic
+    verify = subprocess.run([str(rerun_cli), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0 and "verified without error" in verify.stdout + verify.stderr

@@ -1,0 +1,78 @@
+"""The recorder as a process: a clean stop (SIGINT) writes every message it was sent, with both times per message."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from tests.test_e2e import free_port
+from trundle import msgs
+from trundle.config import ZenohConfig
+from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+
+pytestmark = pytest.mark.e2e
+N = 500
+
+
+def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run.mcap"
+    session = open_session(ZenohConfig(endpoint=endpoint))
+    ready, counted = threading.Event(), threading.Event()
+    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "recorder"), lambda _s: ready.set(),
+                                                        history=True)
+    recorded = [0]
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == "recorder":
+                recorded[0] = int(msgs.diagnostic_values(st).get("messages", 0))
+                if recorded[0] >= N:
+                    counted.set()
+
+    diag_sub = subscribe(session, "robot/diagnostics", msgs.DIAGNOSTIC_ARRAY, on_diag, Counter())
+    proc = subprocess.Popen([sys.executable, "-m", "trundle", "record", "--zenoh", endpoint, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert ready.wait(60), "the recorder did not announce itself"
+        odom = Publisher(session, "robot/odom", msgs.ODOMETRY, block=True)
+        truth = Publisher(session, "sim/ground_truth", msgs.ODOMETRY, block=True)
+        sent_at = time.time()
+        for i in range(N):
+            odom.put(msgs.odometry(1000.0 + i * 0.01, "odom", "base_link", i * 0.001, 0.0, 0.0, 0.1, 0.0))
+            if i % 10 == 0:
+                truth.put(msgs.odometry(1000.0 + i * 0.01, "world", "base_link", i * 0.001, 0.0, 0.0, 0.1, 0.0))
+        # the recorder's own count (its 1 Hz diagnostics, which it also records) says everything arrived
+        assert counted.wait(60), f"the recorder counted {recorded[0]} messages"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30)
+        token_sub.undeclare()
+        diag_sub.undeclare()
+        session.close()
+    assert code == 0, proc.stdout.read() if proc.stdout else ""
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        counts = {reader.get_summary().channels[cid].topic: n
+                  for cid, n in reader.get_summary().statistics.channel_message_counts.items()}
+        f.seek(0)
+        stamps, times = [], []
+        for _s, _c, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=["/robot/odom"]):
+            stamps.append(decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec)
+            times.append((message.publish_time, message.log_time))
+        f.seek(0)
+        metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    assert counts["/robot/odom"] == N and counts["/sim/ground_truth"] == N // 10
+    assert stamps == sorted(stamps) and len(set(stamps)) == N  # each once, in order
+    # publish time is the publisher's Zenoh timestamp, log time the recorder's receive time: both real, ordered
+    assert all(sent_at - 5 < p / 1e9 < l / 1e9 + 0.001 for p, l in times)
+    assert json.loads(metadata["config/recorder"]["config"])["zenoh"]["endpoint"] == endpoint
