@@ -270,3 +270,45 @@ def test_logging_path_writes_a_complete_rrd(tmp_path: Path):
     _, right_meas = _scalars(store, "/" + viewer.WHEEL_SERIES["right", "measured"])
     np.testing.assert_allclose(right_meas, 21.0)
     assert len(right_meas) == n
+
+
+# ---- file mode ------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("emu, loc", [((0, 0, 0), (0, 0, 0)), ((1.0, 2.0, 0.5), (1.0, 2.0, 0.5)),
+                                      ((1.0, 2.0, math.pi / 2), (0, 0, 0)), ((0.3, -1.0, 2.0), (1.0, 0.5, -1.0))])
+def test_odom_origin_maps_the_start_pose_given_to_odometry_onto_the_emulators(emu, loc):
+    origin = viewer.odom_origin(list(emu), list(loc))
+    # the robot's start, expressed in odom (loc), put into world through the origin, is the emulator's start
+    c, s = math.cos(origin.theta), math.sin(origin.theta)
+    world = (origin.x + c * loc[0] - s * loc[1], origin.y + s * loc[0] + c * loc[1], origin.theta + loc[2])
+    assert world[0] == pytest.approx(emu[0], abs=1e-12) and world[1] == pytest.approx(emu[1], abs=1e-12)
+    assert math.remainder(world[2] - emu[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_file_mode_logs_a_recorded_mcap_like_live_mode(tmp_path: Path):
+    from tools.mcap_log import McapSink
+
+    log = tmp_path / "run.mcap"
+    sink = McapSink(log, {"config": {"config": '{"emulator": {"initial_pose": [1.0, 2.0, 1.5707963267948966]},'
+                                               ' "localization": {"initial_pose": [0.0, 0.0, 0.0]}}'}})
+    n = 300
+    for k in range(n):
+        t = T0 + 0.01 * k
+        ns_ = round(t * NS)
+        gt = msgs.odometry(t, "world", "base_link", 1.0, 2.0 + 0.01 * k, math.pi / 2, 1, 0)
+        od = msgs.odometry(t, "odom", "base_link", 0.01 * k + 0.02, 0.0, 0.0, 1.0, 0.0)
+        sink.write("sim/ground_truth", msgs.ODOMETRY, msgs.encode(gt, msgs.ODOMETRY), ns_, ns_)
+        sink.write("robot/odom", msgs.ODOMETRY, msgs.encode(od, msgs.ODOMETRY), ns_ + 1, ns_ + 1)
+    sink.close()
+    out = tmp_path / "view.rrd"
+    assert viewer.main([str(log), "--out", str(out)]) == 0
+    store = RrdReader(out).store()
+    _, pos_err = _scalars(store, "/" + viewer.POS_ERROR)
+    assert len(pos_err) == n  # every odometry sample paired with its ground truth
+    np.testing.assert_allclose(pos_err, 0.02, atol=1e-9)  # ground truth put into odom through the recorded origin
+
+
+def test_file_mode_refuses_a_missing_file_and_live_needs_an_output(tmp_path):
+    assert viewer.main([str(tmp_path / "none.mcap")]) == 2
+    assert viewer.main(["--live"]) == 2

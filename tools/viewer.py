@@ -8,8 +8,9 @@ What is logged (entity paths):
 
 * ``map/...`` (2D view, in the odometry frame ``odom``): the ground-truth and odometry traces as line strips (decimated,
   bounded, refreshed at 4 Hz), the current poses as arrows, the planned goal as arrow + point, the planned path as a
-  line strip. Ground truth is in frame ``world``; the ``odom`` frame starts at the robot's initial ground-truth pose
-  (``emulator.initial_pose``), so ground truth is shown and compared in ``odom`` through that pose.
+  line strip. Ground truth is in frame ``world``; frame ``odom`` is placed in it by the two start poses
+  (``emulator.initial_pose``, ``localization.initial_pose``: `odom_origin`), so ground truth is shown and compared in
+  ``odom``.
 * ``plots/...`` (time series): wheel speeds measured vs commanded per wheel [rad/s], body twist v [m/s] and omega
   [rad/s] commanded vs odometry, and the odometry pose error against ground truth (position error norm [m], wrapped
   heading error [rad]), each odometry message paired with the ground truth nearest in stamp.
@@ -45,7 +46,7 @@ import rerun.blueprint as rrb
 
 from stack.core.geometry import Pose2D, wrap_angle
 from trundle import msgs, topics
-from trundle.component import Component, run_main
+from trundle.component import Component, run_main, stop_on_signals
 from trundle.config import Config
 from trundle.transport import Counter, subscribe
 
@@ -565,14 +566,110 @@ def stop_web_viewer(proc: subprocess.Popen[bytes]) -> None:
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, metavar="FILE.rrd", help="path of the Rerun recording to write")
+    parser.add_argument("file", nargs="?", type=Path, metavar="FILE.mcap",
+                        help="a recorded run to view (file mode); without it, subscribe to the running stack (live)")
+    parser.add_argument("--live", action="store_true", help="live mode (the default when no FILE is given)")
+    parser.add_argument("--out", metavar="FILE.rrd", type=Path,
+                        help="path of the Rerun recording to write (live: required; file mode: FILE with .rrd)")
     parser.add_argument("--viewer", choices=["none", "web"], default="none",
                         help="none: only write the .rrd; web: also serve the web viewer on 127.0.0.1")
+    parser.add_argument("--web", dest="viewer", action="store_const", const="web", help="the same as --viewer web")
     parser.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer (127.0.0.1)")
     parser.add_argument("--grpc-port", type=int, default=9876, help="gRPC port the web viewer reads from (127.0.0.1)")
 
 
+# MCAP channel (relative to the namespaces) -> viewer stream, for file mode
+FILE_STREAMS = {topics.GROUND_TRUTH: GROUND_TRUTH, topics.ODOM: ODOM, topics.PLANNED_GOAL: GOAL, topics.PLAN: PATH,
+                topics.WHEEL_STATE: WHEEL_STATE, topics.WHEEL_CMD: WHEEL_CMD, topics.CMD_VEL: CMD_VEL}
+FILE_STEP = 2000  # messages fed between two logging steps in file mode
+
+
+def log_file(vlog: ViewerLog, path: Path, namespace: str, stop: threading.Event) -> int:
+    """Feed a recorded MCAP through the same logging as live mode, in log order; the number of messages fed."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    streams = {f"/{topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t)}": name
+               for t, name in FILE_STREAMS.items()}
+    fed = 0
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(streams)):
+            vlog.push(streams[channel.topic], decoded)
+            fed += 1
+            if fed % FILE_STEP == 0:
+                vlog.step()
+            if stop.is_set():
+                break
+    vlog.step(final=True)
+    return fed
+
+
+def odom_origin(emulator_initial: list[float], localization_initial: list[float]) -> Pose2D:
+    """World pose of frame odom's origin: world_T_odom = world_T_base(0) (the emulator's start) composed with the
+    inverse of odom_T_base(0) (localization.initial_pose). Identity when both start poses agree (the scenarios)."""
+    a, b = Pose2D(*emulator_initial), Pose2D(*localization_initial)
+    th = a.theta - b.theta
+    c, s = math.cos(th), math.sin(th)
+    return Pose2D(a.x - (c * b.x - s * b.y), a.y - (s * b.x + c * b.y), wrap_angle(th))
+
+
+def recorded_odom_origin(path: Path, cfg: Config) -> Pose2D:
+    """`odom_origin` of the recorded run, from the log's config metadata (the given config if it has none)."""
+    import json
+
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        records = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    for name in ("config/viewer", "config/firmware_emu", "config"):
+        if "config" in records.get(name, {}):
+            recorded = json.loads(records[name]["config"])
+            return odom_origin(recorded["emulator"]["initial_pose"], recorded["localization"]["initial_pose"])
+    return odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose)
+
+
+def run_file(cfg: Config, args: argparse.Namespace) -> int:
+    path: Path = args.file
+    out: Path = args.out or path.with_suffix(".rrd")
+    if not path.is_file():
+        log.error("%s: no such file", path)
+        return 2
+    web = args.viewer == "web"
+    rec, uri = open_recording(out, args.grpc_port if web else None)
+    stop = threading.Event()
+    stop_on_signals(stop, "viewer")
+    web_proc: subprocess.Popen[bytes] | None = None
+    try:
+        if web and uri is not None:
+            web_proc = start_web_viewer(args.web_port, uri)
+        vlog = ViewerLog(rec, Counter(), recorded_odom_origin(path, cfg))
+        fed = log_file(vlog, path, cfg.robot.namespace, stop)
+        log.info("logged %d messages of %s: %s", fed, path, vlog.stats())
+        if web_proc is not None:
+            log.info("web viewer on http://%s:%d; Ctrl-C to stop", LOOPBACK, args.web_port)
+            while not stop.wait(0.5) and web_proc.poll() is None:
+                pass
+    except Exception as exc:  # a damaged log: say so, keep what was logged
+        log.error("%s: cannot read (%s); `trundle log info %s` says more", path, exc, path)
+        return 2
+    finally:
+        close_recording(rec, out)
+        if web_proc is not None:
+            stop_web_viewer(web_proc)
+    log.info("wrote %s (%d bytes)", out, out.stat().st_size)
+    return 0
+
+
 def run(cfg: Config, args: argparse.Namespace) -> int:
+    if args.file is not None and args.live:
+        log.error("give a FILE or --live, not both")
+        return 2
+    if args.file is None and args.out is None:
+        log.error("live mode needs --out FILE.rrd")
+        return 2
+    if args.file is not None:
+        return run_file(cfg, args)
     out = Path(args.out)
     if not out.parent.is_dir():
         log.error("--out %s: directory %s does not exist", out, out.parent)
@@ -596,7 +693,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         if web and uri is not None:
             web_proc = start_web_viewer(args.web_port, uri)
         comp = Component("viewer", cfg)
-        vlog = ViewerLog(rec, comp.counters, Pose2D(*cfg.emulator.initial_pose))
+        vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose))
         # Component.subscribe prefixes the robot namespace; ground truth lives under sim/.
         gt_sub = subscribe(comp.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
                            vlog.callback(GROUND_TRUTH), comp.counters)
