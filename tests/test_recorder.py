@@ -74,5 +74,5 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
     assert counts["/robot/odom"] == N and counts["/sim/ground_truth"] == N // 10
     assert stamps == sorted(stamps) and len(set(stamps)) == N  # each once, in order
     # publish time is the publisher's Zenoh timestamp, log time the recorder's receive time: both real, ordered
-    assert all(sent_at - 5 < p / 1e9 < l / 1e9 + 0.001 for p, l in times)
+    assert all(sent_at - 5 < pub / 1e9 < log / 1e9 + 0.001 for pub, log in times)
     assert json.loads(metadata["config/recorder"]["config"])["zenoh"]["endpoint"] == endpoint

@@ -92,6 +92,11 @@ class ZenohBus(can.BusABC):
         )
         self._pub.put(msgs.encode(frame, msgs.CAN_FRAME))
 
+    @property
+    def has_receivers(self) -> bool:
+        """Whether another node on this channel listens (Zenoh's matching status of this bus's publisher)."""
+        return bool(self._pub.matching_status.matching)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             if timeout is None:
@@ -106,8 +111,8 @@ class ZenohBus(can.BusABC):
         super().shutdown()
         try:
             self._sub.undeclare()
-            self._pub.undeclare()
         finally:
+            # no publisher undeclaration: it would overtake frames still queued, which the peer then drops
             self._session.close()
 
     @staticmethod
