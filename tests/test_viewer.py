@@ -312,3 +312,35 @@ def test_file_mode_logs_a_recorded_mcap_like_live_mode(tmp_path: Path):
 def test_file_mode_refuses_a_missing_file_and_live_needs_an_output(tmp_path):
     assert viewer.main([str(tmp_path / "none.mcap")]) == 2
     assert viewer.main(["--live"]) == 2
+
+
+def test_reference_footprint_control_error_overruns_and_the_text_log_are_logged(tmp_path: Path):
+    out = tmp_path / "run.rrd"
+    rec, _ = viewer.open_recording(out)
+    counters = Counter()
+    vlog = viewer.ViewerLog(rec, counters, refresh_every=2)
+    states = ["waiting_for_reference", "tracking", "tracking", "stale_odometry", "tracking"]
+    for k, state in enumerate(states):
+        t = T0 + 0.02 * k
+        vlog.push(viewer.GROUND_TRUTH, msgs.odometry(t, "world", "base_link", 0.1 * k, 0.0, 0.0, 1, 0))
+        vlog.push(viewer.REFERENCE, msgs.odometry(t, "odom", "base_link", 0.1 * k + 0.05, 0.0, 0.0, 1, 0))
+        vlog.push(viewer.CONTROL_STATUS, msgs.diagnostic_array(t, [(msgs.OK, "control", state, "nonlinear",
+                                                                    {"error": f"{0.05 * (5 - k):.6f}"})]))
+        vlog.push(viewer.DIAGNOSTICS, msgs.diagnostic_array(t, [(msgs.OK, "bridge", "running", "bridge",
+                                                                 {"overruns": k})]))
+        vlog.step()
+    vlog.push(viewer.MOTOR_STATUS, msgs.diagnostic_array(T0 + 1, [(msgs.ERROR, "left_wheel_joint",
+                                                                   "WATCHDOG_TIMER_EXPIRED", "0", {})]))
+    vlog.push(viewer.DIAGNOSTICS, msgs.diagnostic_array(T0 + 1, [(msgs.WARN, "control", "stopped", "control", {})]))
+    vlog.step(final=True)
+    viewer.close_recording(rec, out)
+    # state changes: start->waiting, ->tracking, ->stale, ->tracking; plus one motor error and one warning
+    assert counters.snapshot()["log_lines"] == 4 + 2
+    store = RrdReader(out).store()
+    paths = set(store.schema().entity_paths())
+    assert {"/" + p for p in (viewer.REF_POSE, viewer.REF_TRACE, viewer.FOOTPRINT, viewer.TRACKING_ERROR,
+                              viewer.OVERRUNS + "/bridge", viewer.TEXT_LOG)} <= paths
+    _, err = _scalars(store, "/" + viewer.TRACKING_ERROR)
+    np.testing.assert_allclose(err, [0.25, 0.2, 0.15, 0.1, 0.05])
+    _, overruns = _scalars(store, "/" + viewer.OVERRUNS + "/bridge")
+    np.testing.assert_allclose(overruns, [0, 1, 2, 3, 4])

@@ -11,9 +11,17 @@ What is logged (entity paths):
   line strip. Ground truth is in frame ``world``; frame ``odom`` is placed in it by the two start poses
   (``emulator.initial_pose``, ``localization.initial_pose``: `odom_origin`), so ground truth is shown and compared in
   ``odom``.
+  Also the reference trajectory being tracked (``map/reference``: trace and current pose) and the robot's footprint
+  at the ground-truth pose (``map/ground_truth/footprint``).
 * ``plots/...`` (time series): wheel speeds measured vs commanded per wheel [rad/s], body twist v [m/s] and omega
-  [rad/s] commanded vs odometry, and the odometry pose error against ground truth (position error norm [m], wrapped
-  heading error [rad]), each odometry message paired with the ground truth nearest in stamp.
+  [rad/s] commanded vs odometry, the odometry pose error against ground truth (position error norm [m], wrapped
+  heading error [rad]), each odometry message paired with the ground truth nearest in stamp, the error the
+  controller acts on (``plots/control/error`` [m], from control/status) and each process's loop overruns
+  (``plots/overruns/<process>``, cumulative, from diagnostics).
+* ``log`` (text): control state changes, and every diagnostics or motor status entry at WARN or ERROR.
+
+Live mode subscribes to the running stack; file mode (``trundle view FILE.mcap``) feeds a recorded log through the
+same `ViewerLog`, in log order.
 
 Web viewer (``--viewer web``): the recording stream hosts a gRPC server bound to 127.0.0.1 (``rr.GrpcServerSink``
 with ``bind_ip``). The SDK's own ``rr.serve_web_viewer`` always binds 0.0.0.0 (no bind argument), so the HTML/Wasm is
@@ -74,7 +82,12 @@ PATH = "path"
 WHEEL_STATE = "wheel_state"
 WHEEL_CMD = "wheel_cmd"
 CMD_VEL = "cmd_vel"
-STREAMS = (GROUND_TRUTH, ODOM, GOAL, PATH, WHEEL_STATE, WHEEL_CMD, CMD_VEL)
+REFERENCE = "reference"
+CONTROL_STATUS = "control_status"
+DIAGNOSTICS = "diagnostics"
+MOTOR_STATUS = "motor_status"
+STREAMS = (GROUND_TRUTH, ODOM, GOAL, PATH, WHEEL_STATE, WHEEL_CMD, CMD_VEL, REFERENCE, CONTROL_STATUS, DIAGNOSTICS,
+           MOTOR_STATUS)
 
 # Entity paths.
 MAP = "map"
@@ -86,6 +99,13 @@ WHEEL_SERIES = {(side, kind): f"plots/wheel_speed/{side}/{kind}"
                 for side in ("left", "right") for kind in ("measured", "commanded")}
 TWIST_SERIES = {(q, src): f"plots/twist/{q}/{src}" for q in ("v", "omega") for src in ("cmd", "odom")}
 POS_ERROR, HEADING_ERROR = "plots/pose_error/position", "plots/pose_error/heading"
+REF_TRACE, REF_POSE = "map/reference/trace", "map/reference/pose"
+FOOTPRINT = "map/ground_truth/footprint"
+TRACKING_ERROR = "plots/control/error"
+OVERRUNS = "plots/overruns"  # one series per process below it
+TEXT_LOG = "log"
+FOOTPRINT_LENGTH = 0.40  # [m] drawn body outline, centred on base_link
+FOOTPRINT_MARGIN = 0.05  # [m] added to the wheel separation for the outline's width
 
 GREEN, ORANGE, RED, BLUE, GREY = (40, 180, 70), (240, 140, 20), (220, 40, 40), (50, 110, 230), (150, 150, 150)
 
@@ -283,19 +303,27 @@ def blueprint() -> rrb.Blueprint:
         rrb.TimeSeriesView(name="omega [rad/s]", origin="plots/twist/omega"),
         rrb.TimeSeriesView(name="odom position error [m]", origin=POS_ERROR),
         rrb.TimeSeriesView(name="odom heading error [rad]", origin=HEADING_ERROR),
+        rrb.TimeSeriesView(name="control error [m]", origin=TRACKING_ERROR),
+        rrb.TimeSeriesView(name="loop overruns (cumulative)", origin=OVERRUNS),
         grid_columns=2,
     )
     # Origin "/" so the y-flip transform logged at "map" applies (2D views draw +y downwards).
     world = rrb.Spatial2DView(name="map (odom frame, x right, y up)", origin="/", contents=[f"{MAP}/**"])
-    return rrb.Blueprint(rrb.Horizontal(world, plots, column_shares=[3, 2]), collapse_panels=False)
+    right = rrb.Vertical(plots, rrb.TextLogView(name="errors and state changes", origin=TEXT_LOG), row_shares=[4, 1])
+    return rrb.Blueprint(rrb.Horizontal(world, right, column_shares=[3, 2]), collapse_panels=False)
 
 
 class ViewerLog:
     """Buffers decoded messages (any thread) and logs them to a RecordingStream (one thread, `step`)."""
 
     def __init__(self, rec: rr.RecordingStream, counters: Counter, odom_origin: Pose2D | None = None,
-                 refresh_every: int = REFRESH_EVERY) -> None:
+                 refresh_every: int = REFRESH_EVERY, wheel_separation: float = 0.30) -> None:
         self.rec = rec
+        half_l, half_w = FOOTPRINT_LENGTH / 2, (wheel_separation + FOOTPRINT_MARGIN) / 2
+        self.footprint = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w],
+                                   [half_l, half_w]])
+        self.ref_trace = Trace()
+        self._control_state = ""
         self.counters = counters
         # World pose of the odom frame's origin: ground truth (frame world) is shown and compared in odom through it.
         self.odom_origin = odom_origin if odom_origin is not None else Pose2D(0.0, 0.0, 0.0)
@@ -352,6 +380,7 @@ class ViewerLog:
             TWIST_SERIES["omega", "cmd"]: ("omega command", GREY),
             TWIST_SERIES["omega", "odom"]: ("omega odometry", ORANGE),
             POS_ERROR: ("|position error| [m]", RED), HEADING_ERROR: ("heading error [rad]", BLUE),
+            TRACKING_ERROR: ("error the controller acts on [m]", RED),
         }
         for path, (name, color) in series_style.items():
             rec.log(path, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
@@ -416,6 +445,40 @@ class ViewerLog:
             add(TWIST_SERIES["v", "cmd"], t, float(m.twist.linear.x))
             add(TWIST_SERIES["omega", "cmd"], t, float(m.twist.angular.z))
 
+        last_ref: tuple[int, Pose2D] | None = None
+        for m in self._drain(REFERENCE):
+            t = stamp_ns(m.header.stamp)
+            last_ref = (t, Pose2D(*msgs.pose_xytheta(m.pose.pose)))
+            self.ref_trace.add(last_ref[1].x, last_ref[1].y)
+            self._trace_stamp[REF_TRACE] = max(self._trace_stamp.get(REF_TRACE, 0), t)
+
+        for m in self._drain(CONTROL_STATUS):
+            if not m.status:
+                continue
+            t = stamp_ns(m.header.stamp)
+            values = msgs.diagnostic_values(m.status[0])
+            with contextlib.suppress(KeyError, ValueError):
+                add(TRACKING_ERROR, t, float(values["error"]))
+            state = m.status[0].message
+            if state != self._control_state:
+                level = "WARN" if state.startswith(("stale", "refused")) else "INFO"
+                self._text(t, f"control: {self._control_state or 'start'} -> {state}", level)
+                self._control_state = state
+
+        for m in self._drain(DIAGNOSTICS):
+            t = stamp_ns(m.header.stamp)
+            for st in m.status:
+                with contextlib.suppress(KeyError, ValueError):
+                    add(f"{OVERRUNS}/{st.name}", t, float(msgs.diagnostic_values(st)["overruns"]))
+                if st.level >= msgs.WARN:
+                    self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
+
+        for m in self._drain(MOTOR_STATUS):
+            t = stamp_ns(m.header.stamp)
+            for st in m.status:
+                if st.level >= msgs.WARN:
+                    self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
+
         if refresh:
             self._send_series()
 
@@ -428,11 +491,15 @@ class ViewerLog:
 
         if last_gt is not None:
             self._log_pose(GT_POSE, *last_gt, GREEN)
+            self._log_footprint(*last_gt)
+        if last_ref is not None:
+            self._log_pose(REF_POSE, *last_ref, BLUE)
         if last_odom is not None:
             self._log_pose(ODOM_POSE, *last_odom, ORANGE)
         if refresh:
             self._log_trace(GT_TRACE, self.gt_trace, GREEN)
             self._log_trace(ODOM_TRACE, self.odom_trace, ORANGE)
+            self._log_trace(REF_TRACE, self.ref_trace, GREY)
 
     def _send_series(self) -> None:
         for path, (ts, vs) in self._series.items():
@@ -448,8 +515,19 @@ class ViewerLog:
         self._at(t_ns)
         self.rec.log(path, rr.Arrows2D(origins=[origin], vectors=[vector], colors=[color], radii=0.01))
 
+    def _text(self, t_ns: int, text: str, level: str) -> None:
+        self._at(t_ns)
+        self.rec.log(TEXT_LOG, rr.TextLog(text, level=level))
+        self.counters.inc("log_lines")
+
+    def _log_footprint(self, t_ns: int, pose: Pose2D) -> None:
+        c, s = math.cos(pose.theta), math.sin(pose.theta)
+        pts = self.footprint @ np.array([[c, s], [-s, c]]) + np.array([pose.x, pose.y])
+        self._at(t_ns)
+        self.rec.log(FOOTPRINT, rr.LineStrips2D([pts], colors=[GREEN], radii=0.004))
+
     def _log_trace(self, path: str, trace: Trace, color: tuple[int, int, int]) -> None:
-        if trace.version == self._logged_trace[path]:
+        if trace.version == self._logged_trace.get(path, -1):
             return
         pts = trace.points()
         if len(pts) < 2:
@@ -578,9 +656,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grpc-port", type=int, default=9876, help="gRPC port the web viewer reads from (127.0.0.1)")
 
 
-# MCAP channel (relative to the namespaces) -> viewer stream, for file mode
-FILE_STREAMS = {topics.GROUND_TRUTH: GROUND_TRUTH, topics.ODOM: ODOM, topics.PLANNED_GOAL: GOAL, topics.PLAN: PATH,
-                topics.WHEEL_STATE: WHEEL_STATE, topics.WHEEL_CMD: WHEEL_CMD, topics.CMD_VEL: CMD_VEL}
+# topic -> viewer stream, subscribed to live and read from the log in file mode
+STREAM_TOPICS = {topics.GROUND_TRUTH: GROUND_TRUTH, topics.ODOM: ODOM, topics.PLANNED_GOAL: GOAL, topics.PLAN: PATH,
+                topics.WHEEL_STATE: WHEEL_STATE, topics.WHEEL_CMD: WHEEL_CMD, topics.CMD_VEL: CMD_VEL,
+                topics.REFERENCE: REFERENCE, topics.CONTROL_STATUS: CONTROL_STATUS, topics.DIAGNOSTICS: DIAGNOSTICS,
+                topics.MOTOR_STATUS: MOTOR_STATUS}
 FILE_STEP = 2000  # messages fed between two logging steps in file mode
 
 
@@ -590,7 +670,7 @@ def log_file(vlog: ViewerLog, path: Path, namespace: str, stop: threading.Event)
     from mcap_ros2.decoder import DecoderFactory
 
     streams = {f"/{topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t)}": name
-               for t, name in FILE_STREAMS.items()}
+               for t, name in STREAM_TOPICS.items()}
     fed = 0
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -643,7 +723,7 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
     try:
         if web and uri is not None:
             web_proc = start_web_viewer(args.web_port, uri)
-        vlog = ViewerLog(rec, Counter(), recorded_odom_origin(path, cfg))
+        vlog = ViewerLog(rec, Counter(), recorded_odom_origin(path, cfg), wheel_separation=cfg.robot.wheel_separation)
         fed = log_file(vlog, path, cfg.robot.namespace, stop)
         log.info("logged %d messages of %s: %s", fed, path, vlog.stats())
         if web_proc is not None:
@@ -693,16 +773,14 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         if web and uri is not None:
             web_proc = start_web_viewer(args.web_port, uri)
         comp = Component("viewer", cfg)
-        vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose))
+        vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose),
+                         wheel_separation=cfg.robot.wheel_separation)
         # Component.subscribe prefixes the robot namespace; ground truth lives under sim/.
         gt_sub = subscribe(comp.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
                            vlog.callback(GROUND_TRUTH), comp.counters)
-        comp.subscribe(topics.ODOM, vlog.callback(ODOM))
-        comp.subscribe(topics.PLANNED_GOAL, vlog.callback(GOAL))
-        comp.subscribe(topics.PLAN, vlog.callback(PATH))
-        comp.subscribe(topics.WHEEL_STATE, vlog.callback(WHEEL_STATE))
-        comp.subscribe(topics.WHEEL_CMD, vlog.callback(WHEEL_CMD))
-        comp.subscribe(topics.CMD_VEL, vlog.callback(CMD_VEL))
+        for topic, stream in STREAM_TOPICS.items():
+            if topic is not topics.GROUND_TRUTH:
+                comp.subscribe(topic, vlog.callback(stream))
         loop = comp.rate(LOOP_HZ)
         comp.ready()
         log.info("recording to %s%s", out, f", web viewer on http://{LOOPBACK}:{args.web_port}" if web else "")
