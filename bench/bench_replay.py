@@ -82,7 +82,7 @@ def _message(topic: topics.Topic, i: int, t: float):
 
 def synthesize(path: Path, duration: float = DURATION) -> int:
     """Write the log; returns its message count. Each topic is spread evenly over `duration`, in log time order."""
-    from tools.recorder import McapSink
+    from tools.mcap_log import McapSink
 
     events = []
     for topic, sim, count in MIX:
