@@ -11,7 +11,9 @@ sensor_msgs/JointState velocity[] in rad/s) through the inverse of (11.14), satu
 curvature is kept (`stack.core.speed_limiter`). Commands zero when it has nothing to act on (no goal, no reference),
 when a regulator's goal is reached, when odometry or the reference goes stale (none for `control.stale_periods`
 periods), and when the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each
-such event is logged once and counted. Outputs carry the stamp of the odometry they used.
+such event is logged once and counted. Outputs carry the stamp of the odometry they used, and control/status names
+the stamps of the odometry, reference and goal each tick acted on. The tick itself is `ControlCore.step`, which
+`trundle resim` re-runs on a log.
 """
 
 from __future__ import annotations

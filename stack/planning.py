@@ -45,8 +45,9 @@ PATH_POSES = 1000  # poses in a published planning/path at most (the reference s
 
 
 def limits_from(cfg: Config, overrides: dict[str, Any]) -> Limits:
-    robot = cfg.robot
-    values = {"v_max": robot.max_linear_speed, "w_max": robot.max_angular_speed, "wheel_max": robot.max_wheel_speed}
+    robot, headroom = cfg.robot, cfg.planning.headroom
+    values = {"v_max": headroom * robot.max_linear_speed, "w_max": headroom * robot.max_angular_speed,
+              "wheel_max": headroom * robot.max_wheel_speed}
     for key in LIMIT_PARAMS:
         if key in overrides:
             try:

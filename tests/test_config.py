@@ -39,3 +39,15 @@ def test_tables_merge_key_by_key():
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
         load_config(None, [override])
+
+
+def test_planning_headroom_scales_the_robot_bounds_but_not_bounds_given_explicitly():
+    from stack.planning import limits_from
+
+    cfg = load_config(None, ["planning.headroom=0.8"])
+    lim = limits_from(cfg, {})
+    assert (lim.v_max, lim.w_max, lim.wheel_max) == pytest.approx(
+        (0.8 * cfg.robot.max_linear_speed, 0.8 * cfg.robot.max_angular_speed, 0.8 * cfg.robot.max_wheel_speed))
+    assert limits_from(cfg, {"v_max": "0.3"}).v_max == 0.3  # a query's own bound is used as given
+    with pytest.raises(ConfigError, match=r"planning.headroom must be in \(0, 1\]"):
+        load_config(None, ["planning.headroom=1.5"])

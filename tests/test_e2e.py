@@ -68,6 +68,7 @@ def test_run_succeeds_and_leaves_files(run_result):
     for name in ("run.mcap", "run.rrd", "summary.json", "config.json"):
         assert (run_dirs[0] / name).stat().st_size > 0, name
     assert "trundle run summary" in proc.stdout
+    assert "odometry live" in proc.stderr  # the goal went out once the measurement path had no backlog
     assert processes_mentioning(endpoint) == []
 
 

@@ -1,7 +1,8 @@
 """`trundle run`: launch every component as its own process, drive a scenario, stop cleanly, print a summary.
 
 Order: recorder and viewer first (so they see everything), then emulator, bridge, localization, planning, control. Each
-component announces readiness with a Zenoh liveliness token; the launcher waits for all of them, sends the goal, waits
+component announces readiness with a Zenoh liveliness token; the launcher waits for all of them and for odometry to be
+live (stamped within 50 ms of now: start-up backlogs cleared), sends the goal, waits
 until control reports the goal reached (or the scenario times out), then stops the components in reverse data-flow
 order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and SIGTERM take the same path. Children get
 PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
@@ -49,6 +50,9 @@ log = logging.getLogger("launcher")
 
 READY_TIMEOUT = 30.0  # [s] for every component to announce itself
 RESEND_AFTER = 3.0  # [s] before a goal or reference path that planning does not serve is sent again
+LIVE_LATENCY = 0.05  # [s] odometry younger than this counts as live
+LIVE_FOR = 0.5  # [s] it must stay live this long before the goal or reference goes out
+LIVE_TIMEOUT = 15.0  # [s] beyond this the run starts anyway, with a warning
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
 
 
@@ -245,6 +249,34 @@ class Launcher:
                 log.warning("%s exited with code %s; its log ends:\n%s", n, child.proc.returncode, child.tail())
 
     # ---- scenario --------------------------------------------------------------------------------------------------
+    def wait_until_live(self) -> bool:
+        """Wait until odometry is live: stamped within LIVE_LATENCY of now for LIVE_FOR in a row.
+
+        Odometry is stamped with the instant the emulator sampled the encoders, so its age is the latency of the whole
+        measurement path (bus, bridge, localization). Right after start-up the processes still work off backlogs of
+        several hundred milliseconds; a goal or reference sent then would start from a stale pose and the loop would
+        run on late data until the backlog clears. False if it never settles within LIVE_TIMEOUT (the run goes on).
+        """
+        start = time.monotonic()
+        live_since: float | None = None
+        while not self.stop.is_set():
+            now = time.monotonic()
+            with self.observed.lock:
+                odom = self.observed.odom
+            age = time.time() - odom[0] if odom is not None else math.inf
+            if age <= LIVE_LATENCY:
+                live_since = live_since if live_since is not None else now
+                if now - live_since >= LIVE_FOR:
+                    log.info("odometry live (%.0f ms old) after %.1f s", 1000 * age, now - start)
+                    return True
+            else:
+                live_since = None
+            if now - start > LIVE_TIMEOUT:
+                log.warning("odometry still %.0f ms old after %.0f s: starting anyway", 1000 * age, LIVE_TIMEOUT)
+                return False
+            time.sleep(0.02)  # polling the observed odometry
+        return False
+
     def drive(self, goal: Pose2D) -> bool:
         """Send the goal until planning serves it, then wait for control to report it reached and settled."""
         sc = self.cfg.scenario
@@ -413,6 +445,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         if ok:
             pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
             log.info("all components ready (%s)", pids)
+            launcher.wait_until_live()
             reached = launcher.drive_case(case) if case is not None else launcher.drive(goal)
     finally:
         launcher.stop_all()

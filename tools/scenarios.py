@@ -18,7 +18,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from stack.core.cases import REGULATION_TOLERANCE, Case, CaseRun, evaluate
+from stack.core.cases import PLAN_HEADROOM, REGULATION_TOLERANCE, Case, CaseRun, evaluate
 from stack.core.diff_drive import DiffDrive
 from trundle import msgs, topics
 from trundle.config import Config
@@ -45,7 +45,7 @@ def overrides(case: Case, cfg: Config) -> list[str]:
            f"control.controller={case.controller}",
            f"robot.max_linear_speed={case.limits.v_max!r}", f"robot.max_angular_speed={case.limits.omega_max!r}",
            f"robot.max_wheel_speed={case.limits.wheel_max!r}",
-           f"planning.planner={case.planner or 'none'}"]
+           f"planning.planner={case.planner or 'none'}", f"planning.headroom={PLAN_HEADROOM!r}"]
     out += [f"control.params.{case.controller}.{k}={_toml(v)}" for k, v in case.gains.items()]
     out += [f"planning.params.{case.planner}.{k}={_toml(v)}" for k, v in case.planner_params.items()]
     if case.goal is not None:

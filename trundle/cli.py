@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.replay", "republish a recorded MCAP on Zenoh (or its raw CAN frames onto a bus) at any speed"),
     "resim": ("tools.resim", "re-run localization or control on a log's recorded inputs and diff the outputs"),
     "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
-    "view": ("tools.viewer", "log the run to Rerun (.rrd file, optional web viewer on 127.0.0.1)"),
+    "view": ("tools.viewer", "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
     "topics": ("trundle.topics_cli", "print the table of topics"),
 }
 

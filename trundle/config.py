@@ -123,6 +123,10 @@ class PlanningConfig:
     planner: str = "cubic"
     # Parameters per planner, e.g. {cubic = {k_i = 3.0}, chained = {transform = "11.23"}}; see `trundle plan --help`.
     params: dict[str, Any] = field(default_factory=lambda: {"cubic": {"k_i": 3.0}})
+    # Fraction of robot.max_* (v, w, wheel) the timing law plans with, so that the tracking controller keeps the rest
+    # for feedback: a trajectory planned right at the bounds leaves none, and any lag then saturates. Bounds given
+    # explicitly in a plan query (v_max=...) are used as given.
+    headroom: float = 0.9
     rate_hz: float = 5.0  # republish rate of the goal and the path
     reference_rate_hz: float = 50.0  # rate of the reference trajectory stream (pose, v_d, w_d)
     dt: float = 0.01  # trajectory sampling step [s]
@@ -293,6 +297,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
         raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
+    if not 0.0 < cfg.planning.headroom <= 1.0:
+        raise ConfigError(f"planning.headroom must be in (0, 1], got {cfg.planning.headroom}")
     if not cfg.planning.reference_rate_hz > 0 or not cfg.planning.dt > 0:
         raise ConfigError("planning.reference_rate_hz and planning.dt must be > 0")
     for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose),

@@ -54,7 +54,7 @@ REFERENCE = Topic("planning/reference", msgs.ODOMETRY, "50 Hz", "planning",
                   "reference trajectory sampled at the odometry stamp: pose, v_d, w_d (frame odom)")
 CMD_VEL = Topic("cmd_vel", msgs.TWIST_STAMPED, "50 Hz", "control", "body twist command v [m/s], omega [rad/s]")
 CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "control",
-                       "controller state, the error it acts on and its heading error, saturation scale")
+                       "controller state, the error it acts on, saturation scale, stamps of the inputs used")
 DIAGNOSTICS = Topic("diagnostics", msgs.DIAGNOSTIC_ARRAY, "1 Hz per process", "every component",
                     "loop count, overruns, bad-input counters")
 GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",

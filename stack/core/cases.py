@@ -9,10 +9,10 @@ stack, into the same `CaseRun` (error against the case's reference, inputs), and
 
 The chapter gives no start poses, no speed for the square and no goals for the planning figures; the ones chosen here
 are stated per case. Two families of bounds:
-- planning cases (Figs. 11.5-11.10, 11.12) use the default robot's bounds, 0.5 m/s, 2 rad/s, 10 rad/s at the wheel
-  (the timing law (11.53)-(11.55) shapes the trajectory to them; Fig. 11.12 takes w_max = 0.5 rad/s so the
-  Reeds-Shepp radius v_max / w_max is 1 m), and are tracked with the nonlinear controller (11.71)(11.72) from the
-  planned start;
+- planning cases (Figs. 11.5-11.10, 11.12) use the default robot's bounds, 0.5 m/s, 2 rad/s, 10 rad/s at the wheel,
+  and are tracked with the nonlinear controller (11.71)(11.72) from the planned start; the timing law (11.53)-(11.55)
+  plans at PLAN_HEADROOM (90 %) of them, as the planning process does, so the controller keeps room for feedback
+  (Fig. 11.12 takes w_max = 0.5 rad/s, so the Reeds-Shepp radius v_max / w_max is 1 m);
 - control cases (Figs. 11.14-11.20) need the chapter's speeds (1 m/s on the circle and the square, up to ~5 rad/s at
   the square's corners with b = 0.2): they run on the "chapter robot", bounds 2 m/s, 8 rad/s, 50 rad/s at the wheel,
   loose enough that saturation only acts in the first transient.
@@ -44,6 +44,7 @@ CONVERGED = 0.05  # [m] "time to converge within 5 cm" of the table
 DEFAULT_DRIVE = DiffDrive(0.05, 0.30)  # the default robot's r and d (trundle.config.RobotConfig)
 ROBOT_LIMITS = SpeedLimits(0.5, 2.0, 10.0)  # the default robot's bounds [m/s, rad/s, rad/s at the wheel]
 CHAPTER_LIMITS = SpeedLimits(2.0, 8.0, 50.0)  # the chapter's control cases, see the module docstring
+PLAN_HEADROOM = 0.9  # planning cases plan at this fraction of their bounds (the planning process's default headroom)
 REGULATION_TOLERANCE = Tolerances(1e-3, math.radians(0.1))  # arrival inside the figures' 1 cm / 1 degree verdicts
 TRACK_SETTLE = 20.0  # [s] circle and eight: below 1 cm from then on (issue's bound; the chapter shows convergence)
 IO_TRANSIENT = 3.0  # [s] square: B's error decays as exp(-2 t), from ~1.1 m to under 3 mm by then
@@ -77,7 +78,8 @@ class Case:
     def plan(self, drive: DiffDrive = DEFAULT_DRIVE) -> Plan:
         if not self.planner or self.goal is None:
             raise ValueError(f"case {self.name} is not a planning case")
-        lim = Limits(self.limits.v_max, self.limits.omega_max, self.limits.wheel_max, drive)
+        h = PLAN_HEADROOM
+        lim = Limits(h * self.limits.v_max, h * self.limits.omega_max, h * self.limits.wheel_max, drive)
         return plan(self.planner, self.start, self.goal, self.planner_params, lim)
 
     def build_reference(self, drive: DiffDrive = DEFAULT_DRIVE) -> Reference | None:
