@@ -33,6 +33,9 @@ def _host_of(endpoint: str) -> str:
     return addr.rsplit(":", 1)[0]
 
 
+TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see _zenoh_config
+
+
 def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("peer"))
@@ -41,6 +44,10 @@ def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     # Samples carry the publisher's HLC time: the recorder logs it as the MCAP publish time.
     conf.insert_json5("timestamping/enabled", "true")
+    # Streams drop a sample when a link's queue stays full (1 ms); the default data queue of 2 batches fills with one
+    # planned path (up to 64 kB), and the reference sample published right after it was lost to the recorder. 16
+    # batches (1 MB per link) absorb such bursts.
+    conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(TX_QUEUE_BATCHES))
     return conf
 
 
