@@ -9,9 +9,10 @@ posture) drive to the goal served on `planning/goal`.
 Publishes the body twist (`cmd_vel`, geometry_msgs/TwistStamped) and the wheel speed command (`wheels/cmd`,
 sensor_msgs/JointState velocity[] in rad/s) through the inverse of (11.14), saturated by one common scale so the
 curvature is kept (`stack.core.speed_limiter`). Commands zero when it has nothing to act on (no goal, no reference),
-when a regulator's goal is reached, when odometry or the reference goes stale (none for `control.stale_periods`
-periods), and when the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each
-such event is logged once and counted. Outputs carry the stamp of the odometry they used, and control/status names
+when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods) or the
+reference does (none for `control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when
+the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged
+once and counted. Outputs carry the stamp of the odometry they used, and control/status names
 the stamps of the odometry, reference and goal each tick acted on. The tick itself is `ControlCore.step`, which
 `trundle resim` re-runs on a log.
 """
@@ -94,6 +95,7 @@ class ControlCore:
         self.drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
         self.limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
         self.stale_after = c.stale_periods / c.rate_hz
+        self.reference_timeout = c.reference_timeout
         self.counters = counters
         self.goal: Pose2D | None = None
         self.state = "idle"
@@ -148,7 +150,7 @@ class ControlCore:
             return IDLE
         if not tick.reference_fresh:
             self._enter("stale_reference", logging.WARNING, "reference stale for more than %.3f s: commanding zero",
-                        self.stale_after)
+                        self.reference_timeout)
             return IDLE
         used["reference_stamp"] = str(msgs.to_nanoseconds(ref_msg.header.stamp))
         sample = advance(reference_sample(ref_msg), stamp - msgs.to_seconds(ref_msg.header.stamp))
@@ -196,7 +198,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             ref, ref_received = references.get()
             now = time.monotonic()
             fresh_odom = odom is not None and now - odom_received <= core.stale_after
-            fresh_ref = ref is not None and now - ref_received <= core.stale_after
+            fresh_ref = ref is not None and now - ref_received <= core.reference_timeout
             stamp = msgs.to_seconds(odom.header.stamp) if fresh_odom else time.time()
             out = core.step(Tick(stamp, odom, fresh_odom, ref, fresh_ref, goals.get()[0]))
             for pub, msg in zip((cmd_vel, wheel_cmd, status_pub), core.messages(out), strict=True):

@@ -363,3 +363,22 @@ def test_unknown_controller_exits_nonzero_naming_the_known_ones():
     for name in CONTROLLERS:
         assert name in output, output
     assert "Traceback" not in output
+
+
+def test_a_late_reference_is_advanced_until_reference_timeout_then_commands_zero(control):
+    rig = control("control.controller=nonlinear", "control.reference_timeout=0.4")
+    s = 5000.0
+    ref = reference(s, 0.0, 0.0, 0.0, 0.3, 0.0)
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)
+    assert rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6)) is not None
+
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0))  # the reference stops, odometry keeps coming
+    start, stopped_at = rig.status.count(), time.monotonic()
+    i = rig.status.wait_index(lambda m: state(m) == "stale_reference", timeout=10.0, start=start)
+    assert i is not None, f"never stale: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
+    waited = time.monotonic() - stopped_at
+    before = rig.status.snapshot(start)[: i - start]
+    # a late reference (shorter than the timeout) keeps the robot tracking: at 50 Hz that is ~20 ticks, not 3
+    assert len(before) >= 10 and {state(m) for m in before} == {"tracking"}
+    assert 0.3 < waited < 5.0
+    assert vw(rig.output_at(rig.cmd_vel, rig.status.snapshot(i)[0].header.stamp)) == (0.0, 0.0)

@@ -142,7 +142,10 @@ class ControlConfig:
     params: dict[str, Any] = field(default_factory=dict)
     goal_tolerance: float = 0.01  # [m] position tolerance at which a regulator's goal counts as reached
     heading_tolerance: float = math.radians(1.0)  # [rad]
-    stale_periods: int = 3  # commands go to zero after this many periods without odometry (or reference)
+    stale_periods: int = 3  # commands go to zero after this many periods without odometry
+    # A reference sample is a plan, not a measurement: one up to this old is still used, advanced along its (v_d, w_d)
+    # to the odometry stamp (exact on arcs), so a late sample from planning does not stop the robot [s].
+    reference_timeout: float = 0.5
 
 
 @dataclass
@@ -281,6 +284,7 @@ def validate(cfg: Config) -> None:
         "planning.rate_hz": cfg.planning.rate_hz,
         "control.rate_hz": cfg.control.rate_hz,
         "control.goal_tolerance": cfg.control.goal_tolerance,
+        "control.reference_timeout": cfg.control.reference_timeout,
         "control.heading_tolerance": cfg.control.heading_tolerance,
     }
     for name, value in positive.items():
