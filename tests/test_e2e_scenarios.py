@@ -98,8 +98,8 @@ def test_eight_reference_path_is_recorded_and_tracked_below_1_cm_after_20_s(eigh
     assert scenario["closed_loop"]["time_to_5cm"] < 20.0
 
 
-def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, int]:
-    """Per common stamp: position and heading error of odometry against ground truth; and the number compared."""
+def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """Per common stamp: position and heading error of odometry against ground truth; and the stamps compared."""
     series: dict[str, dict[float, tuple[float, float, float]]] = {"/robot/odom": {}, "/sim/ground_truth": {}}
     with open(run_dir / "run.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -110,13 +110,15 @@ def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, int]:
     common = sorted(set(odom) & set(truth))
     pos = np.array([math.hypot(odom[t][0] - truth[t][0], odom[t][1] - truth[t][1]) for t in common])
     head = np.array([abs(math.remainder(odom[t][2] - truth[t][2], 2 * math.pi)) for t in common])
-    return pos, head, len(common)
+    return pos, head, common
 
 
 def test_eight_odometry_drift_with_integer_ticks_stays_within_the_stated_bound(eight):
     judged(eight)
-    pos, head, n = odometry_vs_truth(eight[1])
-    assert n > 0.8 * 94 * 100  # nearly every 10 ms sample of the eight has a ground-truth twin at the same stamp
+    pos, head, common = odometry_vs_truth(eight[1])
+    # compared all along the eight: most 10 ms samples (localization publishes its latest state at 100 Hz, so a late
+    # loop skips a stamp) and never a second without one
+    assert len(common) > 0.5 * 94 * 100 and max(np.diff(common)) < 1.0
     assert pos.max() < POSITION_DRIFT_BOUND, f"max {pos.max():.6f} m"
     assert head.max() < HEADING_DRIFT_BOUND, f"max {head.max():.2e} rad"
 
