@@ -62,10 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--from", dest="start", type=pose_arg, default=Pose2D(0.0, 0.0, 0.0), metavar="X,Y,THETA",
                         help="start pose [m, m, rad] (default 0,0,0)")
     parser.add_argument("--to", dest="goal", type=pose_arg, required=True, metavar="X,Y,THETA", help="goal pose")
-    parser.add_argument("--vmax", type=float, help="|v| bound [m/s] (default robot.max_linear_speed)")
-    parser.add_argument("--wmax", type=float, help="|w| bound [rad/s] (default robot.max_angular_speed)")
-    parser.add_argument("--wheel-max", type=float, help="wheel speed bound [rad/s] (default robot.max_wheel_speed; "
-                                                        "0 to ignore the wheels)")
+    parser.add_argument("--vmax", type=float, help="|v| bound [m/s] (default planning.headroom x "
+                                                   "robot.max_linear_speed, as the planning process plans)")
+    parser.add_argument("--wmax", type=float, help="|w| bound [rad/s] (default planning.headroom x "
+                                                   "robot.max_angular_speed)")
+    parser.add_argument("--wheel-max", type=float, help="wheel speed bound [rad/s] (default planning.headroom x "
+                                                        "robot.max_wheel_speed; 0 to ignore the wheels)")
     parser.add_argument("--param", type=param_arg, action="append", default=[], metavar="NAME=VALUE",
                         help="planner parameter (repeatable); values are JSON or bare strings")
     parser.add_argument("--png", metavar="FILE", help="write the path with headings and v(t), w(t)")
@@ -81,8 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     name = args.planner or cfg.planning.planner
     params = dict(cfg.planning.params.get(name, {}))
     params.update(dict(args.param))
-    wheel_max = robot.max_wheel_speed if args.wheel_max is None else args.wheel_max
-    limits = Limits(args.vmax or robot.max_linear_speed, args.wmax or robot.max_angular_speed,
+    h = cfg.planning.headroom
+    wheel_max = h * robot.max_wheel_speed if args.wheel_max is None else args.wheel_max
+    limits = Limits(args.vmax or h * robot.max_linear_speed, args.wmax or h * robot.max_angular_speed,
                     wheel_max if wheel_max > 0 else None,
                     DiffDrive(robot.wheel_radius, robot.wheel_separation) if wheel_max > 0 else None)
     try:
