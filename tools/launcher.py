@@ -395,15 +395,17 @@ def mcap_counts(path: Path) -> dict[str, int]:
 def print_summary(result: dict[str, Any]) -> None:
     print("\n=== trundle run summary ===")
     print(f"run directory : {result['run_dir']}")
-    print(f"goal          : x={result['goal'][0]:.3f} m  y={result['goal'][1]:.3f} m  theta={result['goal'][2]:.3f} rad"
-          f"  ({'reached' if result['reached'] else 'NOT reached'})")
-    if "goal_position_error_m" in result:
+    case = result.get("scenario")
+    tracking = bool(case) and CASES[case["name"]].kind == "track"  # no goal: judged against the reference below
+    if not tracking:
+        print(f"goal          : x={result['goal'][0]:.3f} m  y={result['goal'][1]:.3f} m  "
+              f"theta={result['goal'][2]:.3f} rad  ({'reached' if result['reached'] else 'NOT reached'})")
+    if "goal_position_error_m" in result and not tracking:
         print(f"final pose error vs ground truth: {1000 * result['goal_position_error_m']:.2f} mm, "
               f"{math.degrees(result['goal_heading_error_rad']):.2f} deg")
     if "odom_vs_truth_position_m" in result:
         print(f"odometry vs ground truth       : {1000 * result['odom_vs_truth_position_m']:.3f} mm, "
               f"{math.degrees(result['odom_vs_truth_heading_rad']):.3f} deg")
-    case = result.get("scenario")
     if case and "closed_loop" in case:
         closed, pure = case["closed_loop"], case["pure_simulation"]
         print(f"scenario {case['name']} (Fig. {case['figure']}), {case['t_end_s']:.1f} s:")
