@@ -37,7 +37,7 @@ def metadata() -> dict[str, dict[str, str]]:
 
 
 def stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+    return msgs.to_nanoseconds(msg.header.stamp)
 
 
 def write_odom(sink: McapSink, log_time: int) -> int:

@@ -67,7 +67,7 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
         stamps, times = [], []
         for _s, _c, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
                 topics=["/robot/odom"]):
-            stamps.append(decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec)
+            stamps.append(msgs.to_nanoseconds(decoded.header.stamp))
             times.append((message.publish_time, message.log_time))
         f.seek(0)
         metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

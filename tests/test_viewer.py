@@ -170,10 +170,10 @@ def test_wheel_velocities_by_name_then_position():
     assert viewer.wheel_velocities(msgs.joint_state(T0, [left], velocity=[3.0])) is None
 
 
-def test_stamp_ns_is_exact():
-    assert viewer.stamp_ns(msgs.stamp(1.5)) == 1_500_000_000
+def test_stamp_in_nanoseconds_is_exact():
+    assert msgs.to_nanoseconds(msgs.stamp(1.5)) == 1_500_000_000
     t = msgs.msg_class("builtin_interfaces/msg/Time")(sec=1_700_000_000, nanosec=999_999_999)
-    assert viewer.stamp_ns(t) == 1_700_000_000_999_999_999
+    assert msgs.to_nanoseconds(t) == 1_700_000_000_999_999_999
 
 
 # ---- process shell ------------------------------------------------------------------------------------------------
@@ -262,7 +262,7 @@ def test_logging_path_writes_a_complete_rrd(tmp_path: Path):
     stamps, pos_err = _scalars(store, "/" + viewer.POS_ERROR)
     assert len(pos_err) == n
     np.testing.assert_allclose(pos_err, 0.02, atol=1e-9)  # ground truth shown in odom through the origin
-    assert stamps[0] == viewer.stamp_ns(msgs.stamp(T0 + 0.003))
+    assert stamps[0] == msgs.to_nanoseconds(msgs.stamp(T0 + 0.003))
     _, heading_err = _scalars(store, "/" + viewer.HEADING_ERROR)
     np.testing.assert_allclose(heading_err, 0.1, atol=1e-9)
     _, left_cmd = _scalars(store, "/" + viewer.WHEEL_SERIES["left", "commanded"])

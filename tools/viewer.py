@@ -113,11 +113,6 @@ GREEN, ORANGE, RED, BLUE, GREY = (40, 180, 70), (240, 140, 20), (220, 40, 40), (
 # ---- pure pieces --------------------------------------------------------------------------------------------------
 
 
-def stamp_ns(stamp: Any) -> int:
-    """builtin_interfaces/Time -> integer nanoseconds since the epoch (exact, no float rounding)."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
-
-
 def downsample_trace(points: np.ndarray, min_step: float) -> np.ndarray:
     """Keep the first point, every point at least `min_step` from the last kept one, and always the last point."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -404,7 +399,7 @@ class ViewerLog:
 
         last_gt: tuple[int, Pose2D] | None = None
         for m in self._drain(GROUND_TRUTH):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             pose = Pose2D(*msgs.pose_xytheta(m.pose.pose)).relative_to(self.odom_origin)
             self.gt_trace.add(pose.x, pose.y)
             self._trace_stamp[GT_TRACE] = max(self._trace_stamp[GT_TRACE], t)
@@ -414,7 +409,7 @@ class ViewerLog:
 
         last_odom: tuple[int, Pose2D] | None = None
         for m in self._drain(ODOM):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             pose = Pose2D(*msgs.pose_xytheta(m.pose.pose))
             self.odom_trace.add(pose.x, pose.y)
             self._trace_stamp[ODOM_TRACE] = max(self._trace_stamp[ODOM_TRACE], t)
@@ -436,18 +431,18 @@ class ViewerLog:
                 if wheels is None:
                     self.counters.inc(bad)
                     continue
-                t = stamp_ns(m.header.stamp)
+                t = msgs.to_nanoseconds(m.header.stamp)
                 add(WHEEL_SERIES["left", kind], t, wheels[0])
                 add(WHEEL_SERIES["right", kind], t, wheels[1])
 
         for m in self._drain(CMD_VEL):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             add(TWIST_SERIES["v", "cmd"], t, float(m.twist.linear.x))
             add(TWIST_SERIES["omega", "cmd"], t, float(m.twist.angular.z))
 
         last_ref: tuple[int, Pose2D] | None = None
         for m in self._drain(REFERENCE):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             last_ref = (t, Pose2D(*msgs.pose_xytheta(m.pose.pose)))
             self.ref_trace.add(last_ref[1].x, last_ref[1].y)
             self._trace_stamp[REF_TRACE] = max(self._trace_stamp.get(REF_TRACE, 0), t)
@@ -455,7 +450,7 @@ class ViewerLog:
         for m in self._drain(CONTROL_STATUS):
             if not m.status:
                 continue
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             values = msgs.diagnostic_values(m.status[0])
             with contextlib.suppress(KeyError, ValueError):
                 add(TRACKING_ERROR, t, float(values["error"]))
@@ -466,7 +461,7 @@ class ViewerLog:
                 self._control_state = state
 
         for m in self._drain(DIAGNOSTICS):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             for st in m.status:
                 with contextlib.suppress(KeyError, ValueError):
                     add(f"{OVERRUNS}/{st.name}", t, float(msgs.diagnostic_values(st)["overruns"]))
@@ -474,7 +469,7 @@ class ViewerLog:
                     self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
 
         for m in self._drain(MOTOR_STATUS):
-            t = stamp_ns(m.header.stamp)
+            t = msgs.to_nanoseconds(m.header.stamp)
             for st in m.status:
                 if st.level >= msgs.WARN:
                     self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
@@ -542,7 +537,7 @@ class ViewerLog:
             return
         self._goal = goal
         origin, vector = arrow(Pose2D(*goal), 2 * ARROW_LENGTH)
-        self._at(stamp_ns(m.header.stamp))
+        self._at(msgs.to_nanoseconds(m.header.stamp))
         self.rec.log(GOAL_ARROW, rr.Arrows2D(origins=[origin], vectors=[vector], colors=[RED], radii=0.012))
         self.rec.log(GOAL_POINT, rr.Points2D([origin], colors=[RED], radii=0.03, labels=["goal"]))
         self.counters.inc("goals")
@@ -552,7 +547,7 @@ class ViewerLog:
         if self._path is not None and np.array_equal(pts, self._path):
             return
         self._path = pts
-        self._at(stamp_ns(m.header.stamp))
+        self._at(msgs.to_nanoseconds(m.header.stamp))
         if len(pts) >= 2:
             self.rec.log(PATH_STRIP, rr.LineStrips2D([pts], colors=[BLUE], radii=0.004))
         else:
