@@ -33,6 +33,7 @@ from mcap_ros2.decoder import DecoderFactory
 from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
 from tests.test_e2e import free_port, processes_mentioning
 from tools import resim
+from tools.mcap_log import read_metadata
 from tools.scenarios import load_run
 from trundle import msgs
 
@@ -142,7 +143,7 @@ def test_resim_of_unchanged_code_on_its_own_log_is_exactly_zero(fixture, compone
     _, run_dir, _ = request.getfixturevalue(fixture)
     out = tmp_path / "resim.mcap"
     assert resim.main([str(run_dir / "run.mcap"), "--component", component, "--out", str(out), "--check"]) == 0
-    _, metadata = resim.read(run_dir / "run.mcap", [])
+    metadata = read_metadata(run_dir / "run.mcap")
     result = resim.RESIMS[component](run_dir / "run.mcap", resim.recorded_config(metadata, component, _no_args()),
                                      None)
     assert result.identical
@@ -154,7 +155,7 @@ def test_resim_of_unchanged_code_on_its_own_log_is_exactly_zero(fixture, compone
 
 def test_resim_shows_what_a_calibration_change_does_to_the_recorded_eight(eight):
     _, run_dir, _ = eight
-    _, metadata = resim.read(run_dir / "run.mcap", [])
+    metadata = read_metadata(run_dir / "run.mcap")
     cfg = resim.recorded_config(metadata, "localization", _no_args(["localization.separation_scale=1.01"]))
     result = resim.resim_localization(run_dir / "run.mcap", cfg, None)
     diff = {d.field: d for d in result.diffs}

@@ -61,7 +61,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from tools.mcap_log import FLUSH_PERIOD
+from tools.mcap_log import FLUSH_PERIOD, recorded_config
 from trundle import topics
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -112,20 +112,9 @@ def check_file(path: Path) -> int:
     return size
 
 
-def parse_config(metadata: dict[str, dict[str, str]]) -> dict[str, Any] | None:
-    text = metadata.get("config", {}).get("config")
-    if text is None:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        return None
-    return value if isinstance(value, dict) else None
-
-
 def config_summary(metadata: dict[str, dict[str, str]]) -> str:
     text = metadata.get("config", {}).get("config", "")
-    cfg = parse_config(metadata)
+    cfg = recorded_config(metadata)
     if cfg is None:
         return f"{len(text)} bytes, not JSON"
     picks = [("robot", "namespace"), ("zenoh", "endpoint"), ("localization", "method"), ("planning", "planner"),
@@ -193,7 +182,7 @@ def read_info(path: Path) -> dict[str, Any]:
     start = stats.message_start_time if stats is not None and stats.message_count else min(firsts, default=None)
     end = stats.message_end_time if stats is not None and stats.message_count else max(lasts, default=None)
     duration = (end - start) / 1e9 if start is not None and end is not None else 0.0
-    cfg = parse_config(metadata)
+    cfg = recorded_config(metadata)
     robot = cfg.get("robot") if cfg else None
     namespace = robot.get("namespace", "robot") if isinstance(robot, dict) else "robot"
     per_topic = []

@@ -1,14 +1,21 @@
-"""The MCAP file a run is recorded to: ros2msg schemas, CDR payloads, zstd chunks flushed every FLUSH_PERIOD.
+"""The MCAP file a run is recorded to: ros2msg schemas, CDR payloads, zstd chunks flushed every FLUSH_PERIOD; and the
+reading that the tools judging, re-simulating and viewing a log share (decoded messages by key, metadata, the
+recorded configuration).
 
 Kept free of Zenoh so that the tools that only read or write logs (`trundle log`, `trundle resim`) need no session.
 """
 
 from __future__ import annotations
 
+import json
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
+from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from mcap_ros2.decoder import DecoderFactory
 
 from trundle import msgs
 
@@ -64,3 +71,41 @@ class McapSink:
     def close(self) -> None:
         self._writer.finish()
         self._file.close()
+
+
+def iter_decoded(path: Path, keys: Iterable[str]) -> Iterator[tuple[str, Any]]:
+    """(Zenoh key, decoded message) of the given keys in a log, in log order; MCAP channels are "/<key>"."""
+    wanted = {f"/{k}": k for k in keys}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(wanted)):
+            yield wanted[channel.topic], decoded
+
+
+def read_decoded(path: Path, keys: Iterable[str]) -> dict[str, list[Any]]:
+    """The decoded messages of each given key, in log order (an empty list for a key the log does not hold)."""
+    out: dict[str, list[Any]] = {k: [] for k in keys}
+    for key, msg in iter_decoded(path, out):
+        out[key].append(msg)
+    return out
+
+
+def read_metadata(path: Path) -> dict[str, dict[str, str]]:
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
+def recorded_config(metadata: dict[str, dict[str, str]], *components: str) -> dict[str, Any] | None:
+    """The configuration a log records: that of the first of `components` found (`config/<component>`, asked of
+    each component as it announced itself), else the recorder's own (`config`); None if there is none or it is not
+    a JSON object."""
+    for name in (*(f"config/{c}" for c in components), "config"):
+        text = metadata.get(name, {}).get("config")
+        if text is None:
+            continue
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            return None
+        return value if isinstance(value, dict) else None
+    return None

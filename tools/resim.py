@@ -21,7 +21,6 @@ The component's configuration is the one recorded in the log (metadata `config/<
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -30,11 +29,10 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from stack.control import ControlCore, Tick
 from stack.localization import LocalizationCore
+from tools import mcap_log
 from tools.mcap_log import McapSink
 from trundle import msgs, topics
 from trundle.component import add_common_args, setup_logging
@@ -67,21 +65,8 @@ class Result(NamedTuple):
             d.max_abs == 0.0 and d.compared > 0 for d in self.diffs)
 
 
-def read(path: Path, keys: list[str]) -> tuple[dict[str, list[Any]], dict[str, dict[str, str]]]:
-    """Decoded messages of the given Zenoh keys in log order, and the metadata records."""
-    wanted = {f"/{k}": k for k in keys}
-    out: dict[str, list[Any]] = {k: [] for k in keys}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(wanted)):
-            out[wanted[channel.topic]].append(decoded)
-    return out, metadata
-
-
 def recorded_config(metadata: dict[str, dict[str, str]], component: str, args: argparse.Namespace) -> Config:
-    record = metadata.get(f"config/{component}") or metadata.get("config")
-    base = json.loads(record["config"]) if record and "config" in record else None
+    base = mcap_log.recorded_config(metadata, component)
     if base is None:
         log.warning("the log records no configuration: using the embedded defaults")
     return load_config(args.config, args.overrides, base=base)
@@ -108,7 +93,7 @@ def odom_fields(m: Any) -> tuple[float, ...]:
 def resim_localization(path: Path, cfg: Config, sink: McapSink | None) -> Result:
     ns = cfg.robot.namespace
     ticks_key, odom_key = topics.robot_key(ns, topics.WHEEL_TICKS), topics.robot_key(ns, topics.ODOM)
-    log_msgs, _ = read(path, [ticks_key, odom_key])
+    log_msgs = mcap_log.read_decoded(path, [ticks_key, odom_key])
     counters = Counter()
     core = LocalizationCore(cfg, counters)
     produced: dict[int, Any] = {}
@@ -137,7 +122,7 @@ def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
     ns = cfg.robot.namespace
     keys = {t: topics.robot_key(ns, t) for t in (topics.ODOM, topics.REFERENCE, topics.PLANNED_GOAL,
                                                   topics.CONTROL_STATUS, topics.CMD_VEL, topics.WHEEL_CMD)}
-    log_msgs, _ = read(path, list(keys.values()))
+    log_msgs = mcap_log.read_decoded(path, keys.values())
 
     def by_stamp(topic: topics.Topic) -> dict[str, Any]:
         return {str(msgs.to_nanoseconds(m.header.stamp)): m for m in log_msgs[keys[topic]]}
@@ -212,9 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, "resim")
     out = args.out or args.file.with_suffix(f".resim-{args.component}.mcap")
     try:
-        with open(args.file, "rb") as f:
-            metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-        cfg = recorded_config(metadata, args.component, args)
+        cfg = recorded_config(mcap_log.read_metadata(args.file), args.component, args)
         sink = McapSink(out, {"trundle": {"resim_of": str(args.file), "component": args.component},
                               f"config/{args.component}": {"config": cfg.to_json()}})
         try:

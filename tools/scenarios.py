@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from stack.core.cases import PLAN_HEADROOM, REGULATION_TOLERANCE, Case, CaseRun, evaluate
 from stack.core.diff_drive import DiffDrive
+from tools.mcap_log import read_decoded
 from trundle import msgs, topics
 from trundle.config import Config
 
@@ -78,23 +77,12 @@ def case_start_stamp(case: Case, path_stamp: float | None, goal_stamp: float | N
     return goal_stamp if case.kind == "regulate" else path_stamp
 
 
-def read_log(mcap_path: Path, namespace: str = "robot") -> dict[str, list[Any]]:
-    """The messages of the topics a case is judged on, decoded, in log order."""
-    wanted = {f"/{topics.sim_key(topics.GROUND_TRUTH)}": "truth",
-              f"/{topics.robot_key(namespace, topics.CMD_VEL)}": "cmd",
-              f"/{topics.robot_key(namespace, topics.PLAN)}": "path",
-              f"/{topics.robot_key(namespace, topics.PLANNED_GOAL)}": "goal"}
-    out: dict[str, list[Any]] = {name: [] for name in wanted.values()}
-    with open(mcap_path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(wanted)):
-            out[wanted[channel.topic]].append(decoded)
-    return out
-
-
 def load_run(mcap_path: Path, case: Case, drive: DiffDrive, namespace: str = "robot") -> CaseRun | None:
     """The recorded closed loop of `case` (None if the log holds no start or no ground truth after it)."""
-    log = read_log(mcap_path, namespace)
+    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "cmd": topics.robot_key(namespace, topics.CMD_VEL),
+            "path": topics.robot_key(namespace, topics.PLAN), "goal": topics.robot_key(namespace, topics.PLANNED_GOAL)}
+    by_key = read_decoded(mcap_path, keys.values())
+    log = {name: by_key[key] for name, key in keys.items()}
     path_stamp = msgs.to_seconds(log["path"][0].header.stamp) if log["path"] else None
     goal_stamp = msgs.to_seconds(log["goal"][0].header.stamp) if log["goal"] else None
     t0 = case_start_stamp(case, path_stamp, goal_stamp)

@@ -53,6 +53,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from stack.core.geometry import Pose2D, wrap_angle
+from tools.mcap_log import iter_decoded, read_metadata, recorded_config
 from trundle import msgs, topics
 from trundle.component import Component, run_main, stop_on_signals
 from trundle.config import Config
@@ -661,21 +662,16 @@ FILE_STEP = 2000  # messages fed between two logging steps in file mode
 
 def log_file(vlog: ViewerLog, path: Path, namespace: str, stop: threading.Event) -> int:
     """Feed a recorded MCAP through the same logging as live mode, in log order; the number of messages fed."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    streams = {f"/{topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t)}": name
+    streams = {topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t): name
                for t, name in STREAM_TOPICS.items()}
     fed = 0
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(streams)):
-            vlog.push(streams[channel.topic], decoded)
-            fed += 1
-            if fed % FILE_STEP == 0:
-                vlog.step()
-            if stop.is_set():
-                break
+    for key, decoded in iter_decoded(path, streams):
+        vlog.push(streams[key], decoded)
+        fed += 1
+        if fed % FILE_STEP == 0:
+            vlog.step()
+        if stop.is_set():
+            break
     vlog.step(final=True)
     return fed
 
@@ -691,16 +687,9 @@ def odom_origin(emulator_initial: list[float], localization_initial: list[float]
 
 def recorded_odom_origin(path: Path, cfg: Config) -> Pose2D:
     """`odom_origin` of the recorded run, from the log's config metadata (the given config if it has none)."""
-    import json
-
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        records = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    for name in ("config/viewer", "config/firmware_emu", "config"):
-        if "config" in records.get(name, {}):
-            recorded = json.loads(records[name]["config"])
-            return odom_origin(recorded["emulator"]["initial_pose"], recorded["localization"]["initial_pose"])
+    recorded = recorded_config(read_metadata(path), "viewer", "firmware_emu")
+    if recorded is not None:
+        return odom_origin(recorded["emulator"]["initial_pose"], recorded["localization"]["initial_pose"])
     return odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose)
 
 
