@@ -46,7 +46,7 @@ import numpy as np
 import zstandard
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.reader import FOOTER_SIZE, make_reader
+from mcap.reader import make_reader
 from mcap.records import (
     Attachment,
     Channel,
@@ -61,20 +61,14 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from tools.mcap_log import FLUSH_PERIOD, recorded_config
+from tools.mcap_log import FLUSH_PERIOD, MAGIC, RECOVER_HINT, LogError, check_file, check_magic, recorded_config
 from trundle import topics
 
-MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEAD = 9  # opcode (1 byte) and length (8 bytes) in front of every record
 RATE_FRACTION = 0.9  # a mean rate below this fraction of the nominal rate is flagged
 GAP_PERIODS = 5.0  # a gap longer than this many nominal periods is flagged
-RECOVER_HINT = "run `trundle log recover {path}`"
 # Errors a damaged file can raise from the mcap library, struct or the decompressor.
 READ_ERRORS = (McapError, struct.error, ValueError, KeyError, IndexError, EOFError, zstandard.ZstdError)
-
-
-class LogError(Exception):
-    """A file this tool cannot read; the message says why and what to do."""
 
 
 # ---- info ---------------------------------------------------------------------------------------------------------
@@ -84,32 +78,6 @@ def utc(ns: int | None) -> str | None:
     if ns is None:
         return None
     return datetime.fromtimestamp(ns / 1e9, tz=timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def check_magic(path: Path, head: bytes, size: int) -> None:
-    if size == 0:
-        raise LogError(f"{path}: empty file (a recorder killed before its first flush leaves one): nothing to recover")
-    if head != MAGIC:
-        if MAGIC.startswith(head):
-            raise LogError(f"{path}: truncated inside the MCAP magic ({size} bytes): nothing to recover")
-        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
-
-
-def check_file(path: Path) -> int:
-    """Size of an MCAP file that was finished (magic at both ends); LogError otherwise."""
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            head = f.read(len(MAGIC))
-            f.seek(max(0, size - len(MAGIC)))
-            tail = f.read(len(MAGIC))
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    check_magic(path, head, size)
-    if size < 2 * len(MAGIC) + FOOTER_SIZE or tail != MAGIC:
-        raise LogError(f"{path}: truncated: no footer, the recorder did not finish the file (killed?); "
-                       + RECOVER_HINT.format(path=path))
-    return size
 
 
 def config_summary(metadata: dict[str, dict[str, str]]) -> str:

@@ -13,13 +13,15 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
+from mcap.reader import FOOTER_SIZE, make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
 
 from trundle import msgs
 
 FLUSH_PERIOD = 1.0  # [s] bound on what a hard kill of the recorder can lose
+MAGIC = b"\x89MCAP0\r\n"
+RECOVER_HINT = "run `trundle log recover {path}`"
 
 
 class McapSink:
@@ -109,3 +111,34 @@ def recorded_config(metadata: dict[str, dict[str, str]], *components: str) -> di
             return None
         return value if isinstance(value, dict) else None
     return None
+
+
+class LogError(Exception):
+    """A file this tool cannot read; the message says why and what to do."""
+
+
+def check_magic(path: Path, head: bytes, size: int) -> None:
+    if size == 0:
+        raise LogError(f"{path}: empty file, no MCAP data (a recorder killed before its first flush leaves one): "
+                       "nothing to recover")
+    if head != MAGIC:
+        if MAGIC.startswith(head):
+            raise LogError(f"{path}: truncated inside the MCAP magic ({size} bytes): nothing to recover")
+        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+
+
+def check_file(path: Path) -> int:
+    """Size of an MCAP file that was finished (magic at both ends); LogError otherwise."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+            f.seek(max(0, size - len(MAGIC)))
+            tail = f.read(len(MAGIC))
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    check_magic(path, head, size)
+    if size < 2 * len(MAGIC) + FOOTER_SIZE or tail != MAGIC:
+        raise LogError(f"{path}: truncated: no MCAP footer, the recorder did not finish the file (killed?); "
+                       + RECOVER_HINT.format(path=path))
+    return size

@@ -49,6 +49,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel
 from tqdm import tqdm
 
+from tools.mcap_log import LogError, check_file
 from trundle import msgs, topics
 from trundle.canbus import open_bus
 from trundle.component import run_main, stop_on_signals
@@ -61,10 +62,6 @@ LATE_TOLERANCE = 0.002  # [s] a message sent later than this after its deadline 
 PROGRESS_PERIOD = 0.1  # [s] of wall time between progress bar refreshes
 STOP_CHECK_EVERY = 256  # messages between stop-flag checks at --max-speed
 WAIT_POLL = 0.01  # [s] poll period of the matching status while waiting for subscribers
-
-
-class LogError(Exception):
-    """The file cannot be replayed: missing, not MCAP, unreadable, or nothing in it is selected. Exit status 2."""
 
 
 # ---- reading the log ---------------------------------------------------------------------------------------------
@@ -109,6 +106,7 @@ def read_selection(path: Path, patterns: Sequence[str] | None, start: float | No
         raise LogError(f"{path}: no such file")
     if not path.is_file():
         raise LogError(f"{path}: not a file")
+    check_file(path)  # an MCAP file, and a finished one (a killed recording is told how to recover)
     try:
         with open(path, "rb") as stream:
             reader = SeekingReader(stream)
