@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -277,14 +278,32 @@ class Launcher:
             time.sleep(0.02)  # polling the observed odometry
         return False
 
+    def supervise(self, step: Callable[[float], bool], timeout: float, timed_out: Callable[[], str]) -> bool:
+        """Call step(seconds since start) every poll until it says done (True); False if a component dies, the
+        timeout passes (logging timed_out()) or the launcher is stopped."""
+        start = time.monotonic()
+        while not self.stop.is_set():
+            elapsed = time.monotonic() - start
+            if step(elapsed):
+                return True
+            dead = self.dead_child()
+            if dead is not None:
+                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
+                return False
+            if elapsed > timeout:
+                log.error("%s", timed_out())
+                return False
+            time.sleep(0.05)  # polling the observed state
+        return False
+
     def drive(self, goal: Pose2D) -> bool:
         """Send the goal until planning serves it, then wait for control to report it reached and settled."""
         sc = self.cfg.scenario
-        start = time.monotonic()
         last_send = -math.inf
         arrived_since: float | None = None
-        while not self.stop.is_set():
-            now = time.monotonic()
+
+        def step(now: float) -> bool:
+            nonlocal last_send, arrived_since
             with self.observed.lock:
                 planned = self.observed.planned_goal
                 state = self.observed.control_state
@@ -292,31 +311,26 @@ class Launcher:
                 self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *goal))
                 log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *goal)
                 last_send = now
-            if state == "arrived":
-                arrived_since = arrived_since if arrived_since is not None else now
-                if now - arrived_since >= sc.settle_time:
-                    log.info("goal reached after %.1f s", now - start)
-                    return True
-            else:
+            if state != "arrived":
                 arrived_since = None
-            dead = self.dead_child()
-            if dead is not None:
-                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
                 return False
-            if now - start > sc.timeout:
-                log.error("goal not reached within scenario.timeout=%.0f s (control state '%s')", sc.timeout, state)
+            arrived_since = arrived_since if arrived_since is not None else now
+            if now - arrived_since < sc.settle_time:
                 return False
-            time.sleep(0.05)  # polling the observed state
-        return False
+            log.info("goal reached after %.1f s", now)
+            return True
+
+        return self.supervise(step, sc.timeout, lambda: f"goal not reached within scenario.timeout={sc.timeout:.0f} s "
+                                                        f"(control state '{self.observed.control_state}')")
 
     def drive_case(self, case: Case) -> bool:
         """Send the case's goal or reference path once planning serves nothing, then run for its duration."""
         drive = DiffDrive(self.cfg.robot.wheel_radius, self.cfg.robot.wheel_separation)
         duration = case.run_duration(drive)
-        start = time.monotonic()
         last_send = -math.inf
-        while not self.stop.is_set():
-            now = time.monotonic()
+
+        def step(now: float) -> bool:
+            nonlocal last_send
             with self.observed.lock:
                 planned, path_stamp, odom = self.observed.planned_goal, self.observed.path_stamp, self.observed.odom
             served = planned is not None and (case.kind == "regulate" or path_stamp is not None)
@@ -329,22 +343,18 @@ class Launcher:
                     self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *case.goal))
                     log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *case.goal)
                 last_send = now
-            if served and odom is not None:
-                t0 = msgs.to_seconds(planned.header.stamp) if case.kind == "regulate" else path_stamp
-                assert t0 is not None
-                if odom[0] - t0 >= duration:
-                    log.info("case %s ran for %.1f s of message time", case.name, odom[0] - t0)
-                    return True
-            dead = self.dead_child()
-            if dead is not None:
-                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
+            if not served or odom is None:
                 return False
-            if now - start > duration + self.cfg.scenario.timeout:
-                log.error("case %s did not run its %.1f s within %.0f s (control state '%s')", case.name, duration,
-                          duration + self.cfg.scenario.timeout, self.observed.control_state)
+            t0 = msgs.to_seconds(planned.header.stamp) if case.kind == "regulate" else path_stamp
+            assert t0 is not None
+            if odom[0] - t0 < duration:
                 return False
-            time.sleep(0.05)  # polling the observed state
-        return False
+            log.info("case %s ran for %.1f s of message time", case.name, odom[0] - t0)
+            return True
+
+        limit = duration + self.cfg.scenario.timeout
+        return self.supervise(step, limit, lambda: f"case {case.name} did not run its {duration:.1f} s within "
+                                                   f"{limit:.0f} s (control state '{self.observed.control_state}')")
 
     def judge(self, case: Case) -> dict[str, Any]:
         """The recorded run of `case` against its pure simulation (call after the recorder has stopped)."""
