@@ -10,7 +10,8 @@ time on the trajectory; v_d and w_d follow by finite differences, `Trajectory.fr
 current odometry stamp and becomes the one served:
 
 - `planning/goal` and `planning/path` (header stamped with the start t0, each pose with t0 + its time on the
-  trajectory; at most PATH_POSES poses, evenly decimated, as the picture of the plan) at `planning.rate_hz`;
+  trajectory; at most PATH_POSES poses, evenly decimated, as the picture of the plan) when adopted, then
+  again at `planning.rate_hz` (1 Hz) for late joiners;
 - `planning/reference` (nav_msgs/Odometry: pose, v_d, w_d) at `planning.reference_rate_hz`, sampled at the latest
   odometry stamp, so the reference follows message time (replay at any speed gives the same samples).
 

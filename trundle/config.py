@@ -127,7 +127,10 @@ class PlanningConfig:
     # for feedback: a trajectory planned right at the bounds leaves none, and any lag then saturates. Bounds given
     # explicitly in a plan query (v_max=...) are used as given.
     headroom: float = 0.9
-    rate_hz: float = 5.0  # republish rate of the goal and the path
+    # The goal and the path go out when adopted, then again at this rate only for late joiners (a viewer, a recorder
+    # joining a running stack): they change only with a new plan, and a 1000-pose path every 200 ms was most of a
+    # log's bytes and decoding time.
+    rate_hz: float = 1.0
     reference_rate_hz: float = 50.0  # rate of the reference trajectory stream (pose, v_d, w_d)
     dt: float = 0.01  # trajectory sampling step [s]
 

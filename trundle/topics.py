@@ -47,8 +47,9 @@ ODOM = Topic("odom", msgs.ODOMETRY, "100 Hz", "localization", "odometric pose in
 GOAL_POSE = Topic("goal_pose", msgs.POSE_STAMPED, "on demand", "user / launcher", "goal request (frame odom)")
 REFERENCE_PATH = Topic("reference_path", msgs.PATH, "on demand", "user / launcher",
                        "a trajectory to track: poses stamped with their time on it, frame odom (starts on arrival)")
-PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "5 Hz", "planning", "the goal being planned for")
-PLAN = Topic("planning/path", msgs.PATH, "5 Hz", "planning",
+PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "1 Hz", "planning",
+                     "the goal being planned for (sent when adopted, then kept alive)")
+PLAN = Topic("planning/path", msgs.PATH, "1 Hz", "planning",
              "planned path, each pose stamped with its time on the trajectory (section 11.5)")
 REFERENCE = Topic("planning/reference", msgs.ODOMETRY, "50 Hz", "planning",
                   "reference trajectory sampled at the odometry stamp: pose, v_d, w_d (frame odom)")
