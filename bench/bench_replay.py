@@ -5,9 +5,11 @@ in this process that must receive every message: speed factor = log duration / w
 message received. Target >= 50x. The reference is the log's own duration (what a --speed 1 replay takes), so the
 ratio printed is wall time / log duration. Reading the log into memory and process start-up come before the first
 message and are not counted (the replay's own report line gives its publishing time alone).
-(2) Read + CDR decode of every message (mcap_ros2's DecoderFactory through iter_decoded_messages) against raw reading
-(iter_messages, no decoding) of the same file in the same run: target decode rate >= 50% of the raw rate. rosbags'
-typestore (deserialize_cdr, what trundle.msgs uses) is measured on the same messages too and printed alongside.
+(2) Read + CDR decode of every message against raw reading (iter_messages in log-time order, no decoding) of the same
+file in the same run: target decode rate >= 50% of the raw rate. Judged on trundle's column reader
+(tools.log_columns.read_columns: each channel decoded at once with numpy, what `trundle report` reads runs with);
+its message-by-message reader (tools.mcap_log.iter_decoded, rosbags' typestore: the viewer and resim) and mcap_ros2's
+DecoderFactory (iter_decoded_messages) are measured on the same file and printed alongside.
 """
 
 from __future__ import annotations
@@ -35,12 +37,12 @@ DECODE_TARGET = 0.5  # decode rate / raw read rate
 PATH_POSES = 201
 NS = "robot"
 
-# Messages per topic in a default 13 s run (`trundle run`, recorded).
+# Messages per topic in a default 13 s run (`trundle run`, recorded; the goal and path are kept alive at 1 Hz).
 MIX: list[tuple[topics.Topic, bool, int]] = [
     (topics.CAN_RX, False, 4145), (topics.CAN_TX, False, 1952), (topics.ODOM, False, 954),
     (topics.GROUND_TRUTH, True, 1004), (topics.WHEEL_TICKS, False, 986), (topics.WHEEL_STATE, False, 1000),
     (topics.CMD_VEL, False, 650), (topics.WHEEL_CMD, False, 650), (topics.CONTROL_STATUS, False, 650),
-    (topics.REFERENCE, False, 650), (topics.PLANNED_GOAL, False, 65), (topics.PLAN, False, 65),
+    (topics.REFERENCE, False, 650), (topics.PLANNED_GOAL, False, 13), (topics.PLAN, False, 13),
     (topics.MOTOR_STATUS, False, 260), (topics.DIAGNOSTICS, False, 90),
 ]
 
@@ -152,8 +154,12 @@ def best_rate(fn, repeats: int = 3) -> tuple[float, int]:
     return best, n
 
 
-def bench_decode(path: Path) -> tuple[float, float, float]:
-    """(raw read, mcap_ros2 decode, rosbags decode) rates in messages per second."""
+def bench_decode(path: Path) -> tuple[float, float, float, float]:
+    """(raw read, column reader, message reader, mcap_ros2 decode) rates in messages per second."""
+    from tools.log_columns import read_columns
+    from tools.mcap_log import iter_decoded
+
+    keys = [topics.sim_key(t) if sim else topics.robot_key(NS, t) for t, sim, _n in MIX]
 
     def raw() -> int:
         with open(path, "rb") as f:
@@ -163,19 +169,22 @@ def bench_decode(path: Path) -> tuple[float, float, float]:
         with open(path, "rb") as f:
             return sum(1 for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
 
-    def rosbags() -> int:
-        store = msgs.typestore()
-        n = 0
-        with open(path, "rb") as f:
-            for schema, _channel, message in make_reader(f).iter_messages():
-                store.deserialize_cdr(message.data, schema.name)
-                n += 1
-        return n
+    def columns() -> int:
+        return sum(len(channel) for channel in read_columns(path, keys).values())
 
+    def messages() -> int:
+        return sum(1 for _ in iter_decoded(path, keys))
+
+    total = sum(count for _t, _s, count in MIX)
     raw_rate, _ = best_rate(raw)
+    rates = []
+    for reader in (columns, messages):
+        rate, n = best_rate(reader)
+        if n != total:
+            raise RuntimeError(f"{reader.__name__} reader decoded {n} of the {total} messages in the log")
+        rates.append(rate)
     ros2_rate, _ = best_rate(mcap_ros2)
-    rosbags_rate, _ = best_rate(rosbags)
-    return raw_rate, ros2_rate, rosbags_rate
+    return raw_rate, rates[0], rates[1], ros2_rate
 
 
 def decode_shares(path: Path) -> dict[str, float]:
@@ -208,20 +217,21 @@ def main() -> int:
               f"{received}/{count} messages received, speed factor {factor:.0f}x (ratio to baseline "
               f"{1 / factor:.4f})  target >= {REPLAY_TARGET:.0f}x: {'PASS' if replay_ok else 'FAIL'}")
         print(f"replay's own report: {summary}")
-        raw, ros2, rosbags = bench_decode(path)
-        decode_ok = ros2 / raw >= DECODE_TARGET
-        print(f"decode baseline: raw mcap read (iter_messages, no decoding) {raw:9.0f} msg/s")
-        print(f"decode mcap_ros2 (DecoderFactory, iter_decoded_messages)   {ros2:9.0f} msg/s  ratio to baseline "
-              f"{ros2 / raw:.2f}  target >= {DECODE_TARGET:.2f}: {'PASS' if decode_ok else 'FAIL'}")
-        rosbags_ok = rosbags / raw >= DECODE_TARGET
-        print(f"decode rosbags (typestore deserialize_cdr, read included)  {rosbags:9.0f} msg/s  ratio to baseline "
-              f"{rosbags / raw:.2f}  target >= {DECODE_TARGET:.2f}: {'PASS' if rosbags_ok else 'FAIL'}")
+        raw, columns, messages, ros2 = bench_decode(path)
+        decode_ok = columns / raw >= DECODE_TARGET
+        print(f"decode baseline: raw mcap read (iter_messages, no decoding)   {raw:9.0f} msg/s")
+        print(f"decode trundle column reader (tools.log_columns.read_columns) {columns:9.0f} msg/s  ratio to baseline "
+              f"{columns / raw:.2f}  target >= {DECODE_TARGET:.2f}: {'PASS' if decode_ok else 'FAIL'}")
+        print(f"decode trundle message reader (tools.mcap_log.iter_decoded)   {messages:9.0f} msg/s  ratio to baseline "
+              f"{messages / raw:.2f}  (for comparison)")
+        print(f"decode mcap_ros2 (DecoderFactory, iter_decoded_messages)      {ros2:9.0f} msg/s  ratio to baseline "
+              f"{ros2 / raw:.2f}  (for comparison)")
         shares = decode_shares(path)
         paths = sum(n for topic, _sim, n in MIX if topic.type == msgs.PATH)
         print(f"decode: {msgs.PATH} ({paths} of the {count} messages, {PATH_POSES} poses each) takes "
               f"{shares.get(msgs.PATH, 0.0):.0%} of rosbags' decode time; heaviest types: "
               + ", ".join(f"{name.rsplit('/', 1)[-1]} {share:.0%}" for name, share in list(shares.items())[:4]))
-    return 0 if replay_ok and (decode_ok or rosbags_ok) else 1
+    return 0 if replay_ok and decode_ok else 1
 
 
 if __name__ == "__main__":

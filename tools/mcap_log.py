@@ -8,6 +8,7 @@ Kept free of Zenoh so that the tools that only read or write logs (`trundle log`
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -22,6 +23,8 @@ from trundle import msgs
 FLUSH_PERIOD = 1.0  # [s] bound on what a hard kill of the recorder can lose
 MAGIC = b"\x89MCAP0\r\n"
 RECOVER_HINT = "run `trundle log recover {path}`"
+
+log = logging.getLogger("log")
 
 
 class McapSink:
@@ -76,11 +79,33 @@ class McapSink:
 
 
 def iter_decoded(path: Path, keys: Iterable[str]) -> Iterator[tuple[str, Any]]:
-    """(Zenoh key, decoded message) of the given keys in a log, in log order; MCAP channels are "/<key>"."""
+    """(Zenoh key, decoded message) of the given keys in a log, in log order; MCAP channels are "/<key>".
+
+    Decoded by trundle.msgs (rosbags' typestore), the decoder the processes themselves use, so a re-simulation sees
+    exactly the objects the live component saw (and it is about twice as fast as mcap_ros2's). A type the typestore
+    does not know (a channel someone else recorded) falls back to mcap_ros2's decoder built from the schema text. A
+    payload that does not decode is logged and skipped, once per channel, never fatal to the reading.
+    """
     wanted = {f"/{k}": k for k in keys}
+    known = msgs.typestore().types
+    fallback = DecoderFactory()
+    failed: set[int] = set()
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(wanted)):
+        for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
+            try:
+                if schema is not None and schema.name in known:
+                    decoded = msgs.decode(message.data, schema.name)
+                else:
+                    decoder = fallback.decoder_for(channel.message_encoding, schema)
+                    if decoder is None:
+                        raise ValueError(f"no decoder for encoding {channel.message_encoding!r}")
+                    decoded = decoder(message.data)
+            except Exception as exc:  # one bad record must not end the reading of a log
+                if channel.id not in failed:
+                    failed.add(channel.id)
+                    log.error("%s: a message on %s does not decode (%s); skipped, and any further ones on it",
+                              path, channel.topic, exc)
+                continue
             yield wanted[channel.topic], decoded
 
 

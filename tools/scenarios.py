@@ -18,7 +18,7 @@ import numpy as np
 
 from stack.core.cases import PLAN_HEADROOM, REGULATION_TOLERANCE, Case, CaseRun, evaluate
 from stack.core.diff_drive import DiffDrive
-from tools.mcap_log import read_decoded
+from tools.log_columns import read_columns
 from trundle import msgs, topics
 from trundle.config import Config
 
@@ -81,20 +81,20 @@ def load_run(mcap_path: Path, case: Case, drive: DiffDrive, namespace: str = "ro
     """The recorded closed loop of `case` (None if the log holds no start or no ground truth after it)."""
     keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "cmd": topics.robot_key(namespace, topics.CMD_VEL),
             "path": topics.robot_key(namespace, topics.PLAN), "goal": topics.robot_key(namespace, topics.PLANNED_GOAL)}
-    by_key = read_decoded(mcap_path, keys.values())
-    log = {name: by_key[key] for name, key in keys.items()}
-    path_stamp = msgs.to_seconds(log["path"][0].header.stamp) if log["path"] else None
-    goal_stamp = msgs.to_seconds(log["goal"][0].header.stamp) if log["goal"] else None
+    log = {name: read.get(key) for read in [read_columns(mcap_path, keys.values())] for name, key in keys.items()}
+    path_stamp = float(log["path"].stamp()[0]) if log["path"] is not None else None
+    goal_stamp = float(log["goal"].stamp()[0]) if log["goal"] is not None else None
     t0 = case_start_stamp(case, path_stamp, goal_stamp)
-    if t0 is None:
+    if t0 is None or log["truth"] is None:
         return None
-    truth = np.array([(msgs.to_seconds(m.header.stamp), *msgs.pose_xytheta(m.pose.pose)) for m in log["truth"]])
-    if len(truth) == 0:
-        return None
+    gt = log["truth"].columns
+    yaw = msgs.yaw_from_xyzw(*(gt[f"pose.pose.orientation.{c}"] for c in "xyzw"))
+    truth = np.column_stack([log["truth"].stamp(), gt["pose.pose.position.x"], gt["pose.pose.position.y"], yaw])
     truth = truth[(truth[:, 0] >= t0) & (truth[:, 0] <= t0 + case.run_duration(drive))]
     if len(truth) < 2:
         return None
-    cmd = np.array([(msgs.to_seconds(m.header.stamp), m.twist.linear.x, m.twist.angular.z) for m in log["cmd"]])
+    cmd = (np.column_stack([log["cmd"].stamp(), log["cmd"].columns["twist.linear.x"],
+                            log["cmd"].columns["twist.angular.z"]]) if log["cmd"] is not None else np.zeros((0, 3)))
     t = truth[:, 0] - t0
     if len(cmd):
         # the command in force at each ground-truth sample (zero-order hold, like the firmware)

@@ -100,8 +100,12 @@ def quaternion_from_yaw(theta: float) -> Any:
 
 
 def yaw_from_quaternion(q: Any) -> float:
-    # Planar robot: yaw of a rotation about z (REP-103, counter-clockwise positive).
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return float(yaw_from_xyzw(q.x, q.y, q.z, q.w))
+
+
+def yaw_from_xyzw(x: Any, y: Any, z: Any, w: Any) -> Any:
+    """Yaw of a rotation about z (planar robot; REP-103, counter-clockwise positive); scalars or numpy columns."""
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def pose(x: float, y: float, theta: float) -> Any:
