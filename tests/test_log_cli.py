@@ -28,6 +28,7 @@ T0 = 1_700_000_000 * 10**9  # [ns] log time of the first message
 MS = 10**6
 ODOM_KEY, GOAL_KEY, WHEELS_KEY, GOAL_POSE_KEY = "robot/odom", "robot/planning/goal", "robot/wheels/state", \
     "robot/goal_pose"
+CMD_KEY = "robot/cmd_vel"
 
 
 def metadata() -> dict[str, dict[str, str]]:
@@ -76,7 +77,8 @@ def stamps_ns(path: Path, topic: str) -> list[int]:
 @pytest.fixture(scope="module")
 def timed_log(tmp_path_factory) -> Path:
     """3 s: odometry at exactly 100 Hz with no message in [1.0, 1.5) s; planning/goal at 5 Hz (healthy);
-    wheels/state at 50 Hz under its 100 Hz key; goal_pose (on demand, no nominal rate) twice, 2 s apart."""
+    wheels/state at 50 Hz under its 100 Hz key; goal_pose (on demand, no nominal rate) twice, 2 s apart; cmd_vel at
+    its nominal 50 Hz, but only from 2.0 s on (a late starter, healthy)."""
     path = tmp_path_factory.mktemp("info") / "run.mcap"
     sink = McapSink(path, metadata())
     joints = ["left_wheel_joint", "right_wheel_joint"]
@@ -89,6 +91,9 @@ def timed_log(tmp_path_factory) -> Path:
             sink.write(WHEELS_KEY, msgs.JOINT_STATE, msgs.encode(msg, msgs.JOINT_STATE), t, t)
         if k % 20 == 0:
             write_goal(sink, t)
+        if k >= 200 and k % 2 == 0:
+            msg = msgs.twist_stamped(t / 1e9, "base_link", 0.1, 0.0)
+            sink.write(CMD_KEY, msgs.TWIST_STAMPED, msgs.encode(msg, msgs.TWIST_STAMPED), t, t)
         if k in (50, 250):
             msg = msgs.pose_stamped(t / 1e9, "odom", 1.0, 0.0, 0.0)
             sink.write(GOAL_POSE_KEY, msgs.POSE_STAMPED, msgs.encode(msg, msgs.POSE_STAMPED), t, t)
@@ -104,30 +109,30 @@ def test_info_json_counts_rates_gaps_and_flags(timed_log, capsys):
     assert info["duration_s"] == pytest.approx(2.99, abs=1e-9)
     assert info["start_ns"] == T0 and info["end_ns"] == T0 + 2990 * MS
     assert info["start_utc"] == "2023-11-14T22:13:20.000Z"
-    assert info["message_count"] == 250 + 150 + 15 + 2
+    assert info["message_count"] == 250 + 150 + 15 + 2 + 50
     assert info["size_bytes"] == timed_log.stat().st_size
     by_topic = {t["topic"]: t for t in info["topics"]}
-    assert set(by_topic) == {f"/{k}" for k in (ODOM_KEY, GOAL_KEY, WHEELS_KEY, GOAL_POSE_KEY)}
+    assert set(by_topic) == {f"/{k}" for k in (ODOM_KEY, GOAL_KEY, WHEELS_KEY, GOAL_POSE_KEY, CMD_KEY)}
 
     odom = by_topic["/robot/odom"]
     assert odom["type"] == msgs.ODOMETRY
     assert odom["count"] == 250
     assert odom["nominal_hz"] == 100.0
-    assert odom["rate_hz"] == pytest.approx(250 / 3, rel=0.01)
+    assert odom["rate_hz"] == pytest.approx(249 / 2.99, rel=1e-9)  # 250 messages over their own 0 .. 2.99 s
     assert odom["max_gap_s"] == pytest.approx(0.51, abs=1e-9)  # last message before the hole at 0.99 s, next 1.50 s
     assert odom["max_gap_at_s"] == pytest.approx(0.99, abs=1e-9)
     assert odom["long_gaps"] == 1
-    assert {f["kind"] for f in odom["flags"]} == {"gap", "rate"}  # 250 in 3 s is also below 90 Hz
+    assert {f["kind"] for f in odom["flags"]} == {"gap", "rate"}  # 83 Hz is also below 90 Hz
 
     wheels = by_topic["/robot/wheels/state"]
     assert wheels["count"] == 150 and wheels["nominal_hz"] == 100.0
-    assert wheels["rate_hz"] == pytest.approx(50.0, rel=0.01)
+    assert wheels["rate_hz"] == pytest.approx(50.0, rel=1e-9)
     assert wheels["max_gap_s"] == pytest.approx(0.02, abs=1e-9)
     assert [f["kind"] for f in wheels["flags"]] == ["rate"]  # slow, but 0.02 s is within 5 periods (0.05 s)
 
     goal = by_topic["/robot/planning/goal"]
-    assert goal["type"] == msgs.POSE_STAMPED and goal["count"] == 15 and goal["nominal_hz"] == 5.0
-    assert goal["rate_hz"] == pytest.approx(5.0, rel=0.01)
+    assert goal["type"] == msgs.POSE_STAMPED and goal["count"] == 15 and goal["nominal_hz"] == 1.0
+    assert goal["rate_hz"] == pytest.approx(5.0, rel=1e-9)
     assert goal["max_gap_s"] == pytest.approx(0.2, abs=1e-9)
     assert goal["flags"] == []
 
@@ -135,6 +140,9 @@ def test_info_json_counts_rates_gaps_and_flags(timed_log, capsys):
     assert on_demand["nominal_hz"] is None and on_demand["count"] == 2
     assert on_demand["max_gap_s"] == pytest.approx(2.0, abs=1e-9) and on_demand["max_gap_at_s"] == pytest.approx(0.5)
     assert on_demand["flags"] == []  # a 2 s gap, but nothing is said about a topic without a nominal rate
+
+    late = by_topic["/robot/cmd_vel"]  # 50 Hz over its own 2.0 .. 2.98 s: healthy, though 17 Hz over the whole log
+    assert late["count"] == 50 and late["rate_hz"] == pytest.approx(50.0, rel=1e-9) and late["flags"] == []
 
     assert sorted((f["topic"], f["kind"]) for f in info["flags"]) == [
         ("/robot/odom", "gap"), ("/robot/odom", "rate"), ("/robot/wheels/state", "rate")]
@@ -161,7 +169,7 @@ def test_info_text_prints_topics_flags_and_one_line_config(timed_log, capsys):
 
 def test_trundle_log_is_this_module_and_help_names_units_and_flags(timed_log, capsys):
     assert cli.main(["log", "info", str(timed_log), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["message_count"] == 417
+    assert json.loads(capsys.readouterr().out)["message_count"] == 467
     with pytest.raises(SystemExit) as exc:
         log_cli.main(["info", "--help"])
     assert exc.value.code == 0

@@ -1,8 +1,9 @@
 """`trundle log`: inspect a recorded MCAP (`info`) or recover one whose recorder was killed (`recover`).
 
 info FILE [--json]
-  Duration, start and end (UTC), message count and file size; per topic its type, count, mean rate [Hz] (count over
-  the whole log's duration), the nominal rate [Hz] of the topic table, the longest gap between consecutive messages
+  Duration, start and end (UTC), message count and file size; per topic its type, count, mean rate [Hz] (over the
+  topic's own span, its first to its last message: a component that starts after the recorder is not slow), the
+  nominal rate [Hz] of the topic table, the longest gap between consecutive messages
   [s] and where it starts [s since the log's first message]. All times are log times (when the recorder received a
   message). A FLAG line is printed for a topic with a nominal rate whose mean rate is below 90 % of it, and for one
   whose longest gap exceeds 5 nominal periods; topics without a nominal rate (on demand, varying) are never flagged.
@@ -98,7 +99,8 @@ def topic_stats(name: str, schema_name: str, log_times: np.ndarray, count: int, 
     times = np.sort(log_times)
     stats: dict[str, Any] = {
         "topic": name, "type": schema_name, "count": count,
-        "rate_hz": count / duration if duration > 0 else None,
+        "rate_hz": (len(times) - 1) / ((int(times[-1]) - int(times[0])) / 1e9)
+        if len(times) >= 2 and times[-1] > times[0] else None,
         "nominal_hz": nominal,
         "first_s": (int(times[0]) - start) / 1e9 if len(times) else None,
         "last_s": (int(times[-1]) - start) / 1e9 if len(times) else None,
