@@ -5,6 +5,12 @@ motor status (DiagnosticArray) from each Heartbeat, and every raw frame (can/rx)
 rate from the latest `wheels/cmd` (zeros once it is older than bridge.command_timeout), every frame also on can/tx.
 On start it brings both axes to velocity control and CLOSED_LOOP_CONTROL and exits non-zero, naming the axis and its
 errors, if they do not come up. On stop it commands zero and puts both axes in IDLE.
+
+A bus fault (the interface going down, failed sends or receives, or silence for bridge.bus_silence_timeout;
+`bridge.bus_health`) is logged once, counted (`bus_faults`) and reported at once on the bridge's diagnostics (level
+ERROR, "CAN bus fault: ..."); the bridge keeps running and retrying. When frames arrive again it says so and re-arms
+the axes whose only error is the watchdog expiry the outage caused (ODrive stops a motor whose commands stop); an
+axis with any other error stays disarmed, and the error is logged.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from typing import Any
 
 import can
 
+from bridge.bus_health import BusHealth, Change
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle import msgs, topics
 from trundle.canbus import open_bus
@@ -69,6 +76,66 @@ class Bridge:
         self.pub_rx = comp.publisher(topics.CAN_RX)
         self.pub_tx = comp.publisher(topics.CAN_TX)
         self.heartbeat_seen = threading.Event()
+        self.health = BusHealth(cfg.bridge.bus_silence_timeout)
+        self._health_lock = threading.Lock()
+        self.report_now = threading.Event()  # the main loop publishes diagnostics at once when set
+        self.rearm_until = 0.0  # monotonic deadline for re-arming axes after a bus fault
+        self._next_rearm = 0.0
+        self._refused_rearm: set[int] = set()
+
+    # ---- link health ---------------------------------------------------------------------------------------------
+    def link(self, event: str, detail: str = "") -> None:
+        """Feed the health monitor: event is "error" (detail says what failed), "frame" or "check"."""
+        now = time.monotonic()
+        with self._health_lock:
+            change = (self.health.error(now, detail) if event == "error" else
+                      self.health.frame(now) if event == "frame" else self.health.check(now))
+        if change is not None:
+            self.on_link_change(change, now)
+
+    def on_link_change(self, change: Change, now: float) -> None:
+        can_cfg = self.cfg.can
+        if change.fault:
+            self.comp.counters.inc("bus_faults")
+            log.error("CAN bus fault on %s/%s: %s. Wheel commands are not reaching the motors; retrying (the "
+                      "controllers' watchdogs stop the wheels)", can_cfg.interface, can_cfg.channel, change.reason)
+        else:
+            log.warning("CAN bus %s/%s back after %.2f s (%s); re-arming the axes if needed", can_cfg.interface,
+                        can_cfg.channel, change.duration, change.reason)
+            self.rearm_until = now + self.cfg.bridge.startup_timeout
+            self._refused_rearm.clear()
+        self.report_now.set()
+
+    def status(self) -> tuple[int, str]:
+        """(diagnostic level, message) of the bridge."""
+        with self._health_lock:
+            reason = self.health.reason
+        return (msgs.ERROR, f"CAN bus fault: {reason}") if reason is not None else (msgs.OK, "running")
+
+    def rearm(self) -> None:
+        """After a bus fault: bring axes back to CLOSED_LOOP_CONTROL if the outage's watchdog expiry is all that
+        stopped them (re-sent every 0.5 s until bridge.startup_timeout after the recovery)."""
+        now = time.monotonic()
+        if now >= self.rearm_until or now < self._next_rearm or self.health.faulted:
+            return
+        self._next_rearm = now + 0.5
+        mode = InputMode[self.cfg.bridge.input_mode]
+        for side in (LEFT, RIGHT):
+            if self.axis_state[side] == AxisState.CLOSED_LOOP_CONTROL:
+                continue
+            node, error = self.nodes[side], self.axis_error[side]
+            if error & ~int(AxisError.WATCHDOG_TIMER_EXPIRED):
+                if side not in self._refused_rearm:
+                    self._refused_rearm.add(side)
+                    log.error("not re-arming %s (node %d) after the bus fault: %s", topics.WHEEL_JOINTS[side], node,
+                              describe_errors(error))
+                continue
+            log.info("re-arming %s (node %d): %s, %s", topics.WHEEL_JOINTS[side], node,
+                     axis_state_name(self.axis_state[side]), describe_errors(error))
+            self.send(node, Cmd.CLEAR_ERRORS)
+            self.send(node, Cmd.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.VELOCITY_CONTROL),
+                      Input_Mode=int(mode))
+            self.send(node, Cmd.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.CLOSED_LOOP_CONTROL))
 
     # ---- to the bus ----------------------------------------------------------------------------------------------
     def send(self, node_id: int, cmd: Cmd, **signals: Any) -> None:
@@ -79,7 +146,7 @@ class Bridge:
                 self.bus.send(message, timeout=0.01)
         except can.CanError as exc:
             self.comp.counters.inc("send_error")
-            log.error("CAN send of %s to node %d failed: %s", cmd.name, node_id, exc)
+            self.link("error", f"send of {cmd.name} to node {node_id} failed: {exc}")  # logged once per fault
             return
         self.comp.counters.inc("tx_frames")
         self.pub_tx.put(msgs.can_frame(time.time(), arb_id, data))
@@ -135,6 +202,7 @@ class Bridge:
     def on_frame(self, frame: can.Message) -> None:
         stamp = frame.timestamp or time.time()
         self.comp.counters.inc("rx_frames")
+        self.link("frame")
         self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
                                        frame.is_extended_id, frame.is_error_frame, frame.dlc))
         if frame.is_error_frame or frame.is_remote_frame:
@@ -214,7 +282,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
                 frame = bus.recv(timeout=0.05)
             except can.CanError as exc:
                 comp.counters.inc("recv_error")
-                log.error("CAN receive failed: %s", exc)
+                bridge.link("error", f"receive failed: {exc}")  # logged once per fault
+                comp.stop.wait(0.1)  # a downed interface fails every call at once: do not spin
                 continue
             if frame is not None:
                 try:
@@ -233,9 +302,14 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         if code == 0:
             comp.ready()
             while not comp.stop.is_set():
+                bridge.link("check")
+                bridge.rearm()
                 bridge.command_tick()
+                level, message = bridge.status()
                 comp.diagnostics(extra={"left_state": int(bridge.axis_state[LEFT]),
-                                        "right_state": int(bridge.axis_state[RIGHT])})
+                                        "right_state": int(bridge.axis_state[RIGHT])},
+                                 level=level, message=message, force=bridge.report_now.is_set())
+                bridge.report_now.clear()
                 loop.sleep()
     finally:
         bridge.disable()

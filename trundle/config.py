@@ -36,12 +36,25 @@ class ZenohConfig:
 
 @dataclass
 class CanConfig:
-    # Any python-can interface: "zenoh" (the default virtual bus on loopback), "socketcan" (channel "can0"), ...
+    # Any python-can interface: "zenoh" (the default virtual bus on loopback), "socketcan" (channel "can0"), "pcan",
+    # "kvaser", ...; or "python-can": whatever python-can's own configuration says (CAN_INTERFACE, CAN_CHANNEL,
+    # CAN_BITRATE, CAN_CONFIG, ~/.canrc, /etc/can.conf, ~/can.conf; section `context`), as its docs describe.
     interface: str = "zenoh"
-    channel: str = "vcan0"
-    bitrate: int = 1_000_000
+    channel: str = "vcan0"  # "" leaves it to python-can's configuration
+    bitrate: int = 1_000_000  # [bit/s]; 0 leaves it to python-can's configuration (SocketCAN sets it with `ip link`)
     # Extra keyword arguments passed to can.Bus (interface specific), e.g. {receive_own_messages = false}.
     options: dict[str, Any] = field(default_factory=dict)
+    context: str = ""  # section of python-can's config file to read ("" = [default])
+
+
+@dataclass
+class OdriveConfig:
+    # How the motor controllers are configured to talk CAN Simple: the emulator behaves so, and `trundle can check`
+    # expects it of real ones (odrivetool: axis.config.can.heartbeat_rate_ms, .encoder_rate_ms (and
+    # .encoder_count_rate_ms), axis.config.enable_watchdog = True with axis.config.watchdog_timeout).
+    heartbeat_period: float = 0.1  # [s]
+    encoder_period: float = 0.01  # Get_Encoder_Estimates and Get_Encoder_Count cycle [s]
+    watchdog_timeout: float = 0.2  # an axis idles this long after its last Set_Input_Vel [s]
 
 
 @dataclass
@@ -72,10 +85,7 @@ class RobotConfig:
 @dataclass
 class EmulatorConfig:
     rate_hz: float = 1000.0  # firmware loop and plant integration rate
-    heartbeat_period: float = 0.1
-    encoder_period: float = 0.01  # Get_Encoder_Estimates and Get_Encoder_Count cycle
     ground_truth_rate_hz: float = 100.0
-    watchdog_timeout: float = 0.2
     # Motor and drive train, per wheel. Inertia is the rotor plus half the robot mass reflected through the gear.
     rotor_inertia: float = 1.0e-4  # [kg m^2]
     robot_mass: float = 10.0  # [kg]
@@ -101,6 +111,9 @@ class BridgeConfig:
     input_mode: str = "PASSTHROUGH"  # or "VEL_RAMP"
     # Left and right encoder frames closer than this in time are one sample [s]; keep below the encoder period.
     pair_window: float = 0.005
+    # No frame at all for this long, while frames used to arrive, is a bus fault (controllers off, bus-off) [s];
+    # a failed send or receive is one at once. Keep above the heartbeat period.
+    bus_silence_timeout: float = 0.5
 
 
 @dataclass
@@ -163,6 +176,7 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     can: CanConfig = field(default_factory=CanConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
+    odrive: OdriveConfig = field(default_factory=OdriveConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
     bridge: BridgeConfig = field(default_factory=BridgeConfig)
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
@@ -278,8 +292,11 @@ def validate(cfg: Config) -> None:
         "robot.max_linear_speed": cfg.robot.max_linear_speed,
         "robot.max_angular_speed": cfg.robot.max_angular_speed,
         "emulator.rate_hz": cfg.emulator.rate_hz,
-        "emulator.watchdog_timeout": cfg.emulator.watchdog_timeout,
+        "odrive.watchdog_timeout": cfg.odrive.watchdog_timeout,
+        "odrive.heartbeat_period": cfg.odrive.heartbeat_period,
+        "odrive.encoder_period": cfg.odrive.encoder_period,
         "bridge.command_rate_hz": cfg.bridge.command_rate_hz,
+        "bridge.bus_silence_timeout": cfg.bridge.bus_silence_timeout,
         "localization.rate_hz": cfg.localization.rate_hz,
         "localization.left_radius_scale": cfg.localization.left_radius_scale,
         "localization.right_radius_scale": cfg.localization.right_radius_scale,

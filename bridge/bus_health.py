@@ -1,0 +1,63 @@
+"""Health of the CAN link as the bridge sees it (pure: time is passed in, nothing here touches a bus or a clock).
+
+A link is faulted from the first failed send or receive (an interface taken down, a cable pulled: SocketCAN says
+ENETDOWN on both) or when no frame at all has arrived for `silence_timeout` while frames used to arrive (motor
+controllers powered off, a bus-off). It is healthy again at the first frame received after that: frames coming in
+is what proves the controllers can be heard. Each change is reported once, so the bridge logs a fault once and
+not at the command rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Change:
+    """A transition: `fault` True when the link just faulted (with `reason`), False when it just recovered
+    (`duration` [s] it was down)."""
+
+    fault: bool
+    reason: str
+    duration: float = 0.0
+
+
+class BusHealth:
+    def __init__(self, silence_timeout: float) -> None:
+        if not silence_timeout > 0:
+            raise ValueError(f"silence timeout must be > 0 s, got {silence_timeout}")
+        self.silence_timeout = silence_timeout
+        self.reason: str | None = None  # why the link is faulted, None while healthy
+        self.since = 0.0  # when the current fault began [s]
+        self.faults = 0
+        self._last_frame: float | None = None
+
+    @property
+    def faulted(self) -> bool:
+        return self.reason is not None
+
+    def _fault(self, now: float, reason: str) -> Change | None:
+        if self.reason is not None:
+            return None
+        self.reason, self.since = reason, now
+        self.faults += 1
+        return Change(True, reason)
+
+    def error(self, now: float, what: str) -> Change | None:
+        """A send or receive failed; a Change only when this starts a fault."""
+        return self._fault(now, what)
+
+    def frame(self, now: float) -> Change | None:
+        """A frame arrived; a Change only when this ends a fault."""
+        self._last_frame = now
+        if self.reason is None:
+            return None
+        reason, self.reason = self.reason, None
+        return Change(False, reason, now - self.since)
+
+    def check(self, now: float) -> Change | None:
+        """Called periodically: a Change when the bus has just gone silent."""
+        if self._last_frame is not None and now - self._last_frame > self.silence_timeout:
+            return self._fault(now, f"no frame received for {now - self._last_frame:.2f} s "
+                                    f"(more than bridge.bus_silence_timeout = {self.silence_timeout:g} s)")
+        return None
