@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 from firmware_emu.motor import VelocityPI, clamp
 from firmware_emu.watchdog import Watchdog
-from trundle.config import EmulatorConfig
+from trundle.config import EmulatorConfig, OdriveConfig
 from trundle.odrive.protocol import AxisError, AxisState, ControlMode, InputMode
 
 TAU = 2.0 * math.pi
@@ -54,11 +54,12 @@ class Event(NamedTuple):
 
 
 class Axis:
-    def __init__(self, node_id: int, cfg: EmulatorConfig) -> None:
+    def __init__(self, node_id: int, cfg: EmulatorConfig,
+                 watchdog_timeout: float = OdriveConfig.watchdog_timeout) -> None:
         self.node_id = node_id
         self.cfg = cfg
         self.pi = VelocityPI(cfg.vel_gain, cfg.vel_integrator_gain)
-        self.watchdog = Watchdog(cfg.watchdog_timeout)
+        self.watchdog = Watchdog(watchdog_timeout)
         self.events: list[Event] = []
         self.power_on()
 

@@ -72,7 +72,7 @@ class Drive:
     def __init__(self, name: str, node_id: int, cfg: Config, params: MotorParams) -> None:
         self.name = name
         self.node_id = node_id
-        self.axis = Axis(node_id, cfg.emulator)
+        self.axis = Axis(node_id, cfg.emulator, cfg.odrive.watchdog_timeout)
         self.motor = Motor(params)
         self.encoder = Encoder(cfg.robot.encoder_cpr, cfg.emulator.encoder_bandwidth)
 
@@ -93,8 +93,8 @@ class Firmware:
         self.drives: dict[int, Drive] = {d.node_id: d for d in (self.left, self.right)}
         self.plant = Plant.from_config(cfg)
         self.bus_voltage = cfg.emulator.bus_voltage
-        self._heartbeat = GridSchedule(cfg.emulator.heartbeat_period)
-        self._encoder = GridSchedule(cfg.emulator.encoder_period)
+        self._heartbeat = GridSchedule(cfg.odrive.heartbeat_period)
+        self._encoder = GridSchedule(cfg.odrive.encoder_period)
         self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
         self.now = 0.0  # sim time of the last step [s]
         self.steps = 0

@@ -36,9 +36,9 @@ DESCRIPTION = """\
 Emulates a two-axis ODrive motor controller (CAN Simple protocol, firmware 0.5.x subset) with its two motors,
 encoders and the differential-drive vehicle they move, in real time.
 
-On the CAN bus it answers like the real controller: Heartbeat every emulator.heartbeat_period, Get_Encoder_Estimates and
-Get_Encoder_Count every emulator.encoder_period per axis, RTR requests, Set_Axis_State / Set_Controller_Mode /
-Set_Input_Vel / Set_Limits / Estop / Clear_Errors / Reboot, and the velocity watchdog (emulator.watchdog_timeout).
+On the CAN bus it answers like the real controller: Heartbeat every odrive.heartbeat_period, Get_Encoder_Estimates and
+Get_Encoder_Count every odrive.encoder_period per axis, RTR requests, Set_Axis_State / Set_Controller_Mode /
+Set_Input_Vel / Set_Limits / Estop / Clear_Errors / Reboot, and the velocity watchdog (odrive.watchdog_timeout).
 Node ids come from robot.left.node_id and robot.right.node_id. The plant's ground truth (nav_msgs/Odometry, frame
 world) is published on Zenoh under sim/ground_truth, which the stack never reads."""
 
@@ -51,7 +51,7 @@ bus selection:
 examples:
   trundle emu
   trundle emu --zenoh tcp/127.0.0.1:7450 --duration 5
-  trundle emu --set emulator.rate_hz=500 --set emulator.watchdog_timeout=0.5
+  trundle emu --set emulator.rate_hz=500 --set odrive.watchdog_timeout=0.5
   trundle emu --set robot.left.direction=-1 --config robot.toml
 
 Stops cleanly on SIGINT/SIGTERM (exit code 0); config errors exit 2, a bus that cannot be opened exits 1."""
@@ -219,8 +219,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     log.info("CAN interface '%s' channel '%s' (%s); nodes left=%d right=%d", cfg.can.interface, cfg.can.channel,
              getattr(bus, "channel_info", "?"), cfg.robot.left.node_id, cfg.robot.right.node_id)
     log.info("loop %.0f Hz, heartbeat every %g s, encoder frames every %g s, ground truth %.0f Hz on %s, "
-             "watchdog %g s", emu.rate_hz, emu.heartbeat_period, emu.encoder_period, emu.ground_truth_rate_hz,
-             topics.sim_key(topics.GROUND_TRUTH), emu.watchdog_timeout)
+             "watchdog %g s", emu.rate_hz, cfg.odrive.heartbeat_period, cfg.odrive.encoder_period,
+             emu.ground_truth_rate_hz, topics.sim_key(topics.GROUND_TRUTH), cfg.odrive.watchdog_timeout)
     shell = Shell(cfg, comp, bus, Firmware(cfg))
     try:
         shell.run(args.duration)

@@ -6,13 +6,13 @@ Time is always passed in (sim time); nothing here reads a clock.
 
 from __future__ import annotations
 
-from trundle.config import EmulatorConfig
+from trundle.config import OdriveConfig
 
 
 class Watchdog:
     __slots__ = ("_last_feed", "timeout")
 
-    def __init__(self, timeout: float = EmulatorConfig.watchdog_timeout) -> None:
+    def __init__(self, timeout: float = OdriveConfig.watchdog_timeout) -> None:
         if not timeout > 0:
             raise ValueError(f"watchdog timeout must be > 0 s, got {timeout}")
         self.timeout = timeout  # [s]

@@ -126,7 +126,7 @@ def test_closed_loop_follows_set_input_vel_on_both_axes() -> None:
 
 def test_watchdog_expiry_sets_flag_goes_idle_and_heartbeat_reports_it() -> None:
     rig = Rig()
-    timeout = rig.cfg.emulator.watchdog_timeout
+    timeout = rig.cfg.odrive.watchdog_timeout
     rig.arm(LEFT)
     rig.arm(RIGHT)
     rig.run(0.1, feed={RIGHT: 1.0})  # both fed at t = 0 by arming; the right axis keeps being fed
@@ -147,7 +147,7 @@ def test_watchdog_expiry_sets_flag_goes_idle_and_heartbeat_reports_it() -> None:
     assert kinds.count("watchdog_expired") == 1
     # The expiry happened within one step after the timeout.
     t_fault = next(t for t, f in rig.log if split(f) == (LEFT, 1) and parse_heartbeat(f.data).axis_error)
-    assert timeout < t_fault <= timeout + rig.cfg.emulator.heartbeat_period + rig.dt
+    assert timeout < t_fault <= timeout + rig.cfg.odrive.heartbeat_period + rig.dt
 
 
 def test_idle_axis_coasts_to_a_stop_after_watchdog() -> None:

@@ -12,7 +12,7 @@ from firmware_emu.plant import Plant
 from firmware_emu.watchdog import Watchdog
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, wrap_angle
-from trundle.config import Config, EmulatorConfig
+from trundle.config import Config, OdriveConfig
 from trundle.odrive import protocol
 
 DT = 1e-3
@@ -223,7 +223,7 @@ def test_power_on_restarts_counts_at_zero(cfg: Config) -> None:
 
 def test_watchdog_expires_only_after_the_timeout_without_feed() -> None:
     wd = Watchdog()
-    assert wd.timeout == EmulatorConfig().watchdog_timeout
+    assert wd.timeout == OdriveConfig().watchdog_timeout
     assert not wd.expired(100.0)  # never fed: not armed
     wd.feed(1.0)
     assert not wd.expired(1.0 + 0.9 * wd.timeout)
