@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("tools.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
     "replay": ("tools.replay", "republish a recorded MCAP on Zenoh (or its raw CAN frames onto a bus) at any speed"),
     "resim": ("tools.resim", "re-run localization or control on a log's recorded inputs and diff the outputs"),
+    "can": ("tools.can_check", "CAN bus preflight (check: nodes heard, axis state, errors, rates; refuses to arm)"),
     "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
     "view": ("tools.viewer", "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
     "topics": ("trundle.topics_cli", "print the table of topics"),

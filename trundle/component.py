@@ -7,6 +7,7 @@ sleep to the next absolute deadline. `Component` owns everything around that loo
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import threading
@@ -14,7 +15,7 @@ import time
 from typing import Any
 
 from trundle import msgs, topics
-from trundle.config import Config, ConfigError, load_config
+from trundle.config import PYTHON_CAN, Config, ConfigError, load_config
 from trundle.rate import FixedRate
 from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, subscribe
 
@@ -29,8 +30,30 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
+def add_can_args(parser: argparse.ArgumentParser) -> None:
+    """--can-interface/--can-channel/--bitrate: shorthands for --set can.* (config_from_args applies them)."""
+    group = parser.add_argument_group("CAN bus (shorthands for --set can.interface=, can.channel=, can.bitrate=)")
+    group.add_argument("--can-interface", metavar="NAME", help='python-can interface: socketcan, pcan, kvaser, ...; '
+                       f'"{PYTHON_CAN}" for python-can\'s own configuration (default: zenoh, the virtual bus)')
+    group.add_argument("--can-channel", metavar="CHANNEL", help="e.g. can0, vcan0, PCAN_USBBUS1")
+    group.add_argument("--bitrate", type=int, metavar="BIT_S", help="bus bitrate [bit/s] (default 1000000; SocketCAN "
+                       "takes it from `ip link set can0 type can bitrate ...` instead)")
+
+
+def can_overrides(args: argparse.Namespace) -> list[str]:
+    """The --set overrides the shorthands of add_can_args stand for."""
+    out = []
+    for attr, key in (("can_interface", "interface"), ("can_channel", "channel")):
+        value = getattr(args, attr, None)
+        if value is not None:
+            out.append(f"can.{key}={json.dumps(value)}")
+    if getattr(args, "bitrate", None) is not None:
+        out.append(f"can.bitrate={int(args.bitrate)}")
+    return out
+
+
 def config_from_args(args: argparse.Namespace) -> Config:
-    overrides = list(args.overrides)
+    overrides = list(args.overrides) + can_overrides(args)
     if getattr(args, "zenoh", None):
         overrides.append(f'zenoh.endpoint="{args.zenoh}"')
     return load_config(args.config, overrides)

@@ -34,6 +34,9 @@ class ZenohConfig:
     connect: list[str] = field(default_factory=list)
 
 
+PYTHON_CAN = "python-can"  # can.interface value: let python-can's own configuration choose
+
+
 @dataclass
 class CanConfig:
     # Any python-can interface: "zenoh" (the default virtual bus on loopback), "socketcan" (channel "can0"), "pcan",
@@ -114,6 +117,9 @@ class BridgeConfig:
     # No frame at all for this long, while frames used to arrive, is a bus fault (controllers off, bus-off) [s];
     # a failed send or receive is one at once. Keep above the heartbeat period.
     bus_silence_timeout: float = 0.5
+    # Also write every raw frame to this file, in a CAN tools' format chosen by its suffix: .log (candump, for
+    # canplayer), .asc, .blf (Vector), .csv, .trc. "" = none (the MCAP's can/rx and can/tx hold them anyway).
+    can_log: str = ""
 
 
 @dataclass

@@ -6,9 +6,7 @@ from typing import Any
 
 import can
 
-from trundle.config import CanConfig, ZenohConfig
-
-PYTHON_CAN = "python-can"  # can.interface value: let python-can's own configuration choose
+from trundle.config import PYTHON_CAN, CanConfig, ZenohConfig
 
 
 def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> dict[str, Any]:
@@ -51,3 +49,4 @@ def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> can.BusABC:
                 "CAN_CONFIG or a config file such as ~/.canrc)." if cfg.interface == PYTHON_CAN else
                 " Install its python-can plugin, or use one python-can lists (`python -m can.logger --help`).")
         raise can.CanInitializationError(f"no CAN interface '{kwargs.get('interface')}': {exc}.{hint}") from exc
+
