@@ -10,7 +10,8 @@ A bus fault (the interface going down, failed sends or receives, or silence for 
 `bridge.bus_health`) is logged once, counted (`bus_faults`) and reported at once on the bridge's diagnostics (level
 ERROR, "CAN bus fault: ..."); the bridge keeps running and retrying. When frames arrive again it says so and re-arms
 the axes whose only error is the watchdog expiry the outage caused (ODrive stops a motor whose commands stop); an
-axis with any other error stays disarmed, and the error is logged.
+axis with any other error stays disarmed, and the error is logged. With bridge.can_log set, every raw frame is also
+written in a CAN tools' format (candump .log, .asc, .blf; `bridge.frame_log`).
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ import logging
 import math
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import can
 
 from bridge.bus_health import BusHealth, Change
+from bridge.frame_log import FrameLog
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle import msgs, topics
 from trundle.canbus import open_bus
@@ -54,8 +57,9 @@ def axis_state_name(state: int) -> str:
 
 
 class Bridge:
-    def __init__(self, cfg: Config, comp: Component, bus: can.BusABC) -> None:
+    def __init__(self, cfg: Config, comp: Component, bus: can.BusABC, frame_log: FrameLog | None = None) -> None:
         self.cfg = cfg
+        self.frame_log = frame_log
         self.comp = comp
         self.bus = bus
         robot = cfg.robot
@@ -149,7 +153,10 @@ class Bridge:
             self.link("error", f"send of {cmd.name} to node {node_id} failed: {exc}")  # logged once per fault
             return
         self.comp.counters.inc("tx_frames")
-        self.pub_tx.put(msgs.can_frame(time.time(), arb_id, data))
+        message.timestamp = time.time()
+        self.pub_tx.put(msgs.can_frame(message.timestamp, arb_id, data))
+        if self.frame_log is not None:
+            self.frame_log.write(message, rx=False)
 
     def enable(self) -> None:
         mode = InputMode[self.cfg.bridge.input_mode]
@@ -203,6 +210,8 @@ class Bridge:
         stamp = frame.timestamp or time.time()
         self.comp.counters.inc("rx_frames")
         self.link("frame")
+        if self.frame_log is not None:
+            self.frame_log.write(frame, rx=True)
         self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
                                        frame.is_extended_id, frame.is_error_frame, frame.dlc))
         if frame.is_error_frame or frame.is_remote_frame:
@@ -265,16 +274,26 @@ class Bridge:
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
+    frame_log = None
+    if cfg.bridge.can_log:
+        try:
+            frame_log = FrameLog(Path(cfg.bridge.can_log), cfg.can.channel or cfg.can.interface)
+        except (ValueError, OSError) as exc:
+            log.error("bridge.can_log = %r: %s (use a .log, .asc, .blf, .csv or .trc file)", cfg.bridge.can_log, exc)
+            return 2
+        log.info("writing every raw frame to %s", cfg.bridge.can_log)
     comp = Component("bridge", cfg)
     try:
         bus = open_bus(cfg.can, cfg.zenoh)
     except can.CanError as exc:
         log.error("%s", exc)
         comp.close()
+        if frame_log is not None:
+            frame_log.close()
         return 1
     log.info("CAN %s channel %s, axes: left node %d, right node %d", cfg.can.interface, cfg.can.channel,
              cfg.robot.left.node_id, cfg.robot.right.node_id)
-    bridge = Bridge(cfg, comp, bus)
+    bridge = Bridge(cfg, comp, bus, frame_log)
 
     def reader() -> None:
         while not comp.stop.is_set():
@@ -316,6 +335,9 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         comp.stop.set()
         thread.join(timeout=1.0)
         bus.shutdown()
+        if frame_log is not None:
+            frame_log.close()
+            log.info("%d frames written to %s", frame_log.frames, frame_log.path)
         comp.close()
     return code
 
