@@ -7,6 +7,13 @@ until control reports the goal reached (or the scenario times out), then stops t
 order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and SIGTERM take the same path. Children get
 PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
 
+Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
+emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
+with no error); if anything is off it says what and starts nothing that would arm the motors (exit 1). There is no
+ground truth then: the summary reports odometry and control's own verdict. --can-log FORMAT also writes the raw frames
+as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
+--ready-timeout gives slow machines longer to start.
+
 With --scenario NAME one of the chapter's cases runs instead (`stack.core.cases`, listed below): every process gets the
 case's configuration (`tools.scenarios.overrides`; your own --set still wins), the launcher sends the case's goal or
 reference path, runs for the case's duration in message time, and judges the recorded run against the pure
@@ -43,13 +50,21 @@ from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, wrap_angle
 from tools import scenarios
 from trundle import msgs, topics
-from trundle.component import add_common_args, config_from_args, setup_logging, stop_on_signals
+from trundle.component import (
+    add_can_args,
+    add_common_args,
+    can_overrides,
+    config_from_args,
+    setup_logging,
+    stop_on_signals,
+)
 from trundle.config import Config, ConfigError
 from trundle.transport import ALIVE_PREFIX, Counter, EndpointInUseError, Publisher, open_session, subscribe
 
 log = logging.getLogger("launcher")
 
-READY_TIMEOUT = 30.0  # [s] for every component to announce itself
+READY_TIMEOUT = 30.0  # [s] default for every component to announce itself
+CAN_LOG_SUFFIX = {"candump": ".log", "asc": ".asc", "blf": ".blf"}
 RESEND_AFTER = 3.0  # [s] before a goal or reference path that planning does not serve is sent again
 LIVE_LATENCY = 0.05  # [s] odometry younger than this counts as live
 LIVE_FOR = 0.5  # [s] it must stay live this long before the goal or reference goes out
@@ -135,8 +150,15 @@ class Launcher:
         self.observed = Observed()
         self.counters = Counter()
         self.run_dir = new_run_dir(Path(args.out_dir))
+        if args.can_log:
+            cfg.bridge.can_log = str(self.run_dir / f"can{CAN_LOG_SUFFIX[args.can_log]}")
+            args.overrides.append(f"bridge.can_log={json.dumps(cfg.bridge.can_log)}")
         (self.run_dir / "config.json").write_text(cfg.to_json())
         names = ["record", "view", "emu", "bridge", "localization", "planning", "control"]
+        if args.no_emulator:
+            names.remove("emu")
+        if args.viewer == "off":
+            names.remove("view")
         self.children = {n: Child(n, component_argv(n, args, cfg, self.run_dir), self.run_dir / "logs" / f"{n}.log")
                          for n in names}
         # liveliness names of the components (the CLI name differs for record/view/emu)
@@ -206,7 +228,7 @@ class Launcher:
     def start_and_wait(self, names: list[str]) -> bool:
         for n in names:
             self.children[n].start()
-        deadline = time.monotonic() + READY_TIMEOUT
+        deadline = time.monotonic() + self.args.ready_timeout
         wanted = {self.alive_name.get(n, n) for n in names}
         while not self.stop.is_set():
             with self.observed.lock:
@@ -220,8 +242,8 @@ class Launcher:
                     log.error("%s exited with code %s before it was ready; its log ends:\n%s", n, code, child.tail())
                     return False
             if time.monotonic() > deadline:
-                log.error("not ready after %.0f s: %s (see %s)", READY_TIMEOUT, ", ".join(sorted(missing)),
-                          self.run_dir / "logs")
+                log.error("not ready after %.0f s: %s (see %s; a slow machine may need --ready-timeout)",
+                          self.args.ready_timeout, ", ".join(sorted(missing)), self.run_dir / "logs")
                 return False
             time.sleep(0.05)  # polling the readiness set; nothing here depends on this being exact
         return False
@@ -235,8 +257,8 @@ class Launcher:
     def stop_all(self) -> None:
         order = ["control", "planning", "localization", "bridge", "emu", "view", "record"]
         for n in order:
-            child = self.children[n]
-            if not child.running():
+            child = self.children.get(n)
+            if child is None or not child.running():
                 continue
             assert child.proc is not None
             child.proc.send_signal(signal.SIGINT)
@@ -248,6 +270,26 @@ class Launcher:
                 child.proc.wait()
             if child.proc.returncode not in (0, -signal.SIGINT):
                 log.warning("%s exited with code %s; its log ends:\n%s", n, child.proc.returncode, child.tail())
+
+    def preflight(self) -> bool:
+        """`trundle can check` on the configured bus; False (and why) if the motors must not be armed."""
+        argv = [sys.executable, "-m", "trundle", "can", "check", *component_argv("can", self.args, self.cfg,
+                                                                             self.run_dir)[4:]]
+        log.info("CAN preflight on %s/%s before arming the motors", self.cfg.can.interface, self.cfg.can.channel)
+        try:
+            done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            log.error("the CAN preflight did not finish within 60 s: not arming")
+            return False
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "logs" / "can-check.log").write_text(done.stdout + done.stderr)
+        for line in done.stdout.splitlines():
+            log.info("preflight: %s", line)
+        if done.returncode != 0:
+            log.error("CAN preflight failed (exit %d): not starting the bridge, nothing is armed%s", done.returncode,
+                      f"\n{done.stderr.strip()}" if done.stderr.strip() else "")
+            return False
+        return True
 
     # ---- scenario --------------------------------------------------------------------------------------------------
     def wait_until_live(self) -> bool:
@@ -452,8 +494,10 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         return 2
     reached = False
     try:
-        ok = launcher.start_and_wait(["record", "view"]) and launcher.start_and_wait(
-            ["emu", "bridge", "localization", "planning", "control"])
+        first = [n for n in ("record", "view") if n in launcher.children]
+        stack = [n for n in ("emu", "bridge", "localization", "planning", "control") if n in launcher.children]
+        ok = launcher.start_and_wait(first) and (not args.no_emulator or launcher.preflight()) and \
+            launcher.start_and_wait(stack)
         if ok:
             pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
             log.info("all components ready (%s)", pids)
@@ -484,13 +528,23 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
     parser.add_argument("--out-dir", default="runs", help="parent directory of the run directory (default: runs)")
-    parser.add_argument("--viewer", choices=["none", "web"], default="none",
-                        help="none: write run.rrd only; web: also serve the Rerun web viewer on 127.0.0.1")
+    parser.add_argument("--viewer", choices=["none", "web", "off"], default="none",
+                        help="none: write run.rrd only; web: also serve the Rerun web viewer on 127.0.0.1; off: no "
+                        "viewer process, no run.rrd")
+    parser.add_argument("--no-emulator", action="store_true",
+                        help="real motor controllers: start no emulator, run the CAN preflight first (see above)")
+    parser.add_argument("--can-log", choices=sorted(CAN_LOG_SUFFIX), help="also write the raw frames to can.log "
+                        "(candump), can.asc or can.blf in the run directory")
+    parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT, metavar="S",
+                        help=f"seconds for the components to start (default {READY_TIMEOUT:.0f})")
+    add_can_args(parser)
     parser.add_argument("--goal", metavar="X,Y,THETA", help="goal pose [m, m, rad] (default: scenario.goal)")
     parser.add_argument("--scenario", metavar="NAME", choices=sorted(CASES),
                         help="run one of the chapter's cases (listed below) instead of a goal")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "launcher")
+    args.overrides.extend(can_overrides(args))  # every child gets the bus too
+    args.can_interface = args.can_channel = args.bitrate = None
     if args.goal and args.scenario:
         parser.error("--goal and --scenario exclude each other: a scenario brings its own goal or reference")
     if args.goal:
