@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench clean
+.PHONY: run test test-vcan lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,10 @@ run: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tools/vcan_vm.py says which).
+test-vcan: $(STAMP)
+	$(PY) -m tools.vcan_vm --timeout 900 -- $(abspath $(PY)) -m pytest tests/vcan -p no:cacheprovider $(PYTEST_ARGS)
 
 # Speed targets: figures printed as ratios against a baseline measured in the same run (not timed unit tests).
 bench: $(STAMP)

@@ -1,0 +1,80 @@
+"""tools.vcan_vm's pure parts: the initramfs archive, module dependency order, vmlinux extraction, the job script,
+and the choice between native vcan and the VM."""
+
+from __future__ import annotations
+
+import lzma
+import shlex
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tools import vcan_vm
+from tools.vcan_vm import VmError, _cpio, _job_script, extract_vmlinux, module_order
+
+
+@pytest.mark.skipif(shutil.which("busybox") is None, reason="busybox lists cpio archives here")
+def test_cpio_archive_lists_and_extracts_with_busybox(tmp_path):
+    archive = _cpio([("bin", 0o040755, b""), ("bin/tool", 0o100755, b"#!/bin/sh\necho hi\n"),
+                     ("init", 0o100755, b"x" * 1001)])
+    (tmp_path / "a.cpio").write_bytes(archive)
+    listed = subprocess.run(["busybox", "cpio", "-t"], input=archive, capture_output=True, check=True).stdout
+    assert listed.decode().split() == ["bin", "bin/tool", "init"]
+    out = tmp_path / "x"
+    out.mkdir()
+    subprocess.run(["busybox", "cpio", "-id"], input=archive, cwd=out, capture_output=True, check=True)
+    assert (out / "bin" / "tool").read_bytes() == b"#!/bin/sh\necho hi\n" and (out / "init").stat().st_size == 1001
+    assert (out / "bin" / "tool").stat().st_mode & 0o777 == 0o755
+
+
+def fake_module(root: Path, rel: str, depends: str) -> None:
+    path = root / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"\x7fELF...\x00license=GPL\x00depends=" + depends.encode() + b"\x00vermagic=6.1\x00")
+
+
+def test_module_order_puts_dependencies_first_and_skips_builtins(tmp_path):
+    fake_module(tmp_path, "kernel/net/can/can-raw.ko", "can")
+    fake_module(tmp_path, "kernel/net/can/can.ko", "")
+    fake_module(tmp_path, "kernel/drivers/net/can/vcan.ko", "")
+    fake_module(tmp_path, "kernel/net/9p/9pnet_virtio.ko", "9pnet,virtio_ring,virtio")
+    fake_module(tmp_path, "kernel/net/9p/9pnet.ko", "")
+    (tmp_path / "modules.builtin").write_text("kernel/drivers/virtio/virtio.ko\nkernel/drivers/virtio/virtio_ring.ko\n")
+    names = [p.name for p in module_order(tmp_path, ["can-raw", "vcan", "9pnet_virtio"])]
+    assert names == ["can.ko", "can-raw.ko", "vcan.ko", "9pnet.ko", "9pnet_virtio.ko"]
+    with pytest.raises(VmError, match="not found"):
+        module_order(tmp_path, ["no_such_module"])
+
+
+def test_vmlinux_is_taken_out_of_the_xz_stream_of_a_bzimage():
+    elf = b"\x7fELF" + bytes(range(256)) * 40
+    bzimage = b"MZ setup code " * 50 + lzma.compress(elf, format=lzma.FORMAT_XZ) + b"\x00trailer"
+    assert extract_vmlinux(bzimage) == elf
+    with pytest.raises(VmError, match="no xz stream"):
+        extract_vmlinux(b"MZ nothing here")
+
+
+def test_job_script_keeps_environment_quoting_directory_and_command():
+    script = _job_script(["python", "-c", "print('a b')"], Path("/work/x y"), {"A": "it's", "PWD": "/nope",
+                                                                              "BAD-NAME": "z"})
+    assert "export A='it'\"'\"'s'" in script and "PWD" not in script and "BAD-NAME" not in script
+    assert "ip link add dev vcan0 type vcan && ip link set vcan0 up" in script
+    assert f"cd {shlex.quote('/work/x y')}" in script
+    assert script.rstrip().endswith(shlex.join(["python", "-c", "print('a b')"]))
+
+
+def test_mode_choice_prefers_native_and_says_why(monkeypatch):
+    monkeypatch.setattr(vcan_vm, "native_vcan_problem", lambda: None)
+    assert vcan_vm.choose_mode("auto")[0] == "native"
+    monkeypatch.setattr(vcan_vm, "native_vcan_problem", lambda: "no SocketCAN")
+    monkeypatch.setattr(vcan_vm, "vm_problem", lambda: None)
+    monkeypatch.setattr(vcan_vm, "kvm_usable", lambda: False)
+    mode, why = vcan_vm.choose_mode("auto")
+    assert mode == "vm" and "no SocketCAN" in why and "TCG" in why
+    with pytest.raises(VmError, match="native vcan requested"):
+        vcan_vm.choose_mode("native")
+    monkeypatch.setattr(vcan_vm, "vm_problem", lambda: "missing qemu-system-x86")
+    with pytest.raises(VmError, match="missing qemu"):
+        vcan_vm.choose_mode("auto")

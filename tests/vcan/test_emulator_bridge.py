@@ -1,0 +1,69 @@
+"""The emulator and the bridge as separate processes on SocketCAN vcan0: encoder frames flow, wheel-speed commands
+produce motion, and the controllers' watchdog stops the wheels when commands stop."""
+
+from __future__ import annotations
+
+import time
+
+import can
+import pytest
+
+from tests.vcan.conftest import ENCODER_PERIOD, START_TIMEOUT, WATCHDOG_TIMEOUT, Latest, Procs
+from trundle import msgs, topics
+from trundle.odrive import protocol
+from trundle.odrive.protocol import AxisError, AxisState, Cmd
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def command(session, left: float, right: float, seconds: float, rate_hz: float = 10.0) -> None:
+    """Publish wheels/cmd [rad/s] at rate_hz for `seconds`, as control would."""
+    key = topics.robot_key("robot", topics.WHEEL_CMD)
+    for _ in range(round(seconds * rate_hz)):
+        msg = msgs.joint_state(time.time(), list(topics.WHEEL_JOINTS), velocity=[left, right])
+        session.put(key, msgs.encode(msg, msgs.JOINT_STATE))
+        time.sleep(1 / rate_hz)  # pacing a publisher, not synchronisation
+
+
+def mean_velocity(states: list) -> tuple[float, float]:
+    n = len(states)
+    assert n > 0, "no wheel state"
+    return sum(s.velocity[0] for s in states) / n, sum(s.velocity[1] for s in states) / n
+
+
+def test_frames_flow_commands_move_the_wheels_and_the_watchdog_stops_them(session, procs: Procs):
+    wheels = Latest(session, topics.WHEEL_STATE)
+    procs.start("emu")
+    bridge = procs.start("bridge")
+    bridge.wait_for("both axes in CLOSED_LOOP_CONTROL", START_TIMEOUT)
+
+    # encoder frames flow: wheel states at the encoder rate, one per pair of axis frames
+    t0 = time.monotonic()
+    time.sleep(3.0)  # a measuring window
+    rate = len(wheels.since(t0)) / (time.monotonic() - t0)
+    assert rate == pytest.approx(1 / ENCODER_PERIOD, rel=0.25), f"wheel states at {rate:.1f} Hz"
+
+    # commands produce motion at the commanded speed
+    command(session, 3.0, -2.0, seconds=4.0)
+    left, right = mean_velocity(wheels.since(time.monotonic() - 1.0))
+    assert left == pytest.approx(3.0, rel=0.05) and right == pytest.approx(-2.0, rel=0.05)
+
+    # commands stop: the bridge sends zeros once they are stale, and the wheels stop
+    wheels.wait(lambda s: abs(s.velocity[0]) < 0.05 and abs(s.velocity[1]) < 0.05, 10.0, "stopped wheels")
+
+    # the bridge dies: nothing feeds the controllers' watchdogs any more, and they idle the axes with the error
+    with can.Bus(interface="socketcan", channel="vcan0") as bus:
+        procs.kill("bridge")
+        killed = time.monotonic()
+        seen: dict[int, tuple[int, float]] = {}  # node: (axis state, seconds after the kill) at the first expiry
+        while len(seen) < 2 and time.monotonic() - killed < 30:
+            frame = bus.recv(timeout=0.5)
+            if frame is None or protocol.split_id(frame.arbitration_id)[1] != Cmd.HEARTBEAT:
+                continue
+            decoded = protocol.decode(frame.arbitration_id, bytes(frame.data))
+            if int(decoded.signals["Axis_Error"]) & AxisError.WATCHDOG_TIMER_EXPIRED:
+                seen.setdefault(decoded.node_id, (int(decoded.signals["Axis_State"]), time.monotonic() - killed))
+    assert sorted(seen) == [0, 1], f"watchdog expiry reported by {sorted(seen)} only"
+    for node, (state, after) in seen.items():
+        assert state == AxisState.IDLE, node
+        assert after >= WATCHDOG_TIMEOUT * 0.5, f"node {node} reported expiry {after:.2f} s after the kill"
