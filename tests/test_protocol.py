@@ -77,6 +77,14 @@ def test_malformed_frames_raise_protocol_error_only(arb, data, extended):
         protocol.decode(arb, data, is_extended=extended)
 
 
+def test_a_short_frame_holding_all_signals_decodes_zero_padded_as_odrive_firmware_reads_it():
+    d = protocol.decode(0x007, bytes.fromhex("08000000"))  # Set_Axis_State, DLC 4: how cansend users write it
+    assert d.cmd == Cmd.SET_AXIS_STATE and d.signals["Axis_Requested_State"] == 8
+    with pytest.raises(ProtocolError, match="its signals need 4"):
+        protocol.decode(0x007, bytes.fromhex("080000"))
+    assert protocol.signal_bytes(Cmd.SET_INPUT_VEL) == 8 and protocol.signal_bytes(Cmd.HEARTBEAT) == 8
+
+
 def test_nan_passes_through_decode_for_the_caller_to_reject():
     d = protocol.decode(0x00D, struct.pack("<ff", math.nan, 0.0))
     assert math.isnan(d.signals["Input_Vel"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from importlib import resources
 from typing import Any
 
@@ -79,6 +79,13 @@ def database() -> cantools.database.can.Database:
     return cantools.database.load_string(text, database_format="dbc")
 
 
+@cache
+def signal_bytes(cmd: Cmd) -> int:
+    """Bytes a frame of `cmd` must carry to hold all of its signals (little-endian, as every CAN Simple signal)."""
+    msg = database().get_message_by_frame_id(int(cmd))
+    return max(((s.start + s.length + 7) // 8 for s in msg.signals), default=0)
+
+
 def arbitration_id(node_id: int, cmd: Cmd) -> int:
     if not 0 <= node_id <= MAX_NODE_ID:
         raise ProtocolError(f"node id {node_id} out of range 0..{MAX_NODE_ID}")
@@ -107,10 +114,14 @@ def decode(arb_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = F
     if is_rtr:
         return Decoded(node_id, cmd, {}, is_rtr=True)
     msg = database().get_message_by_frame_id(cmd_id)
-    if len(data) < msg.length:
-        raise ProtocolError(f"{msg.name} from node {node_id}: {len(data)} bytes, expected {msg.length}")
+    need = signal_bytes(cmd)
+    if len(data) < need:
+        raise ProtocolError(f"{msg.name} from node {node_id}: {len(data)} bytes, its signals need {need}")
     try:
-        signals = msg.decode(bytes(data[: msg.length]), decode_choices=False, scaling=True)
+        # zero-padded to the DBC length: ODrive firmware reads its signals whatever the DLC, so a Set_Axis_State
+        # sent as `007#08000000` (4 bytes) works on a real axis, and must here
+        payload = bytes(data[: msg.length]).ljust(msg.length, b"\x00")
+        signals = msg.decode(payload, decode_choices=False, scaling=True)
     except Exception as exc:
         raise ProtocolError(f"{msg.name} from node {node_id}: {exc}") from None
     return Decoded(node_id, cmd, dict(signals))
