@@ -31,7 +31,7 @@ from bridge.frame_log import FrameLog
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle import msgs, topics
 from trundle.canbus import open_bus
-from trundle.component import Component, run_main
+from trundle.component import Component, add_can_args, run_main
 from trundle.config import Config
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, InputMode, ProtocolError
@@ -371,4 +371,4 @@ def bring_up(bridge: Bridge, cfg: Config, loop: Any) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("bridge", run, argv, __doc__ or "")
+    return run_main("bridge", run, argv, __doc__ or "", extra_args=add_can_args)

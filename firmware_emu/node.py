@@ -20,7 +20,7 @@ import can
 from firmware_emu.firmware import Firmware, Frame, GridSchedule
 from trundle import msgs, topics
 from trundle.canbus import open_bus
-from trundle.component import Component, run_main
+from trundle.component import Component, add_can_args, run_main
 from trundle.config import Config
 from trundle.odrive import protocol
 
@@ -58,6 +58,7 @@ Stops cleanly on SIGINT/SIGTERM (exit code 0); config errors exit 2, a bus that 
 
 
 def _extra_args(parser: argparse.ArgumentParser) -> None:
+    add_can_args(parser)
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EPILOG
     parser.add_argument("--duration", type=float, default=0.0, metavar="SECONDS",

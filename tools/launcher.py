@@ -2,10 +2,10 @@
 
 Order: recorder and viewer first (so they see everything), then emulator, bridge, localization, planning, control. Each
 component announces readiness with a Zenoh liveliness token; the launcher waits for all of them and for odometry to be
-live (stamped within 50 ms of now: start-up backlogs cleared), sends the goal, waits
-until control reports the goal reached (or the scenario times out), then stops the components in reverse data-flow
-order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and SIGTERM take the same path. Children get
-PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
+live (stamped within an encoder and a localization period plus 30 ms of now, 50 ms at the default rates: start-up
+backlogs cleared), sends the goal, waits until control reports the goal reached (or the scenario times out), then
+stops the components in reverse data-flow order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and
+SIGTERM take the same path. Children get PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
 
 Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
 emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
@@ -66,7 +66,7 @@ log = logging.getLogger("launcher")
 READY_TIMEOUT = 30.0  # [s] default for every component to announce itself
 CAN_LOG_SUFFIX = {"candump": ".log", "asc": ".asc", "blf": ".blf"}
 RESEND_AFTER = 3.0  # [s] before a goal or reference path that planning does not serve is sent again
-LIVE_LATENCY = 0.05  # [s] odometry younger than this counts as live
+LIVE_SLACK = 0.03  # [s] odometry within an encoder and a localization period plus this of now counts as live
 LIVE_FOR = 0.5  # [s] it must stay live this long before the goal or reference goes out
 LIVE_TIMEOUT = 15.0  # [s] beyond this the run starts anyway, with a warning
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
@@ -293,7 +293,7 @@ class Launcher:
 
     # ---- scenario --------------------------------------------------------------------------------------------------
     def wait_until_live(self) -> bool:
-        """Wait until odometry is live: stamped within LIVE_LATENCY of now for LIVE_FOR in a row.
+        """Wait until odometry is live: stamped within live_latency() of now for LIVE_FOR in a row.
 
         Odometry is stamped with the instant the emulator sampled the encoders, so its age is the latency of the whole
         measurement path (bus, bridge, localization). Right after start-up the processes still work off backlogs of
@@ -307,7 +307,7 @@ class Launcher:
             with self.observed.lock:
                 odom = self.observed.odom
             age = time.time() - odom[0] if odom is not None else math.inf
-            if age <= LIVE_LATENCY:
+            if age <= self.live_latency():
                 live_since = live_since if live_since is not None else now
                 if now - live_since >= LIVE_FOR:
                     log.info("odometry live (%.0f ms old) after %.1f s", 1000 * age, now - start)
@@ -319,6 +319,11 @@ class Launcher:
                 return False
             time.sleep(0.02)  # polling the observed odometry
         return False
+
+    def live_latency(self) -> float:
+        """[s] the age of odometry with no backlog: one encoder period, one localization period, and slack (50 ms
+        at the default rates)."""
+        return self.cfg.odrive.encoder_period + 1.0 / self.cfg.localization.rate_hz + LIVE_SLACK
 
     def supervise(self, step: Callable[[float], bool], timeout: float, timed_out: Callable[[], str]) -> bool:
         """Call step(seconds since start) every poll until it says done (True); False if a component dies, the
