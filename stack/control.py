@@ -9,12 +9,12 @@ posture) drive to the goal served on `planning/goal`.
 Publishes the body twist (`cmd_vel`, geometry_msgs/TwistStamped) and the wheel speed command (`wheels/cmd`,
 sensor_msgs/JointState velocity[] in rad/s) through the inverse of (11.14), saturated by one common scale so the
 curvature is kept (`stack.core.speed_limiter`). Commands zero when it has nothing to act on (no goal, no reference),
-when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods) or the
-reference does (none for `control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when
-the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged
-once and counted. Outputs carry the stamp of the odometry they used, and control/status names
-the stamps of the odometry, reference and goal each tick acted on. The tick itself is `ControlCore.step`, which
-`trundle resim` re-runs on a log.
+when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods, or stamped more
+than `control.max_odometry_age` ago by the wall clock: the measurement path is behind) or the reference does (none for
+`control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when the approximate linearization
+refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged once and counted. Outputs carry
+the stamp of the odometry they used, and control/status names the stamps of the odometry, reference and goal each tick
+acted on. The tick itself is `ControlCore.step`, which `trundle resim` re-runs on a log.
 """
 
 from __future__ import annotations
@@ -189,6 +189,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     wheel_cmd = comp.publisher(topics.WHEEL_CMD)
     status_pub = comp.publisher(topics.CONTROL_STATUS)
     loop = comp.rate(cfg.control.rate_hz)
+    max_age = cfg.control.max_odometry_age
+    late = False  # odometry received but older than max_age: logged once per episode
     gains = {**core.spec.defaults, **cfg.control.params.get(core.name, {})}
     log.info("%s: %s, gains %s", core.name, core.spec.description, gains)
     comp.ready()
@@ -198,6 +200,15 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             ref, ref_received = references.get()
             now = time.monotonic()
             fresh_odom = odom is not None and now - odom_received <= core.stale_after
+            if fresh_odom and max_age > 0:  # the clock only judges whether to act, never enters the computation
+                age = time.time() - msgs.to_seconds(odom.header.stamp)
+                if age > max_age:
+                    fresh_odom = False
+                    comp.counters.inc("late_odometry_ticks")
+                    if not late:
+                        log.warning("odometry is %.2f s old (control.max_odometry_age = %g s): the bus, bridge or "
+                                    "localization is behind; commanding zero", age, max_age)
+                late = age > max_age
             fresh_ref = ref is not None and now - ref_received <= core.reference_timeout
             stamp = msgs.to_seconds(odom.header.stamp) if fresh_odom else time.time()
             out = core.step(Tick(stamp, odom, fresh_odom, ref, fresh_ref, goals.get()[0]))

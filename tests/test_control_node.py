@@ -173,11 +173,15 @@ class Rig:
 
 @pytest.fixture
 def control(tmp_path):
-    """start(*overrides) -> Rig: the control process with `--set` overrides, stopped (exit 0 asserted) at the end."""
+    """start(*overrides) -> Rig: the control process with `--set` overrides, stopped (exit 0 asserted) at the end.
+
+    The tests' inputs carry synthetic stamps (3000 s since the epoch, ...), so the wall-clock age check of odometry
+    is off unless a test turns it on (control.max_odometry_age, tested on its own below)."""
     with contextlib.ExitStack() as stack:
 
         def start(*overrides: str) -> Rig:
-            session = stack.enter_context(launched("control", tmp_path / "control.log", *overrides))
+            session = stack.enter_context(launched("control", tmp_path / "control.log", "control.max_odometry_age=0",
+                                                   *overrides))
             rig = Rig(session)
             stack.callback(rig.close)
             return rig
@@ -310,6 +314,30 @@ def test_stale_odometry_commands_zero(control):
     cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2)), timeout=10)
     assert cmd is not None
     assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
+
+
+def test_odometry_older_than_max_age_by_the_clock_commands_zero(control, tmp_path):
+    rig = control("control.max_odometry_age=0.5")  # posture, the default
+    goal = msgs.pose_stamped(10.0, "odom", 1.0, 0.5, 0.0)
+    now = time.time()
+    rig.feeder.feed(odom=odometry(now, 0.0, 0.0, 0.0), goal=goal)  # current: acted on
+    status = rig.status.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(now)), timeout=10)
+    assert status is not None and state(status) == "regulating"
+    assert vw(rig.output_at(rig.cmd_vel, status.header.stamp))[0] > 0.0
+
+    old = time.time() - 2.0  # arriving now, but sampled 2 s ago: the measurement path is behind
+    start = rig.status.count()
+    rig.feeder.feed(odom=odometry(old, 0.0, 0.0, 0.0), goal=goal)
+    i = rig.status.wait_index(lambda m: state(m) == "stale_odometry", timeout=5.0, start=start)
+    assert i is not None, f"late odometry acted on: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
+    stale = rig.status.snapshot(i)[0]
+    assert vw(rig.output_at(rig.cmd_vel, stale.header.stamp)) == (0.0, 0.0)
+    assert list(rig.output_at(rig.wheels, stale.header.stamp).velocity) == [0.0, 0.0]
+    diag = rig.diagnostics.wait_for(control_diagnostics(lambda v: int(v.get("late_odometry_ticks", 0)) >= 1),
+                                    timeout=10)
+    assert diag is not None, "late odometry is not counted in the control diagnostics"
+    log = (tmp_path / "control.log").read_text()
+    assert log.count("odometry is 2.") == 1 and "control.max_odometry_age = 0.5 s" in log  # logged once
 
 
 def test_no_odometry_ever_waits_with_zero_commands(control):

@@ -165,6 +165,10 @@ class ControlConfig:
     goal_tolerance: float = 0.01  # [m] position tolerance at which a regulator's goal counts as reached
     heading_tolerance: float = math.radians(1.0)  # [rad]
     stale_periods: int = 3  # commands go to zero after this many periods without odometry
+    # Odometry stamped longer ago than this by the wall clock is stale too: the measurement path (bus, bridge,
+    # localization) is behind, and acting on it would drive blind [s]. 0 turns the check off (to drive from a replayed
+    # log, whose odometry carries the stamps of its day).
+    max_odometry_age: float = 0.5
     # A reference sample is a plan, not a measurement: one up to this old is still used, advanced along its (v_d, w_d)
     # to the odometry stamp (exact on arcs), so a late sample from planning does not stop the robot [s].
     reference_timeout: float = 0.5
@@ -316,6 +320,9 @@ def validate(cfg: Config) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise ConfigError(f"config '{name}' must be > 0, got {value}")
+    if not cfg.control.max_odometry_age >= 0:
+        raise ConfigError(f"config 'control.max_odometry_age' must be >= 0 (0 turns it off), got "
+                          f"{cfg.control.max_odometry_age}")
     if cfg.robot.left.node_id == cfg.robot.right.node_id:
         raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
     for side in (cfg.robot.left, cfg.robot.right):
