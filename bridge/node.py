@@ -209,7 +209,8 @@ class Bridge:
     def on_frame(self, frame: can.Message) -> None:
         stamp = frame.timestamp or time.time()
         self.comp.counters.inc("rx_frames")
-        self.link("frame")
+        if not frame.is_error_frame:  # an error frame proves a faulty bus, not a working one
+            self.link("frame")
         if self.frame_log is not None:
             self.frame_log.write(frame, rx=True)
         self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,

@@ -3,20 +3,28 @@
 On this machine the "real" controllers are an emulator started on its own (as a robot's ODrives are powered on their
 own), on a private virtual bus; the launcher must find them through the preflight, arm them, reach the goal, and
 write the raw frames as a candump log. With nothing on the bus it must refuse to arm and start nothing that would.
+The emulator meets the stack on the CAN bus only: the virtual bus is a Zenoh endpoint of its own (the wire), the
+emulator's session another (a robot's controllers have none), where the test reads its ground truth; the test holds
+both open, so no process races another for them.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
+import threading
 
 import can
 import pytest
 
 from tests.test_e2e import free_port, processes_mentioning
+from trundle import msgs, topics
+from trundle.config import ZenohConfig
 from trundle.odrive import protocol
 from trundle.odrive.protocol import Cmd
+from trundle.transport import open_session
 
 pytestmark = pytest.mark.e2e
 TRUNDLE = [sys.executable, "-m", "trundle"]
@@ -35,23 +43,44 @@ def test_no_controllers_on_the_bus_refuses_to_arm_and_starts_no_bridge(tmp_path)
 
 
 def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", endpoint], stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL)
+    endpoint, emu_endpoint, wire = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+    on_the_wire = ["--set", f'can.options.endpoint="{wire}"']
+    wire_session = open_session(ZenohConfig(endpoint=wire))
+    truth_session = open_session(ZenohConfig(endpoint=emu_endpoint))
+    truth: list = []
+    lock = threading.Lock()
+
+    def on_truth(sample) -> None:
+        with lock:
+            truth[:] = [msgs.decode(sample.payload.to_bytes(), msgs.ODOMETRY)]
+
+    sub = truth_session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH), on_truth)
+    emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", emu_endpoint, *on_the_wire],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    goal = (1.0, 0.5, 0.5)
     try:
         proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--can-log", "candump", "--viewer", "off",
-                               "--zenoh", endpoint, "--out-dir", str(tmp_path), "--goal", "1.0,0.5,0.5"],
+                               "--zenoh", endpoint, *on_the_wire, "--out-dir", str(tmp_path),
+                               "--goal", ",".join(map(str, goal))],
                               capture_output=True, text=True, timeout=180)
         emu_alive = emu.poll() is None  # the launcher does not own the controllers: they outlive the run
+        with lock:
+            final = truth[0] if truth else None
     finally:
         emu.terminate()
         emu.wait(timeout=10)
+        sub.undeclare()
+        truth_session.close()
+        wire_session.close()
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     assert emu_alive
     assert "preflight: ready to arm" in proc.stderr
     run_dir = next(tmp_path.iterdir())
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["reached"] and summary["goal_position_error_m"] < 0.05  # the emulator's ground truth, recorded
+    assert summary["reached"] and "goal_position_error_m" not in summary  # no ground truth on the stack's side
+    assert final is not None, "no ground truth from the emulator"
+    x, y, theta = msgs.pose_xytheta(final.pose.pose)
+    assert math.hypot(x - goal[0], y - goal[1]) < 0.05 and abs(math.remainder(theta - goal[2], math.tau)) < 0.05
     frames = list(can.LogReader(str(run_dir / "can.log")))
     sent = [protocol.split_id(m.arbitration_id) for m in frames]
     assert (0, int(Cmd.SET_AXIS_STATE)) in sent and (1, int(Cmd.SET_INPUT_VEL)) in sent  # armed and driven

@@ -7,6 +7,7 @@ import lzma
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -78,3 +79,39 @@ def test_mode_choice_prefers_native_and_says_why(monkeypatch):
     monkeypatch.setattr(vcan_vm, "vm_problem", lambda: "missing qemu-system-x86")
     with pytest.raises(VmError, match="missing qemu"):
         vcan_vm.choose_mode("auto")
+
+
+def vm(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "tools.vcan_vm", "--mode", "vm", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=Path(__file__).resolve().parents[1])
+
+
+def qemu_processes() -> list[str]:
+    return [p.name for p in Path("/proc").iterdir() if p.name.isdigit() and _cmdline(p).startswith("qemu-system")]
+
+
+def _cmdline(p: Path) -> str:
+    try:
+        return Path(p, "cmdline").read_bytes().split(b"\0")[0].decode(errors="replace").rsplit("/", 1)[-1]
+    except OSError:
+        return ""
+
+
+@pytest.mark.e2e
+@pytest.mark.skipif(vcan_vm.vm_problem() is not None, reason=f"no VM here: {vcan_vm.vm_problem()}")
+def test_the_vm_returns_output_and_exit_code_and_has_vcan_up(tmp_path):
+    marker = tmp_path / "written-by-the-guest"
+    done = vm("--", "sh", "-c", f"cat /sys/class/net/vcan0/operstate /sys/class/net/vcan1/flags; echo err >&2; "
+                                f"pwd > {marker}; exit 7")
+    assert done.returncode == 7, done.stderr
+    assert done.stdout.split()[0] in ("unknown", "up") and int(done.stdout.split()[1], 16) & 1  # both up
+    assert "err" in done.stderr.splitlines()
+    assert marker.read_text().strip() == str(Path(__file__).resolve().parents[1])  # the host's files, same cwd
+
+
+@pytest.mark.e2e
+@pytest.mark.skipif(vcan_vm.vm_problem() is not None, reason=f"no VM here: {vcan_vm.vm_problem()}")
+def test_the_vm_is_powered_off_at_the_timeout():
+    done = vm("--timeout", "20", "--", "sleep", "600")
+    assert done.returncode == vcan_vm.TIMEOUT_EXIT and "timed out after 20 s" in done.stderr
+    assert qemu_processes() == []

@@ -34,18 +34,18 @@ ROOT = Path(__file__).resolve().parents[2]
 PROBLEM = native_vcan_problem()
 IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
-# A fifth of the default rates: the whole stack (six processes on the VM's two emulated CPUs) keeps these, with
-# about 90 frames/s on the bus; at 50 Hz encoder frames the bridge fell 12 s behind.
-ENCODER_PERIOD = 0.05  # [s] 20 Hz encoder frames per axis
-HEARTBEAT_PERIOD = 0.1
+# A tenth of the default rates: the whole stack (six processes on the VM's two emulated CPUs) keeps these, with
+# about 70 frames/s on the bus. At 20 Hz encoder frames it sometimes did not: the bridge's backlog grew to 30 s.
+ENCODER_PERIOD = 0.1  # [s] 10 Hz encoder frames per axis
+HEARTBEAT_PERIOD = 0.2
 WATCHDOG_TIMEOUT = 1.0
 COMMAND_TIMEOUT = 0.5
 VCAN_RATES = [
     "emulator.rate_hz=100", "emulator.ground_truth_rate_hz=10", f"odrive.encoder_period={ENCODER_PERIOD}",
     f"odrive.heartbeat_period={HEARTBEAT_PERIOD}", f"odrive.watchdog_timeout={WATCHDOG_TIMEOUT}",
     "bridge.command_rate_hz=10", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
-    "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "localization.rate_hz=10", "control.rate_hz=5",
-    "planning.reference_rate_hz=5", "scenario.timeout=120",
+    "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "localization.rate_hz=10", "control.rate_hz=10",
+    "planning.reference_rate_hz=10", "scenario.timeout=120",
 ]
 ON_VCAN0 = ["--can-interface", "socketcan", "--can-channel", "vcan0"]
 

@@ -39,7 +39,7 @@ def test_the_stack_reaches_a_goal_over_vcan0(tmp_path, procs: Procs):
         procs.start("emu", endpoint=emu_endpoint).wait_for("firmware_emu ready", START_TIMEOUT)
         run = subprocess.run(
             [sys.executable, "-m", "trundle", "run", "--no-emulator", *ON_VCAN0, "--zenoh", procs.endpoint,
-             "--viewer", "off", "--ready-timeout", "180", "--can-log", "candump", "--out-dir", str(tmp_path),
+             "--viewer", "off", "--ready-timeout", "180", "--out-dir", str(tmp_path),
              "--goal", ",".join(map(str, GOAL)), *settings()],
             cwd=ROOT, capture_output=True, text=True, timeout=540)
         with lock:
