@@ -36,6 +36,9 @@ IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # A tenth of the default rates: the whole stack (six processes on the VM's two emulated CPUs) keeps these, with
 # about 70 frames/s on the bus. At 20 Hz encoder frames it sometimes did not: the bridge's backlog grew to 30 s.
+# Feedback at 10 Hz with 0.1-0.3 s from encoder sample to wheel command cannot hold the chapter's posture gains
+# (loop gain k2 + k1 (1 + k3) = 6.5 1/s: the heading limit-cycled at +-2 rad/s around the goal); half of them is
+# stable, and the goal tolerance is what 10 Hz odometry resolves. Latency spikes of the emulated CPUs reach 0.5 s.
 ENCODER_PERIOD = 0.1  # [s] 10 Hz encoder frames per axis
 HEARTBEAT_PERIOD = 0.2
 WATCHDOG_TIMEOUT = 1.0
@@ -46,6 +49,8 @@ VCAN_RATES = [
     "bridge.command_rate_hz=10", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
     "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "localization.rate_hz=10", "control.rate_hz=10",
     "planning.reference_rate_hz=10", "scenario.timeout=120",
+    "control.params.posture.k1=0.5", "control.params.posture.k2=1.25", "control.params.posture.k3=1.5",
+    "control.goal_tolerance=0.02", "control.heading_tolerance=0.035", "control.max_odometry_age=2.0",
 ]
 ON_VCAN0 = ["--can-interface", "socketcan", "--can-channel", "vcan0"]
 
