@@ -146,12 +146,17 @@ def ensure_host_packages() -> None:
 
 
 def kernel_package() -> str:
-    out = subprocess.run(["apt-cache", "depends", KERNEL_META], capture_output=True, text=True)
-    for line in out.stdout.splitlines():
-        line = line.strip()
-        if line.startswith("Depends:") and "linux-image-" in line:
-            return line.split(":", 1)[1].strip()
-    raise VmError(f"`apt-cache depends {KERNEL_META}` names no kernel image (run `apt-get update`?): "
+    """The kernel image package behind linux-image-amd64 (package lists refreshed once if they do not know it)."""
+    for attempt in range(2):
+        out = subprocess.run(["apt-cache", "depends", KERNEL_META], capture_output=True, text=True)
+        for line in out.stdout.splitlines():
+            line = line.strip()
+            if line.startswith("Depends:") and "linux-image-" in line:
+                return line.split(":", 1)[1].strip()
+        if attempt == 0 and os.geteuid() == 0:
+            subprocess.run(["apt-get", "update", "-q"], capture_output=True,
+                           env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"})
+    raise VmError(f"`apt-cache depends {KERNEL_META}` names no kernel image (as root, `apt-get update` first): "
                   f"{out.stderr.strip() or out.stdout.strip()}")
 
 
