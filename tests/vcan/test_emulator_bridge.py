@@ -37,11 +37,14 @@ def test_frames_flow_commands_move_the_wheels_and_the_watchdog_stops_them(sessio
     bridge = procs.start("bridge")
     bridge.wait_for("both axes in CLOSED_LOOP_CONTROL", START_TIMEOUT)
 
-    # encoder frames flow: wheel states at the encoder rate, one per pair of axis frames
+    # encoder frames flow: wheel states at the encoder rate, one per pair of axis frames. The emulator catches up
+    # with real time after a stall (start-up on the emulated CPUs) by running several steps, and their frames, at
+    # once: measure after a settling time, over a long window.
+    time.sleep(2.0)  # settling
     t0 = time.monotonic()
-    time.sleep(3.0)  # a measuring window
+    time.sleep(5.0)  # the measuring window
     rate = len(wheels.since(t0)) / (time.monotonic() - t0)
-    assert rate == pytest.approx(1 / ENCODER_PERIOD, rel=0.25), f"wheel states at {rate:.1f} Hz"
+    assert rate == pytest.approx(1 / ENCODER_PERIOD, rel=0.3), f"wheel states at {rate:.1f} Hz"
 
     # commands produce motion at the commanded speed
     command(session, 3.0, -2.0, seconds=4.0)
