@@ -2,9 +2,10 @@
 
 A link is faulted from the first failed send or receive (an interface taken down, a cable pulled: SocketCAN says
 ENETDOWN on both) or when no frame at all has arrived for `silence_timeout` while frames used to arrive (motor
-controllers powered off, a bus-off). It is healthy again at the first frame received after that: frames coming in
-is what proves the controllers can be heard. Each change is reported once, so the bridge logs a fault once and
-not at the command rate.
+controllers powered off, a bus-off). It is healthy again at the first frame received after that: frames coming in is
+what proves the controllers can be heard. A frame sent before the fault began (still queued in the socket when the link
+went down) proves nothing, so frames carry their own stamp, compared with the wall-clock stamp of the fault. Each change
+is reported once, so the bridge logs a fault once and not at the command rate.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class BusHealth:
         self.silence_timeout = silence_timeout
         self.reason: str | None = None  # why the link is faulted, None while healthy
         self.since = 0.0  # when the current fault began [s]
+        self.since_stamp: float | None = None  # the same instant on the frames' clock (wall time) [s]
         self.faults = 0
         self._last_frame: float | None = None
 
@@ -36,28 +38,30 @@ class BusHealth:
     def faulted(self) -> bool:
         return self.reason is not None
 
-    def _fault(self, now: float, reason: str) -> Change | None:
+    def _fault(self, now: float, reason: str, stamp: float | None = None) -> Change | None:
         if self.reason is not None:
             return None
-        self.reason, self.since = reason, now
+        self.reason, self.since, self.since_stamp = reason, now, stamp
         self.faults += 1
         return Change(True, reason)
 
-    def error(self, now: float, what: str) -> Change | None:
-        """A send or receive failed; a Change only when this starts a fault."""
-        return self._fault(now, what)
+    def error(self, now: float, what: str, stamp: float | None = None) -> Change | None:
+        """A send or receive failed (at `stamp` on the frames' clock); a Change only when this starts a fault."""
+        return self._fault(now, what, stamp)
 
-    def frame(self, now: float) -> Change | None:
-        """A frame arrived; a Change only when this ends a fault."""
+    def frame(self, now: float, stamp: float | None = None) -> Change | None:
+        """A frame arrived (sent at `stamp`); a Change only when this ends a fault."""
         self._last_frame = now
         if self.reason is None:
             return None
+        if stamp is not None and self.since_stamp is not None and stamp < self.since_stamp:
+            return None  # queued before the fault
         reason, self.reason = self.reason, None
         return Change(False, reason, now - self.since)
 
-    def check(self, now: float) -> Change | None:
+    def check(self, now: float, stamp: float | None = None) -> Change | None:
         """Called periodically: a Change when the bus has just gone silent."""
         if self._last_frame is not None and now - self._last_frame > self.silence_timeout:
             return self._fault(now, f"no frame received for {now - self._last_frame:.2f} s "
-                                    f"(more than bridge.bus_silence_timeout = {self.silence_timeout:g} s)")
+                                    f"(more than bridge.bus_silence_timeout = {self.silence_timeout:g} s)", stamp)
         return None

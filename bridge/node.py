@@ -88,12 +88,13 @@ class Bridge:
         self._refused_rearm: set[int] = set()
 
     # ---- link health ---------------------------------------------------------------------------------------------
-    def link(self, event: str, detail: str = "") -> None:
-        """Feed the health monitor: event is "error" (detail says what failed), "frame" or "check"."""
-        now = time.monotonic()
+    def link(self, event: str, detail: str = "", stamp: float | None = None) -> None:
+        """Feed the health monitor: event is "error" (detail says what failed), "frame" (sent at `stamp`, wall
+        time) or "check"."""
+        now, wall = time.monotonic(), time.time()
         with self._health_lock:
-            change = (self.health.error(now, detail) if event == "error" else
-                      self.health.frame(now) if event == "frame" else self.health.check(now))
+            change = (self.health.error(now, detail, wall) if event == "error" else
+                      self.health.frame(now, stamp) if event == "frame" else self.health.check(now, wall))
         if change is not None:
             self.on_link_change(change, now)
 
@@ -210,7 +211,7 @@ class Bridge:
         stamp = frame.timestamp or time.time()
         self.comp.counters.inc("rx_frames")
         if not frame.is_error_frame:  # an error frame proves a faulty bus, not a working one
-            self.link("frame")
+            self.link("frame", stamp=frame.timestamp or None)
         if self.frame_log is not None:
             self.frame_log.write(frame, rx=True)
         self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,

@@ -31,6 +31,15 @@ def test_silence_is_a_fault_only_once_frames_have_been_seen_and_only_past_the_ti
     assert h.frame(101.0) is not None and not h.faulted
 
 
+def test_a_frame_queued_before_the_fault_does_not_end_it():
+    h = BusHealth(silence_timeout=0.5)
+    h.frame(10.0, stamp=1000.0)
+    assert h.error(11.0, "receive failed: Network is down", stamp=1001.0) is not None
+    assert h.frame(11.01, stamp=1000.9) is None and h.faulted  # sent before the link went down: still faulted
+    back = h.frame(14.0, stamp=1004.0)
+    assert back is not None and not back.fault and not h.faulted
+
+
 def test_timeout_must_be_positive():
     with pytest.raises(ValueError, match="must be > 0"):
         BusHealth(0.0)

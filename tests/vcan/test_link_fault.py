@@ -48,4 +48,5 @@ def test_link_down_is_reported_survived_and_recovered_without_a_restart(session,
     left, right = mean_velocity(wheels.since(time.monotonic() - 1.0))
     assert left == pytest.approx(2.0, rel=0.05) and right == pytest.approx(2.0, rel=0.05)
     assert procs.procs["bridge"].poll() is None and wheels.since(restarted)
-    assert bridge.text().count("CAN bus fault") == 1  # reported once, not once per failed frame
+    link_lines = [line for line in bridge.text().splitlines() if "CAN bus" in line]
+    assert sum("CAN bus fault" in line for line in link_lines) == 1, link_lines  # once, not once per failed frame
