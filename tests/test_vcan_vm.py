@@ -16,8 +16,9 @@ from tools import vcan_vm
 from tools.vcan_vm import VmError, _cpio, _job_script, extract_vmlinux, module_order
 
 
-@pytest.mark.skipif(shutil.which("busybox") is None, reason="busybox lists cpio archives here")
 def test_cpio_archive_lists_and_extracts_with_busybox(tmp_path):
+    if shutil.which("busybox") is None:  # asked at run time: tests/test_vcan.py, earlier, installs it with the VM
+        pytest.skip("no busybox to list the archive with (the VM tooling installs busybox-static)")
     archive = _cpio([("bin", 0o040755, b""), ("bin/tool", 0o100755, b"#!/bin/sh\necho hi\n"),
                      ("init", 0o100755, b"x" * 1001)])
     (tmp_path / "a.cpio").write_bytes(archive)
