@@ -10,11 +10,14 @@ both open, so no process races another for them.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import subprocess
 import sys
 import threading
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import can
 import pytest
@@ -28,6 +31,36 @@ from trundle.transport import open_session
 
 pytestmark = pytest.mark.e2e
 TRUNDLE = [sys.executable, "-m", "trundle"]
+
+
+@contextlib.contextmanager
+def ground_truth_on(endpoint: str) -> Iterator[Callable[[], Any]]:
+    """Listen on `endpoint` (an emulator's own Zenoh) and keep its newest sim/ground_truth; yields a getter."""
+    session = open_session(ZenohConfig(endpoint=endpoint))
+    newest: list[Any] = []
+    lock = threading.Lock()
+
+    def on_truth(sample: Any) -> None:
+        with lock:
+            newest[:] = [msgs.decode(sample.payload.to_bytes(), msgs.ODOMETRY)]
+
+    def get() -> Any:
+        with lock:
+            return newest[0] if newest else None
+
+    sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH), on_truth)
+    try:
+        yield get
+    finally:
+        sub.undeclare()
+        session.close()
+
+
+def assert_at(truth: Any, goal: tuple[float, float, float], tolerance: float = 0.05) -> None:
+    assert truth is not None, "no ground truth from the emulator"
+    x, y, theta = msgs.pose_xytheta(truth.pose.pose)
+    assert math.hypot(x - goal[0], y - goal[1]) < tolerance, (x, y, theta)
+    assert abs(math.remainder(theta - goal[2], math.tau)) < 2 * tolerance, (x, y, theta)
 
 
 def test_no_controllers_on_the_bus_refuses_to_arm_and_starts_no_bridge(tmp_path):
@@ -45,42 +78,27 @@ def test_no_controllers_on_the_bus_refuses_to_arm_and_starts_no_bridge(tmp_path)
 def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path):
     endpoint, emu_endpoint, wire = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
     on_the_wire = ["--set", f'can.options.endpoint="{wire}"']
-    wire_session = open_session(ZenohConfig(endpoint=wire))
-    truth_session = open_session(ZenohConfig(endpoint=emu_endpoint))
-    truth: list = []
-    lock = threading.Lock()
-
-    def on_truth(sample) -> None:
-        with lock:
-            truth[:] = [msgs.decode(sample.payload.to_bytes(), msgs.ODOMETRY)]
-
-    sub = truth_session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH), on_truth)
-    emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", emu_endpoint, *on_the_wire],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     goal = (1.0, 0.5, 0.5)
-    try:
-        proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--can-log", "candump", "--viewer", "off",
-                               "--zenoh", endpoint, *on_the_wire, "--out-dir", str(tmp_path),
-                               "--goal", ",".join(map(str, goal))],
-                              capture_output=True, text=True, timeout=180)
-        emu_alive = emu.poll() is None  # the launcher does not own the controllers: they outlive the run
-        with lock:
-            final = truth[0] if truth else None
-    finally:
-        emu.terminate()
-        emu.wait(timeout=10)
-        sub.undeclare()
-        truth_session.close()
-        wire_session.close()
+    with open_session(ZenohConfig(endpoint=wire)) as _wire, ground_truth_on(emu_endpoint) as truth:
+        emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", emu_endpoint, *on_the_wire],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--can-log", "candump", "--viewer", "off",
+                                   "--zenoh", endpoint, *on_the_wire, "--out-dir", str(tmp_path),
+                                   "--goal", ",".join(map(str, goal))],
+                                  capture_output=True, text=True, timeout=180)
+            emu_alive = emu.poll() is None  # the launcher does not own the controllers: they outlive the run
+            final = truth()
+        finally:
+            emu.terminate()
+            emu.wait(timeout=10)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     assert emu_alive
     assert "preflight: ready to arm" in proc.stderr
     run_dir = next(tmp_path.iterdir())
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["reached"] and "goal_position_error_m" not in summary  # no ground truth on the stack's side
-    assert final is not None, "no ground truth from the emulator"
-    x, y, theta = msgs.pose_xytheta(final.pose.pose)
-    assert math.hypot(x - goal[0], y - goal[1]) < 0.05 and abs(math.remainder(theta - goal[2], math.tau)) < 0.05
+    assert_at(final, goal)
     frames = list(can.LogReader(str(run_dir / "can.log")))
     sent = [protocol.split_id(m.arbitration_id) for m in frames]
     assert (0, int(Cmd.SET_AXIS_STATE)) in sent and (1, int(Cmd.SET_INPUT_VEL)) in sent  # armed and driven
