@@ -19,6 +19,7 @@ numpy unicode arrays.
 
 from __future__ import annotations
 
+import functools
 import logging
 import struct
 from collections.abc import Iterable
@@ -30,6 +31,7 @@ import numpy as np
 from mcap.reader import make_reader
 from rosbags.interfaces import Nodetype
 
+from tools.mcap_log import MessageDecoder
 from trundle import msgs
 
 log = logging.getLogger("log")
@@ -292,32 +294,34 @@ def read_columns(path: Path, keys: Iterable[str]) -> dict[str, Channel]:
     """Every message of the given keys in a log, decoded by channel (see the module docstring); keys the log does
     not hold are absent. A message that decodes neither way is logged and left out, with its times."""
     wanted = {f"/{k}": k for k in keys}
-    raw: dict[str, tuple[str, list[bytes], list[int], list[int]]] = {}
+    raw: dict[str, tuple[Any, Any, list[bytes], list[int], list[int]]] = {}
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
             entry = raw.get(channel.topic)
             if entry is None:
-                entry = raw[channel.topic] = (schema.name if schema else "", [], [], [])
-            entry[1].append(message.data)
-            entry[2].append(message.log_time)
-            entry[3].append(message.publish_time)
+                entry = raw[channel.topic] = (schema, channel, [], [], [])
+            entry[2].append(message.data)
+            entry[3].append(message.log_time)
+            entry[4].append(message.publish_time)
     store = msgs.typestore()
+    decoder = MessageDecoder(path)
     out: dict[str, Channel] = {}
-    for topic, (typename, payloads, log_times, publish_times) in raw.items():
-        key = wanted[topic]
+    for topic, (schema, channel, payloads, log_times, publish_times) in raw.items():
+        key, typename = wanted[topic], schema.name if schema else ""
         if typename not in store.types:
             log.error("%s: %s has type %r, which trundle's messages do not define; not read", path, topic, typename)
             continue
+        one_by_one = functools.partial(_one_by_one, decoder, schema, channel, payloads)
         channel_out = Channel(key, typename, np.array([], np.int64), np.array([], np.int64))
         try:
             channel_out.columns, loose = decode_columns(typename, payloads)
         except LayoutError:
-            channel_out.messages, loose = _one_by_one(path, topic, typename, payloads, range(len(payloads)))
+            channel_out.messages, loose = one_by_one(range(len(payloads)))
         else:
-            if loose and len(_one_by_one(path, topic, typename, payloads, loose)[1]) < len(loose):
+            if loose and len(one_by_one(loose)[1]) < len(loose):
                 # some decode, just not at once (big-endian CDR, say): the whole channel message by message then
                 channel_out.columns = {}
-                channel_out.messages, loose = _one_by_one(path, topic, typename, payloads, range(len(payloads)))
+                channel_out.messages, loose = one_by_one(range(len(payloads)))
         bad = set(loose)
         channel_out.log_time = np.array([t for i, t in enumerate(log_times) if i not in bad], dtype=np.int64)
         channel_out.publish_time = np.array([t for i, t in enumerate(publish_times) if i not in bad], dtype=np.int64)
@@ -325,16 +329,14 @@ def read_columns(path: Path, keys: Iterable[str]) -> dict[str, Channel]:
     return out
 
 
-def _one_by_one(path: Path, topic: str, typename: str, payloads: list[bytes],
+def _one_by_one(decode: MessageDecoder, schema: Any, channel: Any, payloads: list[bytes],
                 indices: Iterable[int]) -> tuple[list[Any], list[int]]:
-    """(rosbags objects of the messages at `indices` that decode, indices of those that do not)."""
+    """(messages at `indices` that decode, indices of those that do not)."""
     decoded, bad = [], []
     for i in indices:
-        try:
-            decoded.append(msgs.decode(payloads[i], typename))
-        except Exception as exc:  # one bad record must not end the reading of a log
-            if not bad:
-                log.error("%s: a message on %s does not decode (%s); skipped, and any further ones on it",
-                          path, topic, exc)
+        msg = decode(schema, channel, payloads[i])
+        if msg is None:
             bad.append(i)
+        else:
+            decoded.append(msg)
     return decoded, bad

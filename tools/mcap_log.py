@@ -78,35 +78,47 @@ class McapSink:
         self._file.close()
 
 
-def iter_decoded(path: Path, keys: Iterable[str]) -> Iterator[tuple[str, Any]]:
-    """(Zenoh key, decoded message) of the given keys in a log, in log order; MCAP channels are "/<key>".
+class MessageDecoder:
+    """How a logged payload becomes a message, for every reader of a log.
 
     Decoded by trundle.msgs (rosbags' typestore), the decoder the processes themselves use, so a re-simulation sees
     exactly the objects the live component saw (and it is about twice as fast as mcap_ros2's). A type the typestore
     does not know (a channel someone else recorded) falls back to mcap_ros2's decoder built from the schema text. A
-    payload that does not decode is logged and skipped, once per channel, never fatal to the reading.
+    payload that does not decode is logged, once per channel, and answered with None: never fatal to the reading.
     """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.known = msgs.typestore().types
+        self.fallback = DecoderFactory()
+        self.failed: set[int] = set()
+
+    def __call__(self, schema: Any, channel: Any, data: bytes) -> Any | None:
+        try:
+            if schema is not None and schema.name in self.known:
+                return msgs.decode(data, schema.name)
+            decoder = self.fallback.decoder_for(channel.message_encoding, schema)
+            if decoder is None:
+                raise ValueError(f"no decoder for encoding {channel.message_encoding!r}")
+            return decoder(data)
+        except Exception as exc:  # one bad record must not end the reading of a log
+            if channel.id not in self.failed:
+                self.failed.add(channel.id)
+                log.error("%s: a message on %s does not decode (%s); skipped, and any further ones on it",
+                          self.path, channel.topic, exc)
+            return None
+
+
+def iter_decoded(path: Path, keys: Iterable[str]) -> Iterator[tuple[str, Any]]:
+    """(Zenoh key, decoded message) of the given keys in a log, in log order; MCAP channels are "/<key>".
+    Decoded by MessageDecoder: one that does not decode is logged and skipped."""
     wanted = {f"/{k}": k for k in keys}
-    known = msgs.typestore().types
-    fallback = DecoderFactory()
-    failed: set[int] = set()
+    decode = MessageDecoder(path)
     with open(path, "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(topics=list(wanted)):
-            try:
-                if schema is not None and schema.name in known:
-                    decoded = msgs.decode(message.data, schema.name)
-                else:
-                    decoder = fallback.decoder_for(channel.message_encoding, schema)
-                    if decoder is None:
-                        raise ValueError(f"no decoder for encoding {channel.message_encoding!r}")
-                    decoded = decoder(message.data)
-            except Exception as exc:  # one bad record must not end the reading of a log
-                if channel.id not in failed:
-                    failed.add(channel.id)
-                    log.error("%s: a message on %s does not decode (%s); skipped, and any further ones on it",
-                              path, channel.topic, exc)
-                continue
-            yield wanted[channel.topic], decoded
+            decoded = decode(schema, channel, message.data)
+            if decoded is not None:
+                yield wanted[channel.topic], decoded
 
 
 def read_decoded(path: Path, keys: Iterable[str]) -> dict[str, list[Any]]:
