@@ -186,8 +186,9 @@ def _layout(store: Any, typename: str, data: bytes) -> _Layout:
 # ---- a channel -------------------------------------------------------------------------------------------------
 
 
-def _decode_group(layout: _Layout, payloads: list[bytes]) -> dict[str, Any]:
-    """Columns of messages sharing `layout`: {path: array (n, ...)} (repeated paths stacked on axis 1)."""
+def _decode_group(layout: _Layout, rows: np.ndarray) -> dict[str, Any]:
+    """Columns of messages sharing `layout`, given as rows of bytes (n, layout.size): {path: array (n, ...)}
+    (repeated paths stacked on axis 1)."""
     names, formats, offsets = [], [], []
     per_path: dict[str, list[str]] = {}
     modes: dict[str, tuple[str, bool]] = {}
@@ -197,43 +198,47 @@ def _decode_group(layout: _Layout, payloads: list[bytes]) -> dict[str, Any]:
         offsets.append(offset)
         per_path.setdefault(path, []).append(f"f{i}")
         modes[path] = (mode, fmt.startswith("S"))
-    rec = np.frombuffer(b"".join(payloads), dtype=np.dtype(
-        {"names": names, "formats": formats, "offsets": offsets, "itemsize": layout.size}))
+    rec = np.ascontiguousarray(rows).view(np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": layout.size}))[:, 0]
     out: dict[str, Any] = {}
     for path, fields in per_path.items():
         mode, is_string = modes[path]
         cols = [np.char.decode(rec[f], "utf-8") if is_string else rec[f] for f in fields]
         out[path] = np.stack(cols, axis=1) if mode == REPEATED else np.ascontiguousarray(cols[0])
     for path, (fmt, shape) in layout.empty.items():
-        out[path] = np.empty((len(payloads), 0, *shape), dtype=fmt)
+        out[path] = np.empty((len(rows), 0, *shape), dtype=fmt)
     return out
 
 
-def _groups(store: Any, typename: str, payloads: list[bytes]) -> tuple[list[tuple[_Layout, np.ndarray]], list[int]]:
-    """Messages grouped by shared layout [(layout, indices)], and the indices that have none."""
+Group = tuple[_Layout, np.ndarray, np.ndarray]  # layout, indices of its messages, their bytes (n, layout.size)
+
+
+def _groups(store: Any, typename: str, payloads: list[bytes]) -> tuple[list[Group], list[int]]:
+    """Messages grouped by shared layout, and the indices that have none. The messages of one size are joined into
+    rows of bytes once; groups take their rows from there."""
     by_size: dict[int, list[int]] = {}
     for i, p in enumerate(payloads):
         by_size.setdefault(len(p), []).append(i)
-    groups: list[tuple[_Layout, np.ndarray]] = []
+    groups: list[Group] = []
     loose: list[int] = []
     for size, members in by_size.items():
         pending = np.array(members)
+        rows = np.frombuffer(b"".join(payloads[i] for i in members), dtype=np.uint8).reshape(-1, size)
         while len(pending):
             first = int(pending[0])
             try:
                 layout = _layout(store, typename, payloads[first])
             except LayoutError:
                 loose.append(first)
-                pending = pending[1:]
+                pending, rows = pending[1:], rows[1:]
                 continue
-            if layout.lengths and len(pending) > 1:
-                rows = np.frombuffer(b"".join(payloads[int(i)] for i in pending), dtype=np.uint8).reshape(-1, size)
-                at = (np.array(layout.lengths)[:, None] + np.arange(4)).ravel()
-                same = (rows[:, at] == rows[0, at]).all(axis=1)
-            else:
-                same = np.ones(len(pending), dtype=bool)
-            groups.append((layout, pending[same]))
-            pending = pending[~same]
+            at = (np.array(layout.lengths, dtype=int)[:, None] + np.arange(4)).ravel()
+            same = (rows[:, at] == rows[0, at]).all(axis=1)
+            if same.all():
+                groups.append((layout, pending, rows))
+                break
+            groups.append((layout, pending[same], rows[same]))
+            pending, rows = pending[~same], rows[~same]
     return groups, sorted(loose)
 
 
@@ -267,7 +272,7 @@ def decode_columns(typename: str, payloads: list[bytes]) -> tuple[dict[str, np.n
     if _nested_sequence(store, typename, False):
         raise LayoutError(f"{typename} has a sequence inside a sequence")
     groups, loose = _groups(store, typename, payloads)
-    parts = [(idx, _decode_group(layout, [payloads[int(i)] for i in idx])) for layout, idx in groups]
+    parts = [(idx, _decode_group(layout, rows)) for layout, idx, rows in groups]
     if loose:
         keep = np.setdiff1d(np.arange(len(payloads)), loose)
         remap = np.full(len(payloads), -1)
