@@ -17,8 +17,6 @@ import can
 
 log = logging.getLogger("bridge")
 
-FORMATS = {"candump": ".log", "asc": ".asc", "blf": ".blf"}  # the launcher's --can-log choices
-
 
 class FrameLog:
     def __init__(self, path: Path, channel: str) -> None:

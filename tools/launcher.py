@@ -117,7 +117,9 @@ class Observed:
 
 
 def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Path) -> list[str]:
-    argv = [sys.executable, "-m", "trundle", name, "--zenoh", cfg.zenoh.endpoint, "--log-level", args.log_level]
+    """`trundle <name>` with the run's config; name may be a command and its subcommand ("can check")."""
+    argv = [sys.executable, "-m", "trundle", *name.split(), "--zenoh", cfg.zenoh.endpoint, "--log-level",
+            args.log_level]
     if args.config:
         argv += ["--config", args.config]
     for o in args.overrides:
@@ -273,8 +275,7 @@ class Launcher:
 
     def preflight(self) -> bool:
         """`trundle can check` on the configured bus; False (and why) if the motors must not be armed."""
-        argv = [sys.executable, "-m", "trundle", "can", "check", *component_argv("can", self.args, self.cfg,
-                                                                             self.run_dir)[4:]]
+        argv = component_argv("can check", self.args, self.cfg, self.run_dir)
         log.info("CAN preflight on %s/%s before arming the motors", self.cfg.can.interface, self.cfg.can.channel)
         try:
             done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
