@@ -99,8 +99,8 @@ def error_names(error: int) -> str:
 def judge(nodes: dict[int, Node], cfg: Config, duration: float) -> list[str]:
     """What is off for the stack to arm these controllers (empty: ready)."""
     problems = []
-    expected = {"heartbeats": 1.0 / cfg.odrive.heartbeat_period, "encoder_estimates": 1.0 / cfg.odrive.encoder_period}
-    keys = {"heartbeats": "odrive.heartbeat_period", "encoder_estimates": "odrive.encoder_period"}
+    expected = {"heartbeats": (cfg.odrive.heartbeat_period, "odrive.heartbeat_period"),
+                "encoder_estimates": (cfg.odrive.encoder_period, "odrive.encoder_period")}
     for wheel, node_id in (("left", cfg.robot.left.node_id), ("right", cfg.robot.right.node_id)):
         node = nodes.get(node_id)
         who = f"{wheel} wheel (node {node_id}, robot.{wheel}.node_id)"
@@ -108,11 +108,11 @@ def judge(nodes: dict[int, Node], cfg: Config, duration: float) -> list[str]:
             problems.append(f"{who}: no heartbeat heard in {duration:g} s; is it powered, on this bus, at this "
                             "bitrate, with axis.config.can.node_id set to it?")
             continue
-        for what, hz in expected.items():
-            rate = getattr(node, what) / duration
+        for what, (period, key) in expected.items():
+            rate, hz = getattr(node, what) / duration, 1.0 / period
             if abs(rate - hz) > RATE_TOLERANCE * hz:
-                problems.append(f"{who}: {what.replace('_', ' ')} at {rate:.1f} Hz, configured {hz:g} Hz ({keys[what]}"
-                                f" = {1 / hz:g} s); set the controller's CAN message rate to match")
+                problems.append(f"{who}: {what.replace('_', ' ')} at {rate:.1f} Hz, configured {hz:g} Hz ({key} = "
+                                f"{period:g} s); set the controller's CAN message rate to match")
         if node.axis_error:
             problems.append(f"{who}: axis error {error_names(node.axis_error)} (0x{node.axis_error:08X}); fix the cause"
                             ", then clear it (Clear_Errors) before arming")
