@@ -47,11 +47,13 @@ def test_bad_config_exits_2() -> None:
 
 
 class Lines:
-    """Collects a process's stderr lines in a thread, so the test can wait for one with a timeout."""
+    """Collects a process's stderr lines in a thread, so the test can wait for one with a timeout (and learns at once
+    when the process has exited instead)."""
 
     def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.q: queue.Queue[str] = queue.Queue()
+        self.q: queue.Queue[str | None] = queue.Queue()
         self.seen: list[str] = []
+        self.ended = False
         assert proc.stderr is not None
         self._t = threading.Thread(target=self._pump, args=(proc.stderr,), daemon=True)
         self._t.start()
@@ -59,24 +61,36 @@ class Lines:
     def _pump(self, stream: IO[str]) -> None:
         for line in stream:
             self.q.put(line)
+        self.q.put(None)  # the process closed its stderr: it has exited
 
     def wait_for(self, text: str, timeout: float) -> str:
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while not self.ended and (left := deadline - time.monotonic()) > 0:
             try:
-                line = self.q.get(timeout=max(0.0, deadline - time.monotonic()))
+                line = self.q.get(timeout=left)
             except queue.Empty:
+                break
+            if line is None:
+                self.ended = True
                 break
             self.seen.append(line)
             if text in line:
                 return line
-        raise AssertionError(f"'{text}' not logged within {timeout} s; got:\n{''.join(self.seen)}")
+        why = "before the process exited" if self.ended else f"within {timeout:g} s"
+        raise AssertionError(f"{text!r} not logged {why}; got:\n{''.join(self.seen)[-4000:]}")
+
+    def text(self) -> str:
+        """Everything logged so far."""
+        while not self.q.empty():
+            line = self.q.get_nowait()
+            if line is not None:
+                self.seen.append(line)
+        return "".join(self.seen)
 
     def rest(self) -> str:
+        """Everything logged, once the process has exited."""
         self._t.join(timeout=5)
-        while not self.q.empty():
-            self.seen.append(self.q.get())
-        return "".join(self.seen)
+        return self.text()
 
 
 def heartbeat_of(bus: can.BusABC, node_id: int, timeout: float,

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -20,11 +19,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import pytest
 
 from tests.test_e2e import free_port
+from tests.test_firmware_node import Lines
 from tools.vcan_vm import native_vcan_problem
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
@@ -72,45 +72,6 @@ def settings(*extra: str) -> list[str]:
     return out
 
 
-class Lines:
-    """A process's stderr lines, collected in a thread, to wait for one with a timeout."""
-
-    def __init__(self, stream: IO[str]) -> None:
-        self.q: queue.Queue[str | None] = queue.Queue()
-        self.seen: list[str] = []
-        self.ended = False
-
-        def pump() -> None:
-            for line in stream:
-                self.q.put(line)
-            self.q.put(None)  # the process closed its stderr: it has exited
-
-        threading.Thread(target=pump, daemon=True).start()
-
-    def wait_for(self, text: str, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        while not self.ended and (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self.q.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                self.ended = True
-                break
-            self.seen.append(line)
-            if text in line:
-                return line
-        why = "before the process exited" if self.ended else f"within {timeout:g} s"
-        raise AssertionError(f"{text!r} not logged {why}; got:\n{''.join(self.seen)[-4000:]}")
-
-    def text(self) -> str:
-        while not self.q.empty():
-            line = self.q.get_nowait()
-            if line is not None:
-                self.seen.append(line)
-        return "".join(self.seen)
-
-
 class Procs:
     """trundle processes of one test on one private Zenoh endpoint; all stopped (then killed) at the end."""
 
@@ -124,8 +85,7 @@ class Procs:
                *args]
         proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
-        assert proc.stderr is not None
-        self.procs[name], self.lines[name] = proc, Lines(proc.stderr)
+        self.procs[name], self.lines[name] = proc, Lines(proc)
         return self.lines[name]
 
     def kill(self, name: str) -> None:
