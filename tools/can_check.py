@@ -29,8 +29,8 @@ from dataclasses import asdict, dataclass, field
 import can
 
 from trundle.canbus import describe, open_bus
-from trundle.component import add_can_args, add_common_args, config_from_args, setup_logging
-from trundle.config import Config, ConfigError
+from trundle.component import add_can_args, add_common_args, parse_config
+from trundle.config import Config
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd, ProtocolError
 
@@ -189,12 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    setup_logging(args.log_level, "can-check")
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as exc:
-        log.error("%s", exc)
+    args, cfg = parse_config(build_parser(), argv, "can-check")
+    if cfg is None:
         return 2
     if not args.duration >= 10 * cfg.odrive.heartbeat_period:
         log.error("--duration %g s is too short to measure rates: give at least 10 heartbeat periods (%g s)",

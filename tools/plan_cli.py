@@ -17,8 +17,7 @@ from stack.core.flat_outputs import PlanningError
 from stack.core.geometry import Pose2D
 from stack.core.planners import PLANNERS, Limits, plan
 from tools.figures import plot_plan
-from trundle.component import add_common_args, config_from_args, setup_logging
-from trundle.config import ConfigError
+from trundle.component import add_common_args, parse_config
 
 log = logging.getLogger("plan")
 
@@ -72,12 +71,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="planner parameter (repeatable); values are JSON or bare strings")
     parser.add_argument("--png", metavar="FILE", help="write the path with headings and v(t), w(t)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level, "plan")
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as exc:
-        log.error("%s", exc)
+    args, cfg = parse_config(parser, argv, "plan")
+    if cfg is None:
         return 2
     robot = cfg.robot
     name = args.planner or cfg.planning.planner

@@ -188,6 +188,19 @@ class Component:
         self.session.close()
 
 
+def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None,
+                 name: str) -> tuple[argparse.Namespace, Config | None]:
+    """Parse a command line, set up logging as `name`, load the config; (args, None) after logging why the config
+    is refused (the command then exits 2)."""
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, name)
+    try:
+        return args, config_from_args(args)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return args, None
+
+
 def run_main(name: str, build: Any, argv: list[str] | None, description: str, extra_args: Any = None) -> int:
     """Parse args, build the component's runner and run it; config errors exit 2 with the reason."""
     parser = argparse.ArgumentParser(prog=f"trundle {name}", description=description,
@@ -195,11 +208,5 @@ def run_main(name: str, build: Any, argv: list[str] | None, description: str, ex
     add_common_args(parser)
     if extra_args is not None:
         extra_args(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level, name)
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as exc:
-        log.error("%s", exc)
-        return 2
-    return int(build(cfg, args) or 0)
+    args, cfg = parse_config(parser, argv, name)
+    return 2 if cfg is None else int(build(cfg, args) or 0)
