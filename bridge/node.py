@@ -12,6 +12,11 @@ ERROR, "CAN bus fault: ..."); the bridge keeps running and retrying. When frames
 the axes whose only error is the watchdog expiry the outage caused (ODrive stops a motor whose commands stop); an
 axis with any other error stays disarmed, and the error is logged. With bridge.can_log set, every raw frame is also
 written in a CAN tools' format (candump .log, .asc, .blf; `bridge.frame_log`).
+
+A bridge that has fallen behind the bus (a received frame older than bridge.max_frame_lag: an overloaded computer)
+drains the queue and decodes only the newest frame of each id (`bridge.backlog`): the superseded ones are counted
+(`shed_frames`), written to the CAN log, not decoded and not published on can/rx. Falling behind and catching up are
+logged once each.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 
 import can
 
+from bridge.backlog import lag, newest_per_id
 from bridge.bus_health import BusHealth, Change
 from bridge.frame_log import FrameLog
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
@@ -37,6 +43,9 @@ from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, InputMode, ProtocolError
 
 log = logging.getLogger("bridge")
+
+DRAIN_LIMIT = 10_000  # frames taken off the bus at once when behind (about 10 s of both axes at the default rates)
+CAUGHT_UP_AFTER = 5.0  # [s] of frames in time before falling behind again counts as a new episode
 
 
 def describe_errors(axis_error: int) -> str:
@@ -86,6 +95,7 @@ class Bridge:
         self.rearm_until = 0.0  # monotonic deadline for re-arming axes after a bus fault
         self._next_rearm = 0.0
         self._refused_rearm: set[int] = set()
+        self._behind: tuple[float, float, int] | None = None  # (since, last seen behind [monotonic], frames shed)
 
     # ---- link health ---------------------------------------------------------------------------------------------
     def link(self, event: str, detail: str = "", stamp: float | None = None) -> None:
@@ -207,13 +217,73 @@ class Bridge:
             self.send(self.nodes[side], Cmd.SET_INPUT_VEL, Input_Vel=turns_s, Input_Torque_FF=0.0)
 
     # ---- from the bus --------------------------------------------------------------------------------------------
-    def on_frame(self, frame: can.Message) -> None:
-        stamp = frame.timestamp or time.time()
+    def pump(self, timeout: float = 0.05) -> int:
+        """Receive and handle what the bus has: one frame, or all that is queued when that frame shows the bridge is
+        behind (then only the newest of each id is decoded). Returns the number of frames received."""
+        frame = self.bus.recv(timeout=timeout)
+        if frame is None:
+            return 0
+        max_lag = self.cfg.bridge.max_frame_lag
+        behind = lag(frame.timestamp, time.time()) if max_lag > 0 else None
+        if behind is None or behind <= max_lag:
+            self.caught_up(time.monotonic())
+            self.handle(frame)
+            return 1
+        batch = [frame]
+        try:
+            while len(batch) < DRAIN_LIMIT:
+                more = self.bus.recv(timeout=0.0)
+                if more is None:
+                    break
+                batch.append(more)
+        finally:  # a receive failing mid-drain still leaves the frames drained so far to handle
+            self.on_backlog(batch, behind, time.monotonic())
+        return len(batch)
+
+    def on_backlog(self, frames: list[can.Message], behind: float, now: float) -> None:
+        """A batch drained while `behind` [s]: decode the newest frame of each id, only note the superseded ones."""
+        kept, shed = newest_per_id(frames)
+        if shed:
+            self.comp.counters.inc("shed_frames", shed)
+            if self._behind is None:
+                log.warning("bridge is %.2f s behind the bus (bridge.max_frame_lag = %g s): decoding only the newest "
+                            "frame of each id until it catches up; superseded frames are not on can/rx",
+                            behind, self.cfg.bridge.max_frame_lag)
+                self._behind = (now, now, shed)
+            else:
+                self._behind = (self._behind[0], now, self._behind[2] + shed)
+        decode = {id(f) for f in kept}
+        for f in frames:
+            if id(f) in decode:
+                self.handle(f)
+            else:
+                self.note(f)
+
+    def caught_up(self, now: float) -> None:
+        """A frame arrived in time: after CAUGHT_UP_AFTER of that, the episode of being behind is over (logged)."""
+        if self._behind is not None and now - self._behind[1] > CAUGHT_UP_AFTER:
+            since, last, shed = self._behind
+            log.info("bridge caught up with the bus: %d superseded frames shed over %.1f s", shed, last - since)
+            self._behind = None
+
+    def handle(self, frame: can.Message) -> None:
+        try:
+            self.on_frame(frame)
+        except Exception:  # one bad frame must not stop the bridge
+            self.comp.counters.inc("frame_handler_error")
+            log.exception("handling frame %s failed", frame)
+
+    def note(self, frame: can.Message) -> None:
+        """What every received frame gets: counted, proof of a live link, and in the CAN log."""
         self.comp.counters.inc("rx_frames")
         if not frame.is_error_frame:  # an error frame proves a faulty bus, not a working one
             self.link("frame", stamp=frame.timestamp or None)
         if self.frame_log is not None:
             self.frame_log.write(frame, rx=True)
+
+    def on_frame(self, frame: can.Message) -> None:
+        stamp = frame.timestamp or time.time()
+        self.note(frame)
         self.pub_rx.put(msgs.can_frame(stamp, frame.arbitration_id, bytes(frame.data), frame.is_remote_frame,
                                        frame.is_extended_id, frame.is_error_frame, frame.dlc))
         if frame.is_error_frame or frame.is_remote_frame:
@@ -300,18 +370,11 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     def reader() -> None:
         while not comp.stop.is_set():
             try:
-                frame = bus.recv(timeout=0.05)
+                bridge.pump()
             except can.CanError as exc:
                 comp.counters.inc("recv_error")
                 bridge.link("error", f"receive failed: {exc}")  # logged once per fault
                 comp.stop.wait(0.1)  # a downed interface fails every call at once: do not spin
-                continue
-            if frame is not None:
-                try:
-                    bridge.on_frame(frame)
-                except Exception:  # one bad frame must not stop the bridge
-                    comp.counters.inc("frame_handler_error")
-                    log.exception("handling frame %s failed", frame)
 
     thread = threading.Thread(target=reader, name="can-reader", daemon=True)
     thread.start()

@@ -83,8 +83,10 @@ def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path)
         emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", emu_endpoint, *on_the_wire],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
+            # max_frame_lag=0: every received frame on can/rx, even on a loaded machine (checked against the log)
             proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--can-log", "candump", "--viewer", "off",
-                                   "--zenoh", endpoint, *on_the_wire, "--out-dir", str(tmp_path),
+                                   "--zenoh", endpoint, *on_the_wire, "--set", "bridge.max_frame_lag=0",
+                                   "--out-dir", str(tmp_path),
                                    "--goal", ",".join(map(str, goal))],
                                   capture_output=True, text=True, timeout=180)
             emu_alive = emu.poll() is None  # the launcher does not own the controllers: they outlive the run

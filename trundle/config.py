@@ -117,6 +117,10 @@ class BridgeConfig:
     # No frame at all for this long, while frames used to arrive, is a bus fault (controllers off, bus-off) [s];
     # a failed send or receive is one at once. Keep above the heartbeat period.
     bus_silence_timeout: float = 0.5
+    # A received frame older than this (its stamp against the wall clock) means the bridge has fallen behind the bus:
+    # it then drains the queue and decodes only the newest frame of each id (`bridge.backlog`; superseded frames are
+    # counted as shed_frames, written to can_log, not published on can/rx). 0 = decode every frame however late [s].
+    max_frame_lag: float = 0.1
     # Also write every raw frame to this file, in a CAN tools' format chosen by its suffix: .log (candump, for
     # canplayer), .asc, .blf (Vector), .csv, .trc. "" = none (the MCAP's can/rx and can/tx hold them anyway).
     can_log: str = ""
@@ -320,9 +324,10 @@ def validate(cfg: Config) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise ConfigError(f"config '{name}' must be > 0, got {value}")
-    if not cfg.control.max_odometry_age >= 0:
-        raise ConfigError(f"config 'control.max_odometry_age' must be >= 0 (0 turns it off), got "
-                          f"{cfg.control.max_odometry_age}")
+    for name, value in (("control.max_odometry_age", cfg.control.max_odometry_age),
+                        ("bridge.max_frame_lag", cfg.bridge.max_frame_lag)):
+        if not value >= 0:
+            raise ConfigError(f"config '{name}' must be >= 0 (0 turns it off), got {value}")
     if cfg.robot.left.node_id == cfg.robot.right.node_id:
         raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
     for side in (cfg.robot.left, cfg.robot.right):
