@@ -121,3 +121,14 @@ def test_zenoh_can_bus_between_two_nodes(endpoint):
     finally:
         for bus in (a, b, other):
             bus.shutdown()
+
+
+def test_publishers_and_subscribers_generate_their_types_cdr_code_before_the_first_message(endpoint):
+    cache = msgs.typestore().cache
+    pub_type, sub_type = "geometry_msgs/msg/AccelStamped", "geometry_msgs/msg/WrenchStamped"  # used nowhere else
+    assert pub_type not in cache and sub_type not in cache
+    with open_session(ZenohConfig(endpoint=endpoint)) as s:
+        Publisher(s, "robot/accel", pub_type)
+        subscribe(s, "robot/wrench", sub_type, lambda _msg: None, Counter())
+        assert pub_type in cache and sub_type in cache
+        assert "geometry_msgs/msg/Accel" in cache  # and the types they nest

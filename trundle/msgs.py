@@ -57,6 +57,12 @@ def msg_class(typename: str) -> Any:
     return typestore().types[typename]
 
 
+def prepare(typename: str) -> None:
+    """Generate the CDR code of a type (and the types it nests) now: rosbags does it at the first message, which
+    costs 5-20 ms (ten times that in the vcan VM), a stall in a fixed-rate loop. Publishers and subscribers call it."""
+    typestore().get_msgdef(typename)
+
+
 def encode(msg: Any, typename: str) -> bytes:
     return bytes(typestore().serialize_cdr(msg, typename))
 

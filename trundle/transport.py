@@ -135,6 +135,7 @@ class Publisher:
         self.typename = typename
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, encoding=encoding_for(typename), congestion_control=congestion)
+        msgs.prepare(typename)
 
     def put(self, msg: Any) -> None:
         self._pub.put(msgs.encode(msg, self.typename))
@@ -148,6 +149,7 @@ def subscribe(
     counters: Counter,
 ) -> zenoh.Subscriber:
     """Subscribe and decode; a payload that does not decode is logged and counted, never raised."""
+    msgs.prepare(typename)
 
     def on_sample(sample: zenoh.Sample) -> None:
         try:
