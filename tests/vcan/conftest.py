@@ -36,13 +36,14 @@ IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # A tenth of the default rates: the whole stack (six processes on the VM's two emulated CPUs) keeps these, with
 # about 70 frames/s on the bus. At 20 Hz encoder frames it sometimes did not: the bridge's backlog grew to 30 s.
-# Feedback at 10 Hz with 0.1-0.3 s from encoder sample to wheel command cannot hold the chapter's posture gains
-# (loop gain k2 + k1 (1 + k3) = 6.5 1/s: the heading limit-cycled at +-2 rad/s around the goal); half of them is
-# stable, and the goal tolerance is what 10 Hz odometry resolves. Latency spikes of the emulated CPUs reach 0.5 s.
-# Even so the VM is saturated while the stack's processes start (each `import` costs 5-15 s of CPU there) and
-# handling one frame costs the bridge about 1 ms there: it fell 4-30 s behind the bus, acted on old heartbeats (bring-up
-# timed out with both axes "IDLE") and old counts (control refused odometry 25 s old). bridge.max_frame_lag = 0.5 s
-# (5 encoder periods) lets it shed the superseded frames and catch up in one drain (bridge.backlog).
+# Even so the VM is saturated while the stack's processes start (each `import` costs 5-15 s of CPU there) and at
+# times after (1.9-2.0 of the 2 emulated CPUs busy; a frame costs the bridge about 1 ms there): the bridge fell 4-30 s
+# behind the bus and acted on old heartbeats (bring-up timed out with both axes "IDLE") and counts (control refused
+# odometry 25 s old). bridge.max_frame_lag = 0.3 s (3 encoder periods) lets it shed superseded frames and catch up in
+# one drain (bridge.backlog). What remains is 0.1-1.2 s from encoder sample to wheel command. The chapter's posture
+# gains give a heading loop gain of k2 + k1 (1 + k3) = 6.5 1/s, stable only below pi/2 / 6.5 = 0.24 s of delay; at half
+# of them the heading still spun at +-2 rad/s around the goal when the delay reached 0.5-1 s. A quarter of them
+# (1.6 1/s: up to about 1 s) is what this VM needs; the goal tolerance is what 10 Hz odometry resolves.
 ENCODER_PERIOD = 0.1  # [s] 10 Hz encoder frames per axis
 HEARTBEAT_PERIOD = 0.2
 WATCHDOG_TIMEOUT = 1.0
@@ -51,10 +52,10 @@ VCAN_RATES = [
     "emulator.rate_hz=100", "emulator.ground_truth_rate_hz=10", f"odrive.encoder_period={ENCODER_PERIOD}",
     f"odrive.heartbeat_period={HEARTBEAT_PERIOD}", f"odrive.watchdog_timeout={WATCHDOG_TIMEOUT}",
     "bridge.command_rate_hz=10", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
-    "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "bridge.max_frame_lag=0.5",
+    "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "bridge.max_frame_lag=0.3",
     "localization.rate_hz=10", "control.rate_hz=10",
     "planning.reference_rate_hz=10", "scenario.timeout=120",
-    "control.params.posture.k1=0.5", "control.params.posture.k2=1.25", "control.params.posture.k3=1.5",
+    "control.params.posture.k1=0.25", "control.params.posture.k2=0.625", "control.params.posture.k3=0.75",
     "control.goal_tolerance=0.02", "control.heading_tolerance=0.035", "control.max_odometry_age=2.0",
 ]
 ON_VCAN0 = ["--can-interface", "socketcan", "--can-channel", "vcan0"]
