@@ -1,7 +1,8 @@
 """The vcan suite (tests/vcan) from `make test`: in the QEMU VM of tools.vcan_vm when this kernel has no vcan.
 
-Budget: the suite takes about 3 min (158-177 s measured) in the VM under software emulation on 2 cores (6 tests; the VM
-itself boots in about 5 s), much less natively or with KVM; the VM is powered off after VM_TIMEOUT whatever happens.
+Budget: the suite takes 3.5-6 min (204-355 s measured over 11 runs on this shared host) in the VM under software
+emulation on 2 cores (6 tests; the VM itself boots in about 5 s), much less natively or with KVM; the VM is powered
+off after VM_TIMEOUT whatever happens.
 Where this kernel has vcan the suite has already run natively in this same session and this test skips; where neither
 native vcan nor the VM can run, it skips saying why.
 """
