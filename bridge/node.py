@@ -44,7 +44,7 @@ from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, Inpu
 
 log = logging.getLogger("bridge")
 
-DRAIN_LIMIT = 10_000  # frames taken off the bus at once when behind (about 10 s of both axes at the default rates)
+DRAIN_LIMIT = 10_000  # frames taken off the bus at once when behind (over 20 s of both axes at the default rates)
 CAUGHT_UP_AFTER = 5.0  # [s] of frames in time before falling behind again counts as a new episode
 
 

@@ -42,8 +42,9 @@ START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # odometry 25 s old). bridge.max_frame_lag = 0.3 s (3 encoder periods) lets it shed superseded frames and catch up in
 # one drain (bridge.backlog). What remains is 0.1-1.2 s from encoder sample to wheel command. The chapter's posture
 # gains give a heading loop gain of k2 + k1 (1 + k3) = 6.5 1/s, stable only below pi/2 / 6.5 = 0.24 s of delay; at half
-# of them the heading still spun at +-2 rad/s around the goal when the delay reached 0.5-1 s. A quarter of them
-# (1.6 1/s: up to about 1 s) is what this VM needs; the goal tolerance is what 10 Hz odometry resolves.
+# of them (2.5 1/s: 0.63 s) the heading still spun at +-2 rad/s around the goal when the delay reached 0.5-1 s. A
+# quarter of them (1.06 1/s: up to about 1.5 s) is what this VM needs; the goal tolerance is what 10 Hz odometry
+# resolves.
 ENCODER_PERIOD = 0.1  # [s] 10 Hz encoder frames per axis
 HEARTBEAT_PERIOD = 0.2
 WATCHDOG_TIMEOUT = 1.0
