@@ -409,4 +409,12 @@ def test_a_late_reference_is_advanced_until_reference_timeout_then_commands_zero
     # a late reference (shorter than the timeout) keeps the robot tracking: at 50 Hz that is ~20 ticks, not 3
     assert len(before) >= 10 and {state(m) for m in before} == {"tracking"}
     assert 0.3 < waited < 5.0
-    assert vw(rig.output_at(rig.cmd_vel, rig.status.snapshot(i)[0].header.stamp)) == (0.0, 0.0)
+    # Every tick here has the same odometry stamp, so the stale tick's command is found by order, not by stamp (the
+    # newest command with that stamp can still be a tracking one while the status is already in): the commands turn
+    # zero and stay zero over the next ticks.
+    tracking = rig.cmd_vel.wait_index(lambda m: vw(m) != (0.0, 0.0), timeout=5.0)  # not the idle ones before
+    assert tracking is not None
+    z = rig.cmd_vel.wait_index(lambda m: vw(m) == (0.0, 0.0), timeout=5.0, start=tracking)
+    assert z is not None
+    assert rig.status.wait_index(lambda m: True, timeout=5.0, start=i + 5) is not None
+    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot(z))
