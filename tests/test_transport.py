@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 
@@ -132,3 +134,13 @@ def test_publishers_and_subscribers_generate_their_types_cdr_code_before_the_fir
         subscribe(s, "robot/wrench", sub_type, lambda _msg: None, Counter())
         assert pub_type in cache and sub_type in cache
         assert "geometry_msgs/msg/Accel" in cache  # and the types they nest
+
+
+def test_the_zenoh_can_bus_generates_the_frame_code_before_the_first_frame(endpoint):
+    # a process of its own: this one has long generated can_msgs/msg/Frame
+    code = ("import sys; from trundle import msgs; from trundle.canbus.zenoh_bus import ZenohBus; "
+            f"bus = ZenohBus('can0', endpoint={endpoint!r}); "
+            "print(msgs.CAN_FRAME in msgs.typestore().cache); bus.shutdown()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "True"

@@ -52,6 +52,7 @@ class ZenohBus(can.BusABC):
             f"{KEY_PREFIX}/{self.channel}/{self._id}", encoding=encoding_for(msgs.CAN_FRAME)
         )
         self._sub = self._session.declare_subscriber(f"{KEY_PREFIX}/{self.channel}/*", self._on_sample)
+        msgs.prepare(msgs.CAN_FRAME)  # as transport.Publisher does: no code generation at the first frame
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     def _on_sample(self, sample: Any) -> None:
