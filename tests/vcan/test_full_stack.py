@@ -34,4 +34,5 @@ def test_the_stack_reaches_a_goal_over_vcan0(tmp_path, procs: Procs):
     assert "preflight: ready to arm" in run.stderr
     summary = json.loads(next(tmp_path.iterdir()).joinpath("summary.json").read_text())
     assert summary["reached"]
+    assert summary["message_counts"]["/robot/odom"] > 0 and summary["message_counts"]["/robot/can/rx"] > 0  # recorded
     assert_at(final, GOAL)
