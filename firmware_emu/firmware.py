@@ -63,6 +63,11 @@ class GridSchedule:
         self._next = math.floor((now + GRID_EPS) / self.period) + 1
         return True
 
+    @property
+    def next_time(self) -> float:
+        """Sim time [s] of the next grid point that will fire."""
+        return self._next * self.period
+
 
 class Drive:
     """One wheel: its CAN node's axis, the motor and the encoder."""
@@ -178,6 +183,10 @@ class Firmware:
                     out.append(self._encode_get(drive, Cmd.GET_ENCODER_ESTIMATES))
                     out.append(self._encode_get(drive, Cmd.GET_ENCODER_COUNT))
         return self._frames(out)
+
+    def next_output_time(self) -> float:
+        """Sim time [s] of the next cyclic frame (heartbeat or encoder), the instant the shell must be awake for."""
+        return min(self._heartbeat.next_time, self._encoder.next_time)
 
     # ---- output -----------------------------------------------------------------------------------------------------
 

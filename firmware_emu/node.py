@@ -1,36 +1,47 @@
-"""`trundle emu`: the process shell around the pure Firmware: CAN bus in and out, ground truth out, fixed-rate loop.
+"""`trundle emu`: the process shell around the pure Firmware: CAN bus in and out, ground truth out.
 
-Each tick of the FixedRate loop (emulator.rate_hz): drain the bus into Firmware.handle_frame, advance the physics by
-as many fixed steps dt = 1 / rate_hz as wall time requires (one, plus one per deadline the loop skipped, at most
-MAX_STEPS_PER_TICK; beyond that sim time falls behind and the dropped steps are counted), send every produced frame,
-publish ground truth on its sim-time grid, log the firmware's events and publish 1 Hz diagnostics.
-Sim time is steps * dt; message stamps are the wall-clock time of the sim step (time.time() at sim time 0 plus sim
-time, shifted by any dropped steps so they stay on the wall clock).
+The physics runs on a fixed 1 ms grid (emulator.rate_hz) but the process wakes only when something happens: at each
+output instant (a cyclic frame or a ground-truth sample is due) and when a frame arrives. On waking it integrates
+every step up to that instant in one go, so no step is ever dropped and sim time stays locked to wall time:
+sim time is steps * dt and the stamps are wall0 + sim time, wall0 being the wall clock at sim time 0.
+
+- An output instant t_k: the process wakes one step early, at t_k - dt, integrates to t_k (the state at t_k depends
+  only on commands that arrived by then; see below), sleeps to t_k and sends every frame of that instant in one bus
+  message, each stamped with t_k, the instant it describes. So the frames leave on time however many steps there
+  were to integrate.
+- A received frame is applied on the grid at its arrival: at the first step instant at or after the moment it was
+  taken off the bus, i.e. it acts from the next step on (commands arriving in (t_{j-1}, t_j] drive step j+1).
+  RTR requests are answered at once.
+
+Latency it reports (`trundle.latency`, in diagnostics and on `<namespace>/_stats/firmware_emu`): `output_lateness`,
+how late each output left against its instant, and `command_age`, each Set_Input_Vel's arrival against its stamp.
+On the Zenoh virtual bus a command carries the stamp of the encoder sample it was computed from, so that is the
+whole loop's sensing-to-actuation latency, matched causally; on a kernel CAN bus the stamp is the reception time.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import time
 from typing import Any
 
 import can
 
-from firmware_emu.firmware import Firmware, Frame, GridSchedule
+from firmware_emu.firmware import Firmware, GridSchedule
 from trundle import msgs, topics
-from trundle.canbus import open_bus
-from trundle.component import Component, add_can_args, run_main
+from trundle.canbus import open_bus, send_frames
+from trundle.component import Component, LogBudget, add_can_args, run_main
 from trundle.config import Config
 from trundle.odrive import protocol
 
 log = logging.getLogger("firmware_emu")
 
 NAME = "firmware_emu"
-MAX_STEPS_PER_TICK = 50  # catch-up bound after skipped deadlines
-MAX_RX_PER_TICK = 500  # frames taken from the bus per tick; the rest wait for the next tick
+MAX_CATCHUP_STEPS = 5_000  # steps integrated at once at most (5 s at 1 kHz); more only after a suspended process
+STEP_EPS = 1e-6  # [steps] tolerance of the step-grid comparisons (float rounding of t / dt)
 LOG_BUDGET_PER_S = 20  # event and error log lines per second before suppression
-DIAG_EVERY_TICKS = 100
 
 DESCRIPTION = """\
 Emulates a two-axis ODrive motor controller (CAN Simple protocol, firmware 0.5.x subset) with its two motors,
@@ -69,30 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     return run_main("emu", run, argv, DESCRIPTION, extra_args=_extra_args)
 
 
-class LogBudget:
-    """At most `budget` log lines per wall-clock second; the rest are counted and summarised."""
-
-    def __init__(self, budget: int = LOG_BUDGET_PER_S) -> None:
-        self.budget = budget
-        self._window = time.monotonic()
-        self._used = 0
-        self.suppressed = 0
-
-    def log(self, level: int, message: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._window >= 1.0:
-            if self.suppressed:
-                log.warning("%d further log messages suppressed in the last second", self.suppressed)
-            self._window, self._used, self.suppressed = now, 0, 0
-        if self._used < self.budget:
-            self._used += 1
-            log.log(level, message, *args)
-        else:
-            self.suppressed += 1
-
-
-class Shell:
-    """The loop state of one emulator process: the bus, the firmware, the publishers and the shell's counters."""
+class Emulator:
+    """The process state of one emulator: the bus, the firmware, the step count, the frames and ground-truth samples
+    integrated but not sent yet, the publishers and the shell's counters."""
 
     def __init__(self, cfg: Config, comp: Component, bus: can.BusABC, firmware: Firmware) -> None:
         self.cfg = cfg
@@ -102,64 +92,121 @@ class Shell:
         self.dt = 1.0 / cfg.emulator.rate_hz
         self.gt_pub = comp.publisher(topics.GROUND_TRUTH, sim=True)
         self.gt_schedule = GridSchedule(1.0 / cfg.emulator.ground_truth_rate_hz)
-        self.logs = LogBudget()
+        self.logs = LogBudget(log, LOG_BUDGET_PER_S)
         self.steps = 0
         self.wall0 = time.time()
+        self.pending: list[can.Message] = []  # frames of outputs integrated, not sent yet
+        self.pending_truth: list[Any] = []
+        self.due_at = 0.0  # sim time of the newest pending output
+        self.output_lateness = comp.stage("output_lateness", cfg.odrive.encoder_period)
+        self.command_age = comp.stage("command_age", 1.0 / cfg.control.rate_hz)
+        self.outputs = 0
+        self.commands = {protocol.arbitration_id(n, protocol.Cmd.SET_INPUT_VEL) for n in firmware.drives}
+        self._next_diag = 0.0
         self.counters: dict[str, int] = dict.fromkeys(
-            ("catchup_steps", "dropped_steps", "send_errors", "recv_errors", "error_frames", "ground_truth_sent"), 0)
+            ("dropped_steps", "send_errors", "recv_errors", "error_frames", "ground_truth_sent"), 0)
 
     @property
     def sim_time(self) -> float:
         return self.steps * self.dt
 
-    def receive(self) -> None:
-        for _ in range(MAX_RX_PER_TICK):
+    def step_at(self, wall: float) -> int:
+        """The first step whose instant is at or after wall-clock time `wall`."""
+        return math.ceil((wall - self.wall0) / self.dt - STEP_EPS)
+
+    def next_output_step(self) -> int:
+        t = min(self.fw.next_output_time(), self.gt_schedule.next_time)
+        return max(self.steps + 1, math.ceil(t / self.dt - STEP_EPS))
+
+    # ---- integration -------------------------------------------------------------------------------------------
+    def advance_to(self, step: int) -> None:
+        """Integrate every step up to `step`, keeping what they output for the next flush."""
+        n = step - self.steps
+        if n > MAX_CATCHUP_STEPS:  # only after the process was suspended for seconds (a laptop asleep)
+            dropped = n - MAX_CATCHUP_STEPS
+            self.counters["dropped_steps"] += dropped
+            self.steps += dropped
+            self.wall0 += dropped * self.dt  # sim time resumes from here; the stamps stay on the wall clock
+            self.logs.log(logging.WARNING, "the process was suspended: %d steps (%.1f s) dropped", dropped,
+                          dropped * self.dt)
+        fw, dt = self.fw, self.dt
+        while self.steps < step:
+            self.steps += 1
+            now = self.steps * dt
+            frames = fw.step(dt, now)
+            if frames:
+                stamp = self.wall0 + now
+                self.pending.extend(can.Message(timestamp=stamp, arbitration_id=f.arbitration_id, data=f.data,
+                                                is_extended_id=False) for f in frames)
+                self.due_at = now
+            if self.gt_schedule.due(now):
+                self.pending_truth.append(self.ground_truth(now))
+                self.due_at = now
+
+    def flush(self) -> None:
+        """Send the pending frames (one bus message) and ground-truth samples; note how late they left."""
+        if not self.pending and not self.pending_truth:
+            return
+        frames, self.pending = self.pending, []
+        if frames:
+            self.send(frames)
+        for msg in self.pending_truth:
+            self.gt_pub.put(msg)
+            self.counters["ground_truth_sent"] += 1
+        self.pending_truth = []
+        now = time.time()
+        self.output_lateness.add(now - (self.wall0 + self.due_at), now)
+        self.outputs += 1
+
+    def ground_truth(self, now: float) -> Any:
+        pose, twist = self.fw.plant.pose, self.fw.plant.twist
+        return msgs.odometry(self.wall0 + now, "world", "base_link", pose.x, pose.y, pose.theta, twist.v, twist.omega)
+
+    # ---- the bus ------------------------------------------------------------------------------------------------
+    def send(self, frames: list[can.Message]) -> None:
+        try:
+            send_frames(self.bus, frames)
+        except Exception as exc:  # a full TX queue or a dropped session must not stop the emulator
+            self.counters["send_errors"] += 1
+            self.logs.log(logging.ERROR, "CAN send of %d frames (0x%03X...) failed: %s", len(frames),
+                          frames[0].arbitration_id, exc)
+
+    def handle(self, msg: can.Message, arrival: float) -> None:
+        """Apply a received frame at the first step instant at or after its arrival; answer an RTR at once."""
+        target = self.step_at(arrival)
+        if target > self.steps:
+            self.advance_to(target)
+            self.flush()  # outputs due before the frame arrived are late already
+        if msg.is_error_frame:
+            self.counters["error_frames"] += 1
+            return
+        replies = self.fw.handle_frame(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame, self.sim_time,
+                                       is_extended=msg.is_extended_id)
+        if msg.arbitration_id in self.commands and msg.timestamp:
+            self.command_age.add(arrival - msg.timestamp, arrival)
+        if replies:
+            stamp = self.wall0 + self.sim_time
+            self.send([can.Message(timestamp=stamp, arbitration_id=f.arbitration_id, data=f.data,
+                                   is_extended_id=False) for f in replies])
+
+    def receive_until(self, deadline: float) -> None:
+        """Handle frames as they arrive until wall-clock time `deadline`, then whatever is still queued."""
+        while not self.comp.stop.is_set():
+            remaining = deadline - time.time()
             try:
-                msg = self.bus.recv(timeout=0)
+                msg = self.bus.recv(timeout=max(0.0, remaining))
             except Exception as exc:
                 self.counters["recv_errors"] += 1
                 self.logs.log(logging.ERROR, "CAN receive failed: %s", exc)
-                return
+                self.comp.stop.wait(max(0.0, min(remaining, 0.1)))  # a downed interface fails at once: do not spin
+                if remaining <= 0:
+                    return
+                continue
             if msg is None:
                 return
-            if msg.is_error_frame:
-                self.counters["error_frames"] += 1
-                continue
-            self.send(self.fw.handle_frame(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame, self.sim_time,
-                                           is_extended=msg.is_extended_id))
+            self.handle(msg, time.time())
 
-    def send(self, frames: list[Frame]) -> None:
-        stamp = self.wall0 + self.sim_time  # the simulated instant the frames belong to (see the zenoh bus)
-        for frame in frames:
-            try:
-                self.bus.send(can.Message(timestamp=stamp, arbitration_id=frame.arbitration_id, data=frame.data,
-                                          is_extended_id=False))
-            except Exception as exc:  # a full TX queue or a dropped session must not stop the emulator
-                self.counters["send_errors"] += 1
-                self.logs.log(logging.ERROR, "CAN send of 0x%03X failed: %s", frame.arbitration_id, exc)
-
-    def advance(self, skipped: int) -> None:
-        n = 1 + skipped
-        if n > MAX_STEPS_PER_TICK:
-            dropped = n - MAX_STEPS_PER_TICK
-            self.counters["dropped_steps"] += dropped
-            self.wall0 += dropped * self.dt  # sim time falls behind; keep the stamps on the wall clock
-            self.logs.log(logging.WARNING, "loop stalled: %d steps dropped, sim time now lags wall time", dropped)
-            n = MAX_STEPS_PER_TICK
-        self.counters["catchup_steps"] += n - 1
-        for _ in range(n):
-            self.steps += 1
-            now = self.sim_time
-            self.send(self.fw.step(self.dt, now))
-            if self.gt_schedule.due(now):
-                self.publish_ground_truth(now)
-
-    def publish_ground_truth(self, now: float) -> None:
-        pose, twist = self.fw.plant.pose, self.fw.plant.twist
-        self.gt_pub.put(msgs.odometry(self.wall0 + now, "world", "base_link", pose.x, pose.y, pose.theta, twist.v,
-                                      twist.omega))
-        self.counters["ground_truth_sent"] += 1
-
+    # ---- the process --------------------------------------------------------------------------------------------
     def report(self) -> None:
         for event in self.fw.drain_events():
             self.logs.log(logging.WARNING if event.level == "warning" else logging.INFO, "%s", event.message)
@@ -167,12 +214,13 @@ class Shell:
     def diagnostics(self, force: bool = False, message: str = "running") -> None:
         extra = self.fw.status()
         extra.update(self.counters)
+        extra["outputs"] = self.outputs
         faulted = any(d.axis.error for d in self.fw.drives.values())
         level = msgs.WARN if faulted else msgs.OK
         self.comp.diagnostics(extra=extra, level=level, message="axis error" if faulted else message, force=force)
 
     def warm_up(self) -> None:
-        """Do the one-time work (DBC parse, CDR serialiser generation) before the loop, not in its first ticks."""
+        """Do the one-time work (DBC parse, CDR serialiser generation) before the loop, not in its first outputs."""
         protocol.database()
         msgs.encode(msgs.odometry(time.time(), "world", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0), msgs.ODOMETRY)
         msgs.encode(msgs.diagnostic_array(time.time(), [(msgs.OK, NAME, "warm-up", NAME, self.fw.status())]),
@@ -183,24 +231,24 @@ class Shell:
 
     def run(self, duration: float) -> None:
         self.warm_up()
-        loop = self.comp.rate(self.cfg.emulator.rate_hz)
         self.wall0 = time.time()
         self.comp.ready()
-        skipped = 0
-        ticks = 0
         while not self.comp.stop.is_set():
-            self.receive()
-            self.advance(skipped)
+            out = self.next_output_step()
+            at = self.wall0 + out * self.dt
+            self.receive_until(at - self.dt)  # the state at t_k needs the commands that arrived by t_k - dt
+            self.advance_to(out)
+            self.receive_until(at)
+            self.flush()
             self.report()
-            ticks += 1
-            if ticks % DIAG_EVERY_TICKS == 0:
+            if time.monotonic() >= self._next_diag:
+                self._next_diag = time.monotonic() + 1.0
                 self.diagnostics()
             if duration > 0 and self.sim_time >= duration:
                 break
-            skipped = loop.sleep()
-        log.info("stopped at sim time %.3f s after %d steps: %d loop overruns, %d catch-up steps, %d dropped steps, "
-                 "%d send errors, frames rx %d tx %d", self.sim_time, self.steps, loop.overruns,
-                 self.counters["catchup_steps"], self.counters["dropped_steps"], self.counters["send_errors"],
+        log.info("stopped at sim time %.3f s after %d steps: %d outputs (%d later than an encoder period), "
+                 "%d dropped steps, %d send errors, frames rx %d tx %d", self.sim_time, self.steps, self.outputs,
+                 self.output_lateness.overruns, self.counters["dropped_steps"], self.counters["send_errors"],
                  self.fw.counters["rx_frames"], self.fw.counters["tx_frames"])
 
 
@@ -212,7 +260,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         log.error("cannot open the Zenoh session on %s: %s", cfg.zenoh.endpoint, exc)
         return 1
     try:
-        bus = open_bus(cfg.can, cfg.zenoh)
+        bus = open_bus(cfg.can, cfg.zenoh, session=comp.session)
     except Exception as exc:
         log.error("cannot open CAN bus (interface '%s', channel '%s'): %s", cfg.can.interface, cfg.can.channel, exc)
         comp.close()
@@ -222,10 +270,10 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     log.info("loop %.0f Hz, heartbeat every %g s, encoder frames every %g s, ground truth %.0f Hz on %s, "
              "watchdog %g s", emu.rate_hz, cfg.odrive.heartbeat_period, cfg.odrive.encoder_period,
              emu.ground_truth_rate_hz, topics.sim_key(topics.GROUND_TRUTH), cfg.odrive.watchdog_timeout)
-    shell = Shell(cfg, comp, bus, Firmware(cfg))
+    emulator = Emulator(cfg, comp, bus, Firmware(cfg))
     try:
-        shell.run(args.duration)
-        shell.diagnostics(force=True, message="stopped")
+        emulator.run(args.duration)
+        emulator.diagnostics(force=True, message="stopped")
     finally:
         try:
             bus.shutdown()

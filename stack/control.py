@@ -1,20 +1,27 @@
-"""Control process: the configured controller of section 11.6 at 50 Hz; tracks the reference or regulates to the goal.
+"""Control process: the configured controller of section 11.6; tracks the reference or regulates to the goal.
+
+The measurement drives it: each odometry message is handled when it arrives, on Zenoh's receive thread, and the first
+one of each control period in message time (`trundle.rate.PhaseLock`, control.rate_hz = 50 Hz: every other encoder
+sample) is computed on and answered at once, wheel command first. So the rate is fixed by the stamps and
+phase-locked to the encoder stream, and a tick adds only its own compute and one hop. The clock only guards: when no
+odometry has come for control.stale_periods periods, the main thread sends zero commands at the control rate.
 
 `control.controller` picks one of `stack.core.controllers.CONTROLLERS` (gains from `control.params.<controller>`,
 merged over the chapter's). Tracking controllers (approx_linearization, nonlinear, io_linearization) follow the
 `planning/reference` stream; each reference sample is brought to the stamp of the odometry it is paired with by
-`stack.core.reference.advance` (they are stamped a few milliseconds apart). Regulation controllers (cartesian,
+`stack.core.reference.advance` (planning samples it at an earlier odometry stamp). Regulation controllers (cartesian,
 posture) drive to the goal served on `planning/goal`.
 
-Publishes the body twist (`cmd_vel`, geometry_msgs/TwistStamped) and the wheel speed command (`wheels/cmd`,
-sensor_msgs/JointState velocity[] in rad/s) through the inverse of (11.14), saturated by one common scale so the
-curvature is kept (`stack.core.speed_limiter`). Commands zero when it has nothing to act on (no goal, no reference),
-when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods, or stamped more
-than `control.max_odometry_age` ago by the wall clock: the measurement path is behind) or the reference does (none for
-`control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when the approximate linearization
-refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged once and counted. Outputs carry
-the stamp of the odometry they used, and control/status names the stamps of the odometry, reference and goal each tick
-acted on. The tick itself is `ControlCore.step`, which `trundle resim` re-runs on a log.
+Publishes the wheel speed command (`wheels/cmd`, sensor_msgs/JointState velocity[] in rad/s) through the inverse of
+(11.14), saturated by one common scale so the curvature is kept (`stack.core.speed_limiter`), the body twist
+(`cmd_vel`, geometry_msgs/TwistStamped) and control/status. Commands zero when it has nothing to act on (no goal, no
+reference), when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods,
+or stamped more than `control.max_odometry_age` ago by the wall clock: the measurement path is behind) or the
+reference does (none for `control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when
+the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged
+once and counted. Outputs carry the stamp of the odometry they used, and control/status names the stamps of the
+odometry, reference and goal each tick acted on. The tick itself is `ControlCore.step`, which `trundle resim` re-runs
+on a log.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import threading
 import time
 from typing import Any, NamedTuple
 
@@ -34,6 +42,7 @@ from stack.core.tracking import NonPersistentReferenceError
 from trundle import msgs, topics
 from trundle.component import Component, run_main
 from trundle.config import Config, ControlConfig
+from trundle.rate import PhaseLock
 
 log = logging.getLogger("control")
 
@@ -174,6 +183,82 @@ class ControlCore:
                 status)
 
 
+class ControlShell:
+    """The process around ControlCore: the inputs as they arrive, the phase lock, the staleness guard, publishing."""
+
+    def __init__(self, cfg: Config, comp: Component) -> None:
+        self.cfg = cfg
+        self.comp = comp
+        self.core = ControlCore(cfg, comp.counters)
+        self.lock = threading.Lock()  # the core and the newest odometry: Zenoh threads and the guard
+        self.phase = PhaseLock(cfg.control.rate_hz)
+        self.period = 1.0 / cfg.control.rate_hz
+        self.goals = comp.latest(topics.PLANNED_GOAL)
+        self.references = comp.latest(topics.REFERENCE)
+        self.wheel_cmd = comp.publisher(topics.WHEEL_CMD)
+        self.cmd_vel = comp.publisher(topics.CMD_VEL)
+        self.status_pub = comp.publisher(topics.CONTROL_STATUS)
+        self.compute = comp.stage("odom_to_command", self.period)  # odometry in -> wheel command out
+        self.age = comp.stage("command_age", self.period)  # the encoder sample instant -> wheel command out
+        self.odom: Any = None  # the newest odometry message
+        self.last_odom = time.monotonic()  # when it arrived
+        self.late = False  # odometry older than max_odometry_age: logged once per episode
+        self.state = ""
+
+    def on_odom(self, odom: Any, arrival: float) -> None:
+        """An odometry message, on Zenoh's receive thread: the tick of its control period, if it opens one."""
+        with self.lock:
+            self.odom, self.last_odom = odom, time.monotonic()
+            if not self.phase.due(msgs.to_nanoseconds(odom.header.stamp)):
+                return
+            fresh = not self.too_old(odom)
+            out = self.step(msgs.to_seconds(odom.header.stamp) if fresh else time.time(), fresh)
+        now = time.time()
+        self.compute.add(now - arrival, now)
+        if fresh:
+            self.age.add(now - out.stamp, now)
+
+    def too_old(self, odom: Any) -> bool:
+        """Odometry stamped more than control.max_odometry_age ago: the measurement path is behind (the clock only
+        judges whether to act, it never enters the computation)."""
+        max_age = self.cfg.control.max_odometry_age
+        if max_age <= 0:
+            return False
+        age = time.time() - msgs.to_seconds(odom.header.stamp)
+        old = age > max_age
+        if old:
+            self.comp.counters.inc("late_odometry_ticks")
+            if not self.late:
+                log.warning("odometry is %.2f s old (control.max_odometry_age = %g s): the bus, bridge or "
+                            "localization is behind; commanding zero", age, max_age)
+        self.late = old
+        return old
+
+    def step(self, stamp: float, fresh: bool) -> Output:
+        """One tick (call under the lock): the core on the inputs, its messages out, wheel command first."""
+        ref, ref_received = self.references.get()
+        fresh_ref = ref is not None and time.monotonic() - ref_received <= self.core.reference_timeout
+        out = self.core.step(Tick(stamp, self.odom, fresh, ref, fresh_ref, self.goals.get()[0]))
+        cmd_vel, wheels, status = self.core.messages(out)
+        self.wheel_cmd.put(wheels)
+        self.cmd_vel.put(cmd_vel)
+        self.status_pub.put(status)
+        self.state = out.state
+        return out
+
+    def guard(self) -> None:
+        """The main thread: zero commands at the control rate while no odometry comes; diagnostics at 1 Hz."""
+        stop = self.comp.stop
+        while not stop.is_set():
+            with self.lock:
+                silent = time.monotonic() - self.last_odom
+                if silent > self.core.stale_after:
+                    self.step(time.time(), False)
+            wait = self.period if silent > self.core.stale_after else self.core.stale_after - silent + 1e-3
+            self.comp.diagnostics(extra={"state": self.state})
+            stop.wait(min(wait, 1.0))
+
+
 def run(cfg: Config, _args: argparse.Namespace) -> int:
     try:
         controller_from(cfg.control)
@@ -181,41 +266,15 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     comp = Component("control", cfg)
-    core = ControlCore(cfg, comp.counters)
-    odometry = comp.latest(topics.ODOM)
-    goals = comp.latest(topics.PLANNED_GOAL)
-    references = comp.latest(topics.REFERENCE)
-    cmd_vel = comp.publisher(topics.CMD_VEL)
-    wheel_cmd = comp.publisher(topics.WHEEL_CMD)
-    status_pub = comp.publisher(topics.CONTROL_STATUS)
-    loop = comp.rate(cfg.control.rate_hz)
-    max_age = cfg.control.max_odometry_age
-    late = False  # odometry received but older than max_age: logged once per episode
+    shell = ControlShell(cfg, comp)
+    comp.subscribe(topics.ODOM, shell.on_odom, timed=True)
+    core = shell.core
     gains = {**core.spec.defaults, **cfg.control.params.get(core.name, {})}
-    log.info("%s: %s, gains %s", core.name, core.spec.description, gains)
+    log.info("%s: %s, gains %s; computes on the first odometry of each %.1f ms", core.name, core.spec.description,
+             gains, 1000 * shell.period)
     comp.ready()
     try:
-        while not comp.stop.is_set():
-            odom, odom_received = odometry.get()
-            ref, ref_received = references.get()
-            now = time.monotonic()
-            fresh_odom = odom is not None and now - odom_received <= core.stale_after
-            if fresh_odom and max_age > 0:  # the clock only judges whether to act, never enters the computation
-                age = time.time() - msgs.to_seconds(odom.header.stamp)
-                if age > max_age:
-                    fresh_odom = False
-                    comp.counters.inc("late_odometry_ticks")
-                    if not late:
-                        log.warning("odometry is %.2f s old (control.max_odometry_age = %g s): the bus, bridge or "
-                                    "localization is behind; commanding zero", age, max_age)
-                late = age > max_age
-            fresh_ref = ref is not None and now - ref_received <= core.reference_timeout
-            stamp = msgs.to_seconds(odom.header.stamp) if fresh_odom else time.time()
-            out = core.step(Tick(stamp, odom, fresh_odom, ref, fresh_ref, goals.get()[0]))
-            for pub, msg in zip((cmd_vel, wheel_cmd, status_pub), core.messages(out), strict=True):
-                pub.put(msg)
-            comp.diagnostics(extra={"state": out.state})
-            loop.sleep()
+        shell.guard()
     finally:
         comp.close()
     return 0

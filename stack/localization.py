@@ -1,7 +1,10 @@
-"""Localization process: wheel odometry from encoder tick increments, published as nav_msgs/Odometry at 100 Hz.
+"""Localization process: wheel odometry from encoder tick increments, published as nav_msgs/Odometry.
 
-Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default, spec notes section 11.7). Poses and
-twists use the stamps of the tick messages; the clock only schedules the loop.
+Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default, spec notes section 11.7). Each
+wheel-ticks message is integrated when it arrives, on Zenoh's receive thread, and the odometry goes out at once: on
+the first ticks of each localization period in message time (`trundle.rate.PhaseLock`; at the default 100 Hz, every
+encoder sample). Poses and twists use the stamps of the tick messages; no clock enters the computation. With no ticks
+there is no odometry: a stalled measurement path shows as silence, which control guards against.
 """
 
 from __future__ import annotations
@@ -9,7 +12,8 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-from collections import deque
+import threading
+import time
 from typing import Any
 
 from stack.core.diff_drive import DiffDrive
@@ -18,6 +22,7 @@ from stack.core.odometry import Calibration, TickOdometry
 from trundle import msgs, topics
 from trundle.component import Component, run_main
 from trundle.config import Config
+from trundle.rate import PhaseLock
 
 log = logging.getLogger("localization")
 
@@ -48,13 +53,21 @@ class LocalizationCore:
             Pose2D(*(float(v) for v in loc.initial_pose)),
             Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
         )
+        self.phase = PhaseLock(loc.rate_hz)
 
-    def on_ticks(self, ticks: Any) -> None:
+    def on_ticks(self, ticks: Any) -> Any:
+        """Integrate one ticks message; the odometry message to publish (None when the ticks are refused, or not the
+        first of their localization period)."""
+        if not self._integrate(ticks):
+            return None
+        return self.output() if self.phase.due(msgs.to_nanoseconds(ticks.header.stamp)) else None
+
+    def _integrate(self, ticks: Any) -> bool:
         idx = wheel_indices(list(ticks.name))
         if idx is None or len(ticks.shadow_count) != len(ticks.name):
             self.counters.inc("bad_ticks")
             log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, list(ticks.name))
-            return
+            return False
         robot = self.cfg.robot
         cpt = [float(c) for c in ticks.counts_per_wheel_turn]
         if cpt and any(not math.isclose(c, robot.counts_per_wheel_turn) for c in cpt):
@@ -68,6 +81,8 @@ class LocalizationCore:
         if not self.odometry.update(left, right, stamp):
             self.counters.inc("out_of_order")
             log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, self.odometry.stamp)
+            return False
+        return True
 
     def output(self) -> Any:
         """nav_msgs/Odometry of the current state, stamped with the last ticks integrated; None before any."""
@@ -81,23 +96,31 @@ class LocalizationCore:
 def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp = Component("localization", cfg)
     core = LocalizationCore(cfg, comp.counters)
-    inbox: deque[Any] = deque(maxlen=1000)
-    comp.subscribe(topics.WHEEL_TICKS, inbox.append)
     pub = comp.publisher(topics.ODOM)
-    loop = comp.rate(cfg.localization.rate_hz)
+    lock = threading.Lock()  # Zenoh may call back on more than one receive thread
+    period = 1.0 / cfg.localization.rate_hz
+    compute = comp.stage("ticks_to_odom", period)  # ticks in -> odometry out
+    age = comp.stage("odom_age", period)  # the encoder sample instant -> odometry out
+
+    def on_ticks(ticks: Any, arrival: float) -> None:
+        with lock:
+            out = core.on_ticks(ticks)
+        if out is None:
+            return
+        pub.put(out)
+        now = time.time()
+        compute.add(now - arrival, now)
+        age.add(now - msgs.to_seconds(out.header.stamp), now)
+        comp.counters.inc("published")
+
+    comp.subscribe(topics.WHEEL_TICKS, on_ticks, timed=True)
     comp.ready()
-    log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn", cfg.localization.method,
-             cfg.robot.wheel_radius, cfg.robot.wheel_separation, cfg.robot.counts_per_wheel_turn)
+    log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn, published on the first ticks of "
+             "each %.1f ms", cfg.localization.method, cfg.robot.wheel_radius, cfg.robot.wheel_separation,
+             cfg.robot.counts_per_wheel_turn, 1000 * period)
     try:
-        while not comp.stop.is_set():
-            while inbox:
-                core.on_ticks(inbox.popleft())
-            msg = core.output()
-            if msg is not None:
-                pub.put(msg)
-                comp.counters.inc("published")
+        while not comp.stop.wait(1.0):
             comp.diagnostics()
-            loop.sleep()
     finally:
         comp.close()
     return 0

@@ -1,8 +1,8 @@
-"""A bridge behind the bus decodes only the newest frame of each id (bridge.backlog) and says so; in time, all."""
+"""A bridge behind the bus decodes only the newest frame of each id (bridge.backlog) and says so; in time, all.
+One read of the bus takes everything queued, and mirrors it on can/rx as one message."""
 
 from __future__ import annotations
 
-import logging
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -12,7 +12,8 @@ import can
 import pytest
 
 from bridge.backlog import PLAUSIBLE_LAG, lag, newest_per_id
-from bridge.node import CAUGHT_UP_AFTER, Bridge
+from bridge.core import CAUGHT_UP_AFTER, BridgeCore, Note
+from bridge.node import Bridge
 from tests.test_e2e import free_port
 from trundle.component import Component
 from trundle.config import load_config
@@ -67,6 +68,61 @@ class QueueBus:
         self.sent.append(msg)
 
 
+def core(max_frame_lag: float = 0.5) -> BridgeCore:
+    return BridgeCore(load_config(None, [f"bridge.max_frame_lag={max_frame_lag}"]))
+
+
+def backlog(start: float, samples: int, period: float = 0.1) -> list[can.Message]:
+    """Both axes' counts and heartbeats, `samples` periods of them from `start`; counts rise by 100 a period."""
+    out = []
+    for k in range(samples):
+        t = start + k * period
+        out += [counts(0, t, 100 * k), counts(1, t, 100 * k),
+                heartbeat(0, t, AxisState.IDLE if k < samples - 1 else AxisState.CLOSED_LOOP_CONTROL),
+                heartbeat(1, t, AxisState.CLOSED_LOOP_CONTROL)]
+    return out
+
+
+def messages(notes: list[Note]) -> list[str]:
+    return [n.message for n in notes]
+
+
+def test_a_bridge_behind_decodes_the_newest_frame_of_each_id():
+    c = core()
+    frames = backlog(time.time() - 30.0, 50)  # 30 s behind: an overloaded computer
+    d = c.on_frames(frames, time.time(), 100.0)
+    assert c.counters["rx_frames"] == 200 and c.counters["shed_frames"] == 196 and d.shed == 196
+    assert len(d.mirrored) == 4
+    (ticks,) = d.ticks
+    assert ticks.shadow_count == (4900, 4900)  # the newest counts: no distance lost
+    assert c.both_closed_loop()  # the newest heartbeats, not the first IDLE ones
+    behind = [m for m in messages(d.notes) if "behind the bus" in m]
+    assert len(behind) == 1 and "30." in behind[0]
+
+
+def test_a_bridge_in_time_decodes_every_frame_and_says_when_it_caught_up():
+    c = core()
+    now = time.time()
+    d = c.on_frames(backlog(now - 0.3, 3), now, 100.0)  # all within max_frame_lag
+    assert c.counters.get("shed_frames", 0) == 0
+    assert len(d.mirrored) == 12 and len(d.ticks) == 3
+
+    notes = c.on_frames(backlog(now - 10.0, 5), now, 101.0).notes
+    notes += c.on_frames(backlog(now - 0.1, 1), now, 101.0 + CAUGHT_UP_AFTER / 2).notes  # in time: still an episode
+    notes += c.on_frames(backlog(now - 10.0, 5), now, 102.0).notes  # behind again: no new warning
+    notes += c.on_frames(backlog(now - 0.1, 1), now, 102.0 + CAUGHT_UP_AFTER + 0.1).notes
+    said = messages(notes)
+    assert len(said) == 2 and said[0].startswith("bridge is 10.00 s behind the bus")
+    assert said[1] == "bridge caught up with the bus: 32 superseded frames shed over 1.0 s"
+
+
+def test_max_frame_lag_zero_decodes_every_frame_however_late():
+    c = core(max_frame_lag=0.0)
+    d = c.on_frames(backlog(time.time() - 30.0, 5), time.time(), 100.0)
+    assert c.counters.get("shed_frames", 0) == 0
+    assert len(d.mirrored) == 20 and len(d.ticks) == 5
+
+
 @pytest.fixture
 def bridge() -> Iterator[Bridge]:
     cfg = load_config(None, [f'zenoh.endpoint="tcp/127.0.0.1:{free_port()}"', "bridge.max_frame_lag=0.5"])
@@ -81,60 +137,13 @@ def bridge() -> Iterator[Bridge]:
         comp.close()
 
 
-def backlog(start: float, samples: int, period: float = 0.1) -> list[can.Message]:
-    """Both axes' counts and heartbeats, `samples` periods of them from `start`; counts rise by 100 a period."""
-    out = []
-    for k in range(samples):
-        t = start + k * period
-        out += [counts(0, t, 100 * k), counts(1, t, 100 * k),
-                heartbeat(0, t, AxisState.IDLE if k < samples - 1 else AxisState.CLOSED_LOOP_CONTROL),
-                heartbeat(1, t, AxisState.CLOSED_LOOP_CONTROL)]
-    return out
-
-
-def test_a_bridge_behind_decodes_the_newest_frame_of_each_id(bridge: Bridge, caplog: pytest.LogCaptureFixture):
-    frames = backlog(time.time() - 30.0, 50)  # 30 s behind: an overloaded computer
-    bridge.bus.queue.extend(frames)  # type: ignore[attr-defined]
-    with caplog.at_level(logging.INFO, logger="bridge"):
-        assert bridge.pump() == len(frames)  # one drain takes the whole backlog
-    counters = bridge.comp.counters
-    assert counters.get("rx_frames") == 200 and counters.get("shed_frames") == 196
-    assert len(bridge.published["rx"]) == 4  # type: ignore[attr-defined]
-    (ticks,) = bridge.published["ticks"]  # type: ignore[attr-defined]
-    assert list(ticks.shadow_count) == [4900, 4900]  # the newest counts: no distance lost
-    assert bridge.both_closed_loop()  # the newest heartbeats, not the first IDLE ones
-    behind = [r for r in caplog.records if "behind the bus" in r.getMessage()]
-    assert len(behind) == 1 and "30." in behind[0].getMessage()
-
-
-def test_a_bridge_in_time_decodes_every_frame_and_says_when_it_caught_up(bridge: Bridge,
-                                                                          caplog: pytest.LogCaptureFixture):
-    now = time.time()
-    bridge.bus.queue.extend(backlog(now - 0.3, 3))  # type: ignore[attr-defined]  # all within max_frame_lag
-    while bridge.pump():
-        pass
-    assert bridge.comp.counters.get("shed_frames") == 0
-    assert len(bridge.published["rx"]) == 12 and len(bridge.published["ticks"]) == 3  # type: ignore[attr-defined]
-
-    with caplog.at_level(logging.INFO, logger="bridge"):
-        bridge.bus.queue.extend(backlog(now - 10.0, 5))  # type: ignore[attr-defined]
-        bridge.pump()
-        bridge.caught_up(time.monotonic() + CAUGHT_UP_AFTER / 2)  # still in the episode
-        bridge.bus.queue.extend(backlog(now - 10.0, 5))  # type: ignore[attr-defined]  # behind again: no new warning
-        bridge.pump()
-        bridge.caught_up(time.monotonic() + CAUGHT_UP_AFTER + 0.1)
-    messages = [r.getMessage() for r in caplog.records]
-    assert len(messages) == 2 and messages[0].startswith("bridge is 10.00 s behind the bus")
-    assert messages[1] == "bridge caught up with the bus: 32 superseded frames shed over 0.0 s"
-
-
-def test_max_frame_lag_zero_decodes_every_frame_however_late(bridge: Bridge):
-    bridge.cfg.bridge.max_frame_lag = 0.0
-    bridge.bus.queue.extend(backlog(time.time() - 30.0, 5))  # type: ignore[attr-defined]
-    while bridge.pump():
-        pass
-    assert bridge.comp.counters.get("shed_frames") == 0
-    assert len(bridge.published["rx"]) == 20  # type: ignore[attr-defined]
+def test_one_read_of_the_bus_takes_everything_queued_and_mirrors_it_in_one_message(bridge: Bridge):
+    frames = backlog(time.time() - 0.2, 2)
+    bridge.bus = QueueBus(frames)  # type: ignore[assignment]
+    assert bridge.pump() == 8
+    (rx,) = bridge.published["rx"]  # type: ignore[attr-defined]
+    assert [f.id for f in rx.frames] == [f.arbitration_id for f in frames]
+    assert len(bridge.published["ticks"]) == 2  # type: ignore[attr-defined]
 
 
 def test_a_receive_failing_mid_drain_still_handles_what_was_drained(bridge: Bridge):
@@ -149,6 +158,6 @@ def test_a_receive_failing_mid_drain_still_handles_what_was_drained(bridge: Brid
     bridge.bus = FailsAfter(frames)  # type: ignore[assignment]
     with pytest.raises(can.CanOperationError):
         bridge.pump()
-    assert bridge.comp.counters.get("rx_frames") == 8  # the two samples drained before the failure
+    assert bridge.core.counters.get("rx_frames") == 8  # the two samples drained before the failure
     (ticks,) = bridge.published["ticks"]  # type: ignore[attr-defined]
     assert list(ticks.shadow_count) == [100, 100]  # the newer of them

@@ -1,9 +1,10 @@
 """The control process over real Zenoh: tracking, refusal, staleness, saturation and a bad controller name.
 
 The test plays localization (`odom`) and planning (`planning/reference`, `planning/goal`) from a feeder thread at
-100 Hz (control goes stale after 3 periods of 20 ms without input) and reads `cmd_vel`, `wheels/cmd`,
-`control/status` and `diagnostics`. A control output carries the stamp of the odometry it used, so each output is
-told apart by the stamp of the inputs that produced it.
+100 Hz, stamping odometry and reference 10 ms apart as a real encoder stream would (control computes on the first
+odometry of each 20 ms in message time, and goes stale after 3 periods without any), and reads `cmd_vel`,
+`wheels/cmd`, `control/status` and `diagnostics`. A control output carries the stamp of the odometry it used, so each
+output is told apart by the stamp of the inputs that produced it.
 """
 
 from __future__ import annotations
@@ -117,31 +118,41 @@ def launched(component: str, log_file: Path, *overrides: str) -> Iterator[Any]:
 
 
 class Feeder:
-    """Publishes the latest goal, reference and odometry (in that order) every 10 ms from a thread."""
+    """Publishes the latest goal, reference and odometry (in that order) every 10 ms from a thread; odometry and
+    reference are stamped with the stamp given plus 10 ms per publication, as an encoder stream advances."""
 
     ORDER = (topics.PLANNED_GOAL, topics.REFERENCE, topics.ODOM)
+    PERIOD = 0.01
+    ADVANCING = (topics.REFERENCE.key, topics.ODOM.key)
 
     def __init__(self, session: Any) -> None:
         self.pubs = {t.key: Publisher(session, topics.robot_key(NS, t), t.type) for t in self.ORDER}
         self.lock = threading.Lock()
-        self.current: dict[str, Any] = {}
+        self.current: dict[str, tuple[Any, float]] = {}
+        self.k = 0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
     def feed(self, odom: Any = None, reference: Any = None, goal: Any = None) -> None:
-        """From now on publish these (None: not that topic)."""
+        """From now on publish these (None: not that topic), odometry and reference from their own stamps on."""
         with self.lock:
-            self.current = {topics.ODOM.key: odom, topics.REFERENCE.key: reference, topics.PLANNED_GOAL.key: goal}
+            given = {topics.ODOM.key: odom, topics.REFERENCE.key: reference, topics.PLANNED_GOAL.key: goal}
+            self.current = {k: (m, msgs.to_seconds(m.header.stamp)) for k, m in given.items() if m is not None}
+            self.k = 0
 
     def _run(self) -> None:
         while not self.stop.is_set():
             with self.lock:
-                current = dict(self.current)
+                current, k = dict(self.current), self.k
+                self.k += 1
             for t in self.ORDER:
-                if current.get(t.key) is not None:
-                    self.pubs[t.key].put(current[t.key])
-            self.stop.wait(0.01)
+                if t.key in current:
+                    msg, base = current[t.key]
+                    if t.key in self.ADVANCING:
+                        msg.header.stamp = msgs.stamp_after(base, k * self.PERIOD)
+                    self.pubs[t.key].put(msg)
+            self.stop.wait(self.PERIOD)
 
     def close(self) -> None:
         self.stop.set()
@@ -194,6 +205,13 @@ def stamp_key(m: Any) -> tuple[int, int]:
     return int(s.sec), int(s.nanosec)
 
 
+def since(t: float, horizon: float = 100.0) -> Callable[[Any], bool]:
+    """Stamped in [t, t + horizon) [s]: an output of odometry fed from t on (the synthetic stamps are far from the
+    wall-clock stamps of the ticks control sends while it has no odometry)."""
+    first, last = stamp_key(msgs.stamp(t)), stamp_key(msgs.stamp(t + horizon))
+    return lambda m: first <= stamp_key(m) < last
+
+
 def state(status_msg: Any) -> str:
     return status_msg.status[0].message
 
@@ -223,10 +241,9 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
     v_d, w_d, xd, yd, thd = 0.3, 0.1, 1.0, 2.0, 0.3
     s1 = 1000.25
     rig.feeder.feed(odom=odometry(s1, xd, yd, thd), reference=reference(s1, xd, yd, thd, v_d, w_d))
-    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s1))
-                               and vw(m) == pytest.approx((v_d, w_d), abs=1e-3))
+    cmd = rig.cmd_vel.wait_for(lambda m: since(s1)(m) and vw(m) == pytest.approx((v_d, w_d), abs=1e-3))
     assert cmd is not None, f"cmd_vel never reached the feedforward: last {rig.cmd_vel.snapshot()[-1:]}"
-    assert stamp_key(cmd) == stamp_key(msgs.stamp(s1))  # the stamp of the odometry it used
+    assert stamp_key(cmd) == stamp_key(msgs.stamp(s1))  # the first odometry fed: the stamp of the one it used
     status = rig.output_at(rig.status, cmd.header.stamp)
     assert state(status) == "tracking"
     assert float(values(status)["error"]) == pytest.approx(0.0, abs=1e-6)
@@ -246,14 +263,17 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
     # toward the reference) and v = v_d
     assert (expected.twist.v, expected.twist.omega) == pytest.approx((v_d, w_d - 1.0 * v_d * 0.2), abs=1e-12)
     rig.feeder.feed(odom=odometry(s2, x, y, thd), reference=reference(s2, xd, yd, thd, v_d, w_d))
-    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2))
+    cmd = rig.cmd_vel.wait_for(lambda m: since(s2)(m)
                                and vw(m) == pytest.approx((expected.twist.v, expected.twist.omega), abs=1e-6))
-    last = [m for m in rig.cmd_vel.snapshot() if stamp_key(m) == stamp_key(msgs.stamp(s2))][-1:]
+    last = [m for m in rig.cmd_vel.snapshot() if since(s2)(m)][-1:]
     assert cmd is not None, f"expected {expected.twist}, got {[vw(m) for m in last]}"
-    v, w = vw(rig.output_at(rig.cmd_vel, msgs.stamp(s2)))  # and it stays there
+    assert stamp_key(cmd) == stamp_key(msgs.stamp(s2))  # the first tick on the new inputs already
+    later = rig.cmd_vel.wait_for(since(s2 + 0.1))
+    assert later is not None
+    v, w = vw(later)  # and it stays there
     assert (v, w) == pytest.approx((expected.twist.v, expected.twist.omega), abs=1e-6)
     assert w < w_d - 0.05 and v == pytest.approx(v_d, abs=1e-6)
-    status = rig.output_at(rig.status, msgs.stamp(s2))
+    status = rig.output_at(rig.status, cmd.header.stamp)
     assert state(status) == "tracking"
     assert float(values(status)["error"]) == pytest.approx(0.2, abs=1e-6)
 
@@ -265,7 +285,7 @@ def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
     i = rig.status.wait_index(lambda m: state(m) == "refused_reference")
     assert i is not None, f"never refused: states {sorted({state(m) for m in rig.status.snapshot()})}"
     refused = rig.status.snapshot(i)[0]
-    assert stamp_key(refused) == stamp_key(msgs.stamp(s))
+    assert stamp_key(refused) == stamp_key(msgs.stamp(s))  # the first odometry fed
     # still publishing, and every command so far (waiting or refused) is exactly zero
     n = rig.cmd_vel.count()
     assert rig.cmd_vel.wait_count(n + 25, timeout=10)
@@ -279,8 +299,7 @@ def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
     # and a persistent reference is tracked again
     s2 = s + 1.0
     rig.feeder.feed(odom=odometry(s2, 0.5, -0.5, 1.0), reference=reference(s2, 0.5, -0.5, 1.0, 0.3, 0.5))
-    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2))
-                               and vw(m) == pytest.approx((0.3, 0.5), abs=1e-6))
+    cmd = rig.cmd_vel.wait_for(lambda m: since(s2)(m) and vw(m) == pytest.approx((0.3, 0.5), abs=1e-6))
     assert cmd is not None
     assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
 
@@ -311,7 +330,7 @@ def test_stale_odometry_commands_zero(control):
     # fresh odometry: tracking again
     s2 = s + 5.0
     rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0), reference=reference(s2, 0.0, 0.0, 0.0, 0.3, 0.0))
-    cmd = rig.cmd_vel.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(s2)), timeout=10)
+    cmd = rig.cmd_vel.wait_for(since(s2), timeout=10)
     assert cmd is not None
     assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
 
@@ -321,7 +340,7 @@ def test_odometry_older_than_max_age_by_the_clock_commands_zero(control, tmp_pat
     goal = msgs.pose_stamped(10.0, "odom", 1.0, 0.5, 0.0)
     now = time.time()
     rig.feeder.feed(odom=odometry(now, 0.0, 0.0, 0.0), goal=goal)  # current: acted on
-    status = rig.status.wait_for(lambda m: stamp_key(m) == stamp_key(msgs.stamp(now)), timeout=10)
+    status = rig.status.wait_for(since(now), timeout=10)
     assert status is not None and state(status) == "regulating"
     assert vw(rig.output_at(rig.cmd_vel, status.header.stamp))[0] > 0.0
 
@@ -362,7 +381,7 @@ def test_posture_saturates_a_far_goal(control):
     rig = control()  # posture, the default
     s = 5000.0
     rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), goal=msgs.pose_stamped(s, "odom", 5.0, 0.0, 0.0))
-    status = rig.status.wait_for(lambda m: state(m) == "regulating" and stamp_key(m) == stamp_key(msgs.stamp(s)))
+    status = rig.status.wait_for(lambda m: state(m) == "regulating" and since(s)(m))
     assert status is not None, f"states {sorted({state(m) for m in rig.status.snapshot()})}"
     raw = make_controller("posture").update(Pose2D(0.0, 0.0, 0.0), None, Pose2D(5.0, 0.0, 0.0))
     expected, expected_wheels, expected_scale = limit(raw.twist, DRIVE, LIMITS)
@@ -400,7 +419,8 @@ def test_a_late_reference_is_advanced_until_reference_timeout_then_commands_zero
     rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)
     assert rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6)) is not None
 
-    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0))  # the reference stops, odometry keeps coming
+    s2 = s + 10.0
+    rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0))  # the reference stops, odometry keeps coming
     start, stopped_at = rig.status.count(), time.monotonic()
     i = rig.status.wait_index(lambda m: state(m) == "stale_reference", timeout=10.0, start=start)
     assert i is not None, f"never stale: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
@@ -409,12 +429,8 @@ def test_a_late_reference_is_advanced_until_reference_timeout_then_commands_zero
     # a late reference (shorter than the timeout) keeps the robot tracking: at 50 Hz that is ~20 ticks, not 3
     assert len(before) >= 10 and {state(m) for m in before} == {"tracking"}
     assert 0.3 < waited < 5.0
-    # Every tick here has the same odometry stamp, so the stale tick's command is found by order, not by stamp (the
-    # newest command with that stamp can still be a tracking one while the status is already in): the commands turn
-    # zero and stay zero over the next ticks.
-    tracking = rig.cmd_vel.wait_index(lambda m: vw(m) != (0.0, 0.0), timeout=5.0)  # not the idle ones before
-    assert tracking is not None
-    z = rig.cmd_vel.wait_index(lambda m: vw(m) == (0.0, 0.0), timeout=5.0, start=tracking)
-    assert z is not None
+    # the stale tick's command is zero, and so are those of the ticks after it
+    stale = rig.status.snapshot(i)[0]
+    assert vw(rig.output_at(rig.cmd_vel, stale.header.stamp)) == (0.0, 0.0)
     assert rig.status.wait_index(lambda m: True, timeout=5.0, start=i + 5) is not None
-    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot(z))
+    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot() if since(msgs.to_seconds(stale.header.stamp))(m))

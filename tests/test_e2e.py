@@ -95,7 +95,7 @@ def test_mcap_holds_every_topic_decoded(recorded):
     for topic in expected:
         assert len(recorded[topic]) > 0
     # decoded payloads are real messages with stamps, not opaque bytes
-    assert recorded["/robot/can/rx"][0][1].dlc <= 8
+    assert len(recorded["/robot/can/rx"][0][1].frames) > 0 and recorded["/robot/can/rx"][0][1].frames[0].dlc <= 8
     assert len(recorded["/robot/wheels/ticks"][-1][1].shadow_count) == 2
     assert len(recorded["/robot/odom"]) > 500  # 100 Hz over a run of several seconds
 

@@ -39,12 +39,12 @@ class Planning:
         self.odom.put(msgs.odometry(t, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def reference_at(self, t: float) -> Any:
-        """The reference sample served for odometry stamped t (odometry published until it comes)."""
+        """The reference sample served for odometry stamped t (odometry published until it comes). Planning samples
+        the first odometry of each reference period (20 ms) in message time: t must open one."""
         key = stamp_key(msgs.stamp(t))
         for _ in retries(timeout=10.0):
-            start = self.reference.count()
             self.put_odom(t)
-            sample = self.reference.wait_for(lambda m: stamp_key(m) == key, timeout=0.5, start=start)
+            sample = self.reference.wait_for(lambda m: stamp_key(m) == key, timeout=0.5)
             if sample is not None:
                 return sample
         raise AssertionError(f"no planning/reference stamped {t}")
@@ -101,7 +101,7 @@ def test_a_reference_path_starts_at_the_odometry_stamp_and_is_sampled_at_odometr
     assert xs == pytest.approx([0.01 * k for k in range(201)], abs=1e-9)
     assert ys == pytest.approx([0.0] * 201, abs=1e-12) and ths == pytest.approx([0.0] * 201, abs=1e-12)
 
-    for tau in (0.0, 0.01, 0.5, 1.234, 2.0, 3.999):
+    for tau in (0.0, 0.02, 0.5, 1.234, 2.0, 3.999):  # each in a reference period of its own
         ref = p.reference_at(t0 + tau)
         x, y, th = msgs.pose_xytheta(ref.pose.pose)
         assert (x, y, th) == pytest.approx((0.5 * tau, 0.0, 0.0), abs=1e-6), tau

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import can
 import pytest
@@ -213,30 +213,41 @@ def test_loop_repeats_until_interrupted_and_exits_cleanly(log2s, endpoint, liste
     assert passes >= 4
 
 
-def can_entries() -> list[Entry]:
-    """Frames the bridge received (can/rx) and sent (can/tx), interleaved, and an odometry message."""
-    out = []
+def can_entries(batched: bool) -> tuple[list[Entry], list[Any]]:
+    """Frames the bridge received (can/rx) and sent (can/tx), interleaved, and an odometry message; received frames
+    two to a CanFrameArray as the bridge records them (`batched`), or one can_msgs/Frame each as it used to. Also
+    the received frames, in order."""
+    out, received, pending = [], [], []
     for i in range(30):
         t = T0_NS + i * 5_000_000
         if i % 3 == 2:  # sent by the bridge: must not go onto the bus
             frame = msgs.can_frame(t / 1e9, 0x00D, bytes([i, 0, 0, 0, 0, 0, 0x80, 0x3F]))
-            out.append(Entry(t, CAN_TX, msgs.CAN_FRAME, msgs.encode(frame, msgs.CAN_FRAME)))
+            out.append(Entry(t, CAN_TX, msgs.CAN_FRAME_ARRAY,
+                             msgs.encode(msgs.can_frame_array(t / 1e9, "vcan0", [frame]), msgs.CAN_FRAME_ARRAY)))
             continue
         extended = i == 4
         arb = 0x1ABCDE0 + i if extended else ((i % 2) << 5) | (0x09 if i % 4 else 0x01)
         data = bytes((i * 7 + k) % 256 for k in range(8 if i % 5 else 4))
         frame = msgs.can_frame(t / 1e9, arb, data, is_extended=extended)
-        out.append(Entry(t, CAN_RX, msgs.CAN_FRAME, msgs.encode(frame, msgs.CAN_FRAME)))
+        received.append(frame)
+        if not batched:
+            out.append(Entry(t, CAN_RX, msgs.CAN_FRAME, msgs.encode(frame, msgs.CAN_FRAME)))
+            continue
+        pending.append(frame)
+        if len(pending) == 2:
+            out.append(Entry(t, CAN_RX, msgs.CAN_FRAME_ARRAY,
+                             msgs.encode(msgs.can_frame_array(t / 1e9, "vcan0", pending), msgs.CAN_FRAME_ARRAY)))
+            pending = []
     out.append(Entry(T0_NS + 1_000_000, ODOM, msgs.ODOMETRY, msgs.encode(
         msgs.odometry(T0_NS / 1e9, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0), msgs.ODOMETRY)))
-    return sorted(out, key=lambda e: e.log_ns)
+    return sorted(out, key=lambda e: e.log_ns), received
 
 
-def test_can_sends_the_received_frames_onto_the_virtual_bus_in_order(tmp_path, endpoint):
-    entries = can_entries()
+@pytest.mark.parametrize("batched", [True, False], ids=["frame arrays", "single frames (older logs)"])
+def test_can_sends_the_received_frames_onto_the_virtual_bus_in_order(tmp_path, endpoint, batched):
+    entries, expected = can_entries(batched)
     path = tmp_path / "can.mcap"
     write_log(path, entries)
-    expected = [msgs.decode(e.payload, msgs.CAN_FRAME) for e in entries if e.key == CAN_RX]
     assert len(expected) == 20
     bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)  # first: it listens on the endpoint
     try:
@@ -264,7 +275,7 @@ def test_can_sends_the_received_frames_onto_the_virtual_bus_in_order(tmp_path, e
                 for a, b in itertools.pairwise(expected)]
     assert gaps == pytest.approx(recorded, abs=1e-6)
     assert abs(frames[0].timestamp - time.time()) < 60.0
-    assert "replayed 20 messages" in out
+    assert f"replayed {20 // 2 if batched else 20} messages" in out
 
 
 @pytest.mark.parametrize("content", [None, b"", b"this is not an MCAP file at all", b"\x89MCAP0\r\n" + b"\0" * 40])

@@ -23,6 +23,7 @@ import can
 import pytest
 
 from tests.test_e2e import free_port, processes_mentioning
+from tools.mcap_log import read_decoded
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
 from trundle.odrive import protocol
@@ -105,4 +106,5 @@ def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path)
     sent = [protocol.split_id(m.arbitration_id) for m in frames]
     assert (0, int(Cmd.SET_AXIS_STATE)) in sent and (1, int(Cmd.SET_INPUT_VEL)) in sent  # armed and driven
     assert (0, int(Cmd.HEARTBEAT)) in sent and (1, int(Cmd.GET_ENCODER_ESTIMATES)) in sent  # and heard
-    assert summary["message_counts"]["/robot/can/rx"] + summary["message_counts"]["/robot/can/tx"] == len(frames)
+    mirrored = read_decoded(run_dir / "run.mcap", ["robot/can/rx", "robot/can/tx"])
+    assert sum(len(m.frames) for batch in mirrored.values() for m in batch) == len(frames)

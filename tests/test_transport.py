@@ -144,3 +144,20 @@ def test_the_zenoh_can_bus_generates_the_frame_code_before_the_first_frame(endpo
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "True"
+
+
+@pytest.mark.timeout(60)
+def test_recv_with_a_tiny_timeout_after_draining_returns(endpoint):
+    # CPython 3.11's queue.SimpleQueue hangs here: get(timeout) after get_nowait, with a timeout that runs out
+    # between its two tries, waits with no timeout at all. An emulator doing that froze until the next frame came.
+    bus = can.Bus(interface="zenoh", channel="test0", endpoint=endpoint)
+    try:
+        frame = can.Message(arbitration_id=0x009, data=bytes(8), is_extended_id=False)
+        started = time.monotonic()
+        for timeout in (1e-7, 1e-6, 2e-6, 1e-5, 1e-4) * 2000:
+            bus._rx.put([frame])  # as the Zenoh callback delivers a received message
+            assert bus.recv(timeout=0.0) is frame
+            assert bus.recv(timeout=timeout) is None
+        assert time.monotonic() - started < 30.0
+    finally:
+        bus.shutdown()

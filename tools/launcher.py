@@ -34,12 +34,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+import numpy as np
 import zenoh
 from mcap.reader import make_reader
 
@@ -49,6 +49,7 @@ from stack.core.controllers import ControllerError
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, wrap_angle
 from tools import scenarios
+from tools.log_columns import read_columns
 from trundle import msgs, topics
 from trundle.component import (
     add_can_args,
@@ -59,7 +60,16 @@ from trundle.component import (
     stop_on_signals,
 )
 from trundle.config import Config, ConfigError
-from trundle.transport import ALIVE_PREFIX, Counter, EndpointInUseError, Publisher, open_session, subscribe
+from trundle.transport import (
+    ALIVE_PREFIX,
+    Counter,
+    EndpointInUseError,
+    Inbox,
+    Newest,
+    Publisher,
+    direct,
+    open_session,
+)
 
 log = logging.getLogger("launcher")
 
@@ -102,18 +112,77 @@ class Child:
             return ""
 
 
-@dataclass
-class Observed:
-    """What the launcher watches on Zenoh: readiness, control state, diagnostics, ground truth and odometry."""
+class Watch:
+    """What the launcher watches on Zenoh, looked at when it polls (a few times a second): readiness (liveliness),
+    control's state and the odometry stamp it acted on (control/status), planning's goal and path, every process's
+    diagnostics, and odometry while waiting for it to be live. Zenoh keeps the newest sample of each (the diagnostics:
+    all of them) until then, so nothing runs in Python per message. The summary's poses come from the log afterwards.
+    """
 
-    alive: set[str] = field(default_factory=set)
-    control_state: str = ""
-    planned_goal: Any = None
-    path_stamp: float | None = None  # header stamp (the start t0) of the latest planning/path
-    diagnostics: dict[str, dict[str, str]] = field(default_factory=dict)
-    truth: deque[tuple[float, Pose2D]] = field(default_factory=lambda: deque(maxlen=400))
-    odom: tuple[float, Pose2D] | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
+    def __init__(self, session: Any, ns: str, counters: Counter) -> None:
+        self.lock = threading.Lock()
+        self.alive: set[str] = set()
+        prefix = f"{ns}/{ALIVE_PREFIX}/"
+
+        def on_alive(sample: Any) -> None:
+            name = str(sample.key_expr)[len(prefix):]
+            with self.lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self.alive.add(name)
+                else:
+                    self.alive.discard(name)
+
+        def newest(topic: topics.Topic) -> Newest:
+            return Newest(session, topics.robot_key(ns, topic), topic.type, counters)
+
+        self._alive = session.liveliness().declare_subscriber(f"{prefix}*", direct(on_alive), history=True)
+        self.status, self.goal, self.path = newest(topics.CONTROL_STATUS), newest(topics.PLANNED_GOAL), \
+            newest(topics.PLAN)
+        self.odom: Newest | None = newest(topics.ODOM)
+        self._diag_inbox = Inbox(session, topics.robot_key(ns, topics.DIAGNOSTICS), capacity=1000)
+        self._counters = counters
+        self._diagnostics: dict[str, dict[str, str]] = {}
+
+    def ready(self, wanted: set[str]) -> set[str]:
+        """The components of `wanted` not alive yet."""
+        with self.lock:
+            return wanted - self.alive
+
+    def control(self) -> tuple[str, float | None]:
+        """Control's state, and the stamp [s] of the odometry its last tick acted on (None if it had none)."""
+        msg = self.status.get()
+        if msg is None or not msg.status:
+            return "", None
+        used = msgs.diagnostic_values(msg.status[0]).get("odom_stamp", "")
+        return msg.status[0].message, int(used) / 1e9 if used else None
+
+    def odometry(self) -> tuple[float, Pose2D] | None:
+        msg = self.odom.get() if self.odom is not None else None
+        return None if msg is None else (msgs.to_seconds(msg.header.stamp), Pose2D(*msgs.pose_xytheta(msg.pose.pose)))
+
+    def stop_odometry(self) -> None:
+        """Odometry is only watched until it is live."""
+        if self.odom is not None:
+            self.odom.undeclare()
+            self.odom = None
+
+    def diagnostics(self) -> dict[str, dict[str, str]]:
+        """The newest diagnostic values of every process that sent any."""
+        for sample in self._diag_inbox.drain():
+            try:
+                msg = msgs.decode(sample.payload.to_bytes(), msgs.DIAGNOSTIC_ARRAY)
+            except Exception:  # counted, never fatal
+                self._counters.inc("bad_payload")
+                continue
+            for st in msg.status:
+                self._diagnostics[st.name] = msgs.diagnostic_values(st)
+        return dict(self._diagnostics)
+
+    def close(self) -> None:
+        for h in (self._alive, self.status, self.goal, self.path, self.odom, self._diag_inbox):
+            if h is not None:
+                with contextlib.suppress(Exception):
+                    h.undeclare()
 
 
 def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Path) -> list[str]:
@@ -149,7 +218,7 @@ class Launcher:
         self.args = args
         self.ns = cfg.robot.namespace
         self.stop = threading.Event()
-        self.observed = Observed()
+        self.watch: Watch | None = None
         self.counters = Counter()
         self.run_dir = new_run_dir(Path(args.out_dir))
         if args.can_log:
@@ -171,58 +240,15 @@ class Launcher:
     # ---- zenoh -----------------------------------------------------------------------------------------------------
     def open(self) -> None:
         self.session = open_session(self.cfg.zenoh, must_own=True)
-        obs = self.observed
-        prefix = f"{self.ns}/{ALIVE_PREFIX}/"
-
-        def on_alive(sample: Any) -> None:
-            name = str(sample.key_expr)[len(prefix):]
-            with obs.lock:
-                if sample.kind == zenoh.SampleKind.PUT:
-                    obs.alive.add(name)
-                else:
-                    obs.alive.discard(name)
-
-        def on_status(msg: Any) -> None:
-            with obs.lock:
-                obs.control_state = msg.status[0].message if msg.status else ""
-
-        def on_diag(msg: Any) -> None:
-            with obs.lock:
-                for st in msg.status:
-                    obs.diagnostics[st.name] = msgs.diagnostic_values(st)
-
-        def on_truth(msg: Any) -> None:
-            with obs.lock:
-                obs.truth.append((msgs.to_seconds(msg.header.stamp), Pose2D(*msgs.pose_xytheta(msg.pose.pose))))
-
-        def on_odom(msg: Any) -> None:
-            with obs.lock:
-                obs.odom = (msgs.to_seconds(msg.header.stamp), Pose2D(*msgs.pose_xytheta(msg.pose.pose)))
-
-        def on_goal(msg: Any) -> None:
-            with obs.lock:
-                obs.planned_goal = msg
-
-        def on_path(msg: Any) -> None:
-            with obs.lock:
-                obs.path_stamp = msgs.to_seconds(msg.header.stamp)
-
-        self._handles.append(self.session.liveliness().declare_subscriber(f"{prefix}*", on_alive, history=True))
-        for topic, cb in ((topics.CONTROL_STATUS, on_status), (topics.DIAGNOSTICS, on_diag), (topics.ODOM, on_odom),
-                          (topics.PLANNED_GOAL, on_goal), (topics.PLAN, on_path)):
-            self._handles.append(subscribe(self.session, topics.robot_key(self.ns, topic), topic.type, cb,
-                                           self.counters))
-        self._handles.append(subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
-                                       on_truth, self.counters))
+        self.watch = Watch(self.session, self.ns, self.counters)
         self.goal_pub = Publisher(self.session, topics.robot_key(self.ns, topics.GOAL_POSE), topics.GOAL_POSE.type,
                                   block=True)
         self.reference_pub = Publisher(self.session, topics.robot_key(self.ns, topics.REFERENCE_PATH),
                                        topics.REFERENCE_PATH.type, block=True)
 
     def close(self) -> None:
-        for h in self._handles:
-            with contextlib.suppress(Exception):
-                h.undeclare()
+        if self.watch is not None:
+            self.watch.close()
         if self.session is not None:
             self.session.close()
 
@@ -232,9 +258,9 @@ class Launcher:
             self.children[n].start()
         deadline = time.monotonic() + self.args.ready_timeout
         wanted = {self.alive_name.get(n, n) for n in names}
+        assert self.watch is not None
         while not self.stop.is_set():
-            with self.observed.lock:
-                missing = wanted - self.observed.alive
+            missing = self.watch.ready(wanted)
             if not missing:
                 return True
             for n in names:
@@ -301,12 +327,12 @@ class Launcher:
         several hundred milliseconds; a goal or reference sent then would start from a stale pose and the loop would
         run on late data until the backlog clears. False if it never settles within LIVE_TIMEOUT (the run goes on).
         """
+        assert self.watch is not None
         start = time.monotonic()
         live_since: float | None = None
         while not self.stop.is_set():
             now = time.monotonic()
-            with self.observed.lock:
-                odom = self.observed.odom
+            odom = self.watch.odometry()
             age = time.time() - odom[0] if odom is not None else math.inf
             if age <= self.live_latency():
                 live_since = live_since if live_since is not None else now
@@ -350,11 +376,13 @@ class Launcher:
         last_send = -math.inf
         arrived_since: float | None = None
 
+        watch = self.watch
+        assert watch is not None
+
         def step(now: float) -> bool:
             nonlocal last_send, arrived_since
-            with self.observed.lock:
-                planned = self.observed.planned_goal
-                state = self.observed.control_state
+            planned = watch.goal.get()
+            state, _used = watch.control()
             if planned is None and now - last_send > 1.0:
                 self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *goal))
                 log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *goal)
@@ -369,7 +397,7 @@ class Launcher:
             return True
 
         return self.supervise(step, sc.timeout, lambda: f"goal not reached within scenario.timeout={sc.timeout:.0f} s "
-                                                        f"(control state '{self.observed.control_state}')")
+                                                        f"(control state '{watch.control()[0]}')")
 
     def drive_case(self, case: Case) -> bool:
         """Send the case's goal or reference path once planning serves nothing, then run for its duration."""
@@ -377,10 +405,14 @@ class Launcher:
         duration = case.run_duration(drive)
         last_send = -math.inf
 
+        watch = self.watch
+        assert watch is not None
+
         def step(now: float) -> bool:
             nonlocal last_send
-            with self.observed.lock:
-                planned, path_stamp, odom = self.observed.planned_goal, self.observed.path_stamp, self.observed.odom
+            planned, path = watch.goal.get(), watch.path.get()
+            path_stamp = msgs.to_seconds(path.header.stamp) if path is not None else None
+            odom_stamp = watch.control()[1]  # the odometry control acted on: the run's message time
             served = planned is not None and (case.kind == "regulate" or path_stamp is not None)
             if not served and now - last_send > RESEND_AFTER:
                 if case.kind == "track":
@@ -391,18 +423,18 @@ class Launcher:
                     self.goal_pub.put(msgs.pose_stamped(time.time(), "odom", *case.goal))
                     log.info("goal sent: x=%.3f m, y=%.3f m, theta=%.3f rad", *case.goal)
                 last_send = now
-            if not served or odom is None:
+            if not served or odom_stamp is None:
                 return False
             t0 = msgs.to_seconds(planned.header.stamp) if case.kind == "regulate" else path_stamp
             assert t0 is not None
-            if odom[0] - t0 < duration:
+            if odom_stamp - t0 < duration:
                 return False
-            log.info("case %s ran for %.1f s of message time", case.name, odom[0] - t0)
+            log.info("case %s ran for %.1f s of message time", case.name, odom_stamp - t0)
             return True
 
         limit = duration + self.cfg.scenario.timeout
         return self.supervise(step, limit, lambda: f"case {case.name} did not run its {duration:.1f} s within "
-                                                   f"{limit:.0f} s (control state '{self.observed.control_state}')")
+                                                   f"{limit:.0f} s (control state '{watch.control()[0]}')")
 
     def judge(self, case: Case) -> dict[str, Any]:
         """The recorded run of `case` against its pure simulation (call after the recorder has stopped)."""
@@ -415,25 +447,58 @@ class Launcher:
                 "pure_simulation": pure.metrics()._asdict(), **scenarios.comparison(closed, pure)}
 
     def summary(self, goal: Pose2D, reached: bool) -> dict[str, Any]:
-        with self.observed.lock:
-            truth = list(self.observed.truth)
-            odom = self.observed.odom
-            diags = dict(self.observed.diagnostics)
+        """The run's summary from the log (call after the recorder has stopped) and the processes' last diagnostics."""
+        diags = self.watch.diagnostics() if self.watch is not None else {}
         result: dict[str, Any] = {"run_dir": str(self.run_dir), "goal": list(goal), "reached": reached}
-        if truth:
-            final = truth[-1][1]
+        truth, odom = final_poses(self.run_dir / "run.mcap", self.ns)
+        if truth is not None:
+            final = truth.pose(-1)
             result["final_ground_truth"] = list(final)
             result["goal_position_error_m"] = final.distance_to(goal)
             result["goal_heading_error_rad"] = abs(wrap_angle(final.theta - goal.theta))
-        if truth and odom is not None:
-            stamp, pose = odom
-            nearest = min(truth, key=lambda item: abs(item[0] - stamp))[1]
+        if truth is not None and odom is not None:
+            stamp, pose = odom.stamps[-1], odom.pose(-1)
+            nearest = truth.pose(int(np.argmin(np.abs(truth.stamps - stamp))))
             result["odom_vs_truth_position_m"] = pose.distance_to(nearest)
             result["odom_vs_truth_heading_rad"] = abs(wrap_angle(pose.theta - nearest.theta))
         result["overruns"] = {name: int(v.get("overruns", 0)) for name, v in sorted(diags.items())}
+        p99 = {name: {k[: -len(".p99_ms")]: float(x) for k, x in v.items() if k.endswith(".p99_ms")}
+               for name, v in sorted(diags.items())}
+        result["latency_ms"] = {name: stages for name, stages in p99.items() if stages}
+        stalls = {name: {"stalls": int(v.get("stalls", 0)), "last": v.get("stall", "")}
+                  for name, v in sorted(diags.items()) if int(v.get("stalls", 0))}
+        result["stalls"] = stalls
         result["message_counts"] = mcap_counts(self.run_dir / "run.mcap")
         (self.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         return result
+
+
+class Poses(NamedTuple):
+    stamps: np.ndarray  # [s]
+    xyt: np.ndarray  # (n, 3): x [m], y [m], theta [rad]
+
+    def pose(self, i: int) -> Pose2D:
+        return Pose2D(*(float(v) for v in self.xyt[i]))
+
+
+def final_poses(path: Path, namespace: str) -> tuple[Poses | None, Poses | None]:
+    """Ground truth and odometry as recorded (None for a key the log does not hold, or an unreadable log)."""
+    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "odom": topics.robot_key(namespace, topics.ODOM)}
+    try:
+        read = read_columns(path, keys.values())
+    except Exception as exc:
+        log.error("cannot read %s: %s", path, exc)
+        return None, None
+    out: list[Poses | None] = []
+    for key in keys.values():
+        ch = read.get(key)
+        if ch is None or not len(ch):
+            out.append(None)
+            continue
+        c = ch.columns
+        yaw = msgs.yaw_from_xyzw(*(c[f"pose.pose.orientation.{q}"] for q in "xyzw"))
+        out.append(Poses(ch.stamp(), np.column_stack([c["pose.pose.position.x"], c["pose.pose.position.y"], yaw])))
+    return out[0], out[1]
 
 
 def mcap_counts(path: Path) -> dict[str, int]:
@@ -481,6 +546,12 @@ def print_summary(result: dict[str, Any]) -> None:
     print("loop overruns per process:")
     for name, n in result["overruns"].items():
         print(f"  {name:<28} {n:>7}")
+    if result.get("latency_ms"):
+        print("latency per stage, p99 over the last second [ms]:")
+        for name, stages in result["latency_ms"].items():
+            print(f"  {name:<16} " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in stages.items()))
+    for name, stall in result.get("stalls", {}).items():
+        print(f"STALL: {name} held both wheels at zero {stall['stalls']} time(s), last: {stall['last']}")
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
@@ -508,6 +579,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
             pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
             log.info("all components ready (%s)", pids)
             launcher.wait_until_live()
+            assert launcher.watch is not None
+            launcher.watch.stop_odometry()
             reached = launcher.drive_case(case) if case is not None else launcher.drive(goal)
     finally:
         launcher.stop_all()

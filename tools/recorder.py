@@ -3,7 +3,8 @@
 Channels are ROS 2 topics (``/robot/odom``) with ros2msg schemas and CDR payloads, so Foxglove, Rerun, ros2 bag and
 the mcap library's ROS 2 decoder open the file with no ROS installed. The type of each key is read from the sample's
 Zenoh encoding (``application/cdr;<type>``), so the recorder can join any running stack. Log time is the receive
-time, publish time the publisher's Zenoh timestamp. Chunks are zstd-compressed and flushed every second, so a hard
+time (taken on Zenoh's receive thread, where a sample is only queued), publish time the publisher's Zenoh timestamp;
+the main loop writes what is queued at 20 Hz. Chunks are zstd-compressed and flushed every second, so a hard
 kill loses at most the last second (`trundle log recover` rebuilds a finished file from the rest).
 
 Metadata: `trundle` (git revision, host, start time, recorded key expressions), `config` (the recorder's own) and,
@@ -19,7 +20,9 @@ import logging
 import platform
 import queue
 import subprocess
+import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +32,7 @@ from tools.mcap_log import McapSink
 from trundle import topics
 from trundle.component import Component, run_main
 from trundle.config import Config
-from trundle.transport import ALIVE_PREFIX, config_key, publish_time_ns, typename_of
+from trundle.transport import ALIVE_PREFIX, config_key, direct, publish_time_ns, typename_of
 
 log = logging.getLogger("recorder")
 
@@ -44,6 +47,32 @@ def git_revision() -> str:
         return "unknown"
 
 
+INBOX_LIMIT = 200_000  # samples waiting to be written at most (minutes of a default run); beyond, counted and dropped
+
+
+class Inbox:
+    """Received samples with their receive time, appended on Zenoh's receive thread (no Python thread in between,
+    the receive time as exact as the wake-up), taken by the main loop."""
+
+    def __init__(self, limit: int = INBOX_LIMIT) -> None:
+        self.items: deque[tuple[Any, int]] = deque()
+        self.limit = limit
+        self.dropped = 0
+
+    def on_sample(self, sample: Any) -> None:
+        if len(self.items) >= self.limit:  # the writer has stalled (a full disk?): keep what is queued
+            self.dropped += 1
+            return
+        self.items.append((sample, time.time_ns()))
+
+    def take(self) -> list[tuple[Any, int]]:
+        items = self.items
+        out = []
+        while items:
+            out.append(items.popleft())
+        return out
+
+
 def run(cfg: Config, args: argparse.Namespace) -> int:
     out = Path(args.out)
     comp = Component("recorder", cfg)
@@ -54,78 +83,95 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         "config": {"config": cfg.to_json()},
     }
     sink = McapSink(out, metadata)
-    inbox: queue.SimpleQueue[tuple[str, str, bytes, int, int] | None] = queue.SimpleQueue()
-
-    def on_sample(sample: Any) -> None:
-        typename = typename_of(sample)
-        if typename is None:
-            comp.counters.inc("not_cdr")
-            return
-        received = time.time_ns()
-        inbox.put((str(sample.key_expr), typename, sample.payload.to_bytes(), received,
-                   publish_time_ns(sample) or received))
-
-    subs = [comp.session.declare_subscriber(k, on_sample) for k in keys]
-    # every component that announces itself gets its configuration recorded, as metadata "config/<component>"
-    joined: queue.SimpleQueue[str] = queue.SimpleQueue()
+    inbox = Inbox()
+    subs = [comp.session.declare_subscriber(k, direct(inbox.on_sample)) for k in keys]
+    # every component that announces itself gets its configuration recorded, as metadata "config/<component>", asked
+    # for on a thread of its own: a component that does not answer must not hold up the writing
+    configs = ConfigRecorder(comp)
     alive = f"{cfg.robot.namespace}/{ALIVE_PREFIX}/"
 
     def on_alive(sample: Any) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            joined.put(str(sample.key_expr)[len(alive):])
+            configs.joined.put(str(sample.key_expr)[len(alive):])
 
     subs.append(comp.session.liveliness().declare_subscriber(f"{alive}*", on_alive, history=True))
-    configs_recorded: set[str] = set()
+    configs.start()
     loop = comp.rate(20.0)
     comp.ready()
     log.info("recording %s to %s", ", ".join(keys), out)
     try:
         while not comp.stop.is_set():
             drain(inbox, sink, comp)
-            record_configs(comp, joined, configs_recorded, sink)
+            configs.write_to(sink)
             sink.maybe_flush()
-            comp.diagnostics(extra={"messages": sum(sink.counts.values())})
+            comp.diagnostics(extra={"messages": sum(sink.counts.values()), "dropped": inbox.dropped})
             loop.sleep()
     finally:
         for sub in subs:
             sub.undeclare()
+        configs.stop()
         drain(inbox, sink, comp)
+        configs.write_to(sink)
         sink.close()
         log.info("wrote %d messages on %d topics to %s", sum(sink.counts.values()), len(sink.counts), out)
+        if inbox.dropped:
+            log.error("%d messages dropped: the writer fell more than %d messages behind", inbox.dropped,
+                      inbox.limit)
         comp.close()
     return 0
 
 
-def record_configs(comp: Component, joined: queue.SimpleQueue[str], done: set[str], sink: McapSink) -> None:
-    """Ask each newly announced component for its configuration (answered by `Component.ready`) and record it."""
-    while True:
-        try:
-            name = joined.get_nowait()
-        except queue.Empty:
-            return
-        if name in done:
+class ConfigRecorder:
+    """Asks each newly announced component for its configuration (answered by `Component.ready`), on a thread."""
+
+    def __init__(self, comp: Component) -> None:
+        self.comp = comp
+        self.joined: queue.Queue[str | None] = queue.Queue()
+        self.answers: queue.Queue[tuple[str, str]] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="config-queries", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.joined.put(None)
+        self._thread.join(timeout=CONFIG_QUERY_TIMEOUT + 1.0)
+
+    def _run(self) -> None:
+        done: set[str] = set()
+        while (name := self.joined.get()) is not None:
+            if name in done:
+                continue
+            for reply in self.comp.session.get(config_key(self.comp.ns, name), timeout=CONFIG_QUERY_TIMEOUT):
+                if reply.ok is not None:
+                    self.answers.put((name, reply.ok.payload.to_string()))
+                    done.add(name)
+                    break
+            else:
+                self.comp.counters.inc("config_not_recorded")
+                log.warning("%s announced itself but did not answer with its config", name)
+
+    def write_to(self, sink: McapSink) -> None:
+        while True:
+            try:
+                name, config = self.answers.get_nowait()
+            except queue.Empty:
+                return
+            sink.add_metadata(f"config/{name}", {"config": config})
+
+
+def drain(inbox: Inbox, sink: McapSink, comp: Component) -> None:
+    for sample, received in inbox.take():
+        typename = typename_of(sample)
+        if typename is None:
+            comp.counters.inc("not_cdr")
             continue
-        for reply in comp.session.get(config_key(comp.ns, name), timeout=CONFIG_QUERY_TIMEOUT):
-            if reply.ok is not None:
-                sink.add_metadata(f"config/{name}", {"config": reply.ok.payload.to_string()})
-                done.add(name)
-                break
-        else:
-            comp.counters.inc("config_not_recorded")
-            log.warning("%s announced itself but did not answer with its config", name)
-
-
-def drain(inbox: queue.SimpleQueue[Any], sink: McapSink, comp: Component) -> None:
-    while True:
+        key = str(sample.key_expr)
         try:
-            item = inbox.get_nowait()
-        except queue.Empty:
-            return
-        try:
-            sink.write(*item)
+            sink.write(key, typename, sample.payload.to_bytes(), received, publish_time_ns(sample) or received)
         except Exception:  # an unknown type must not stop the recording of everything else
             comp.counters.inc("write_error")
-            log.exception("cannot record a %s message on %s", item[1], item[0])
+            log.exception("cannot record a %s message on %s", typename, key)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:

@@ -51,12 +51,14 @@ from tqdm import tqdm
 
 from tools.mcap_log import LogError, check_file
 from trundle import msgs, topics
-from trundle.canbus import open_bus
+from trundle.canbus import open_bus, send_frames
 from trundle.component import run_main, stop_on_signals
 from trundle.config import Config
 from trundle.transport import encoding_for, open_session
 
 log = logging.getLogger("replay")
+
+CAN_TYPES = (msgs.CAN_FRAME_ARRAY, msgs.CAN_FRAME)  # can/rx as recorded now, and before the bridge batched it
 
 LATE_TOLERANCE = 0.002  # [s] a message sent later than this after its deadline is counted late
 PROGRESS_PERIOD = 0.1  # [s] of wall time between progress bar refreshes
@@ -132,8 +134,8 @@ def read_selection(path: Path, patterns: Sequence[str] | None, start: float | No
                     log.warning("skipping %s: not a CDR channel with a schema (%s)", channel.topic,
                                 channel.message_encoding)
                     continue
-                if can_key and schema.name != msgs.CAN_FRAME:
-                    raise LogError(f"{path}: {channel.topic} holds {schema.name}, not {msgs.CAN_FRAME}")
+                if can_key and schema.name not in CAN_TYPES:
+                    raise LogError(f"{path}: {channel.topic} holds {schema.name}, not {msgs.CAN_FRAME_ARRAY}")
                 channels[cid] = channel
                 typenames[cid] = schema.name
             if not channels:
@@ -304,7 +306,9 @@ class ZenohOutput:
 
 
 class CanOutput:
-    """Recorded can_msgs/Frame messages -> python-can frames on the configured bus, stamped on the replay clock."""
+    """Recorded can/rx frames -> python-can frames on the configured bus, stamped on the replay clock. Frames read off
+    the bus together (one trundle_msgs/CanFrameArray) are sent together; logs of single can_msgs/Frame messages
+    (before the bridge batched them) replay too."""
 
     def __init__(self, cfg: Config, speed: float | None) -> None:
         self.description = f"CAN {cfg.can.interface} channel {cfg.can.channel}"
@@ -321,39 +325,46 @@ class CanOutput:
     def items(self, sel: Selection) -> list[tuple[int, Callable[[Any], None], Any]]:
         out = []
         bad = 0
-        for log_ns, _cid, data in sel.messages:
+        for log_ns, cid, data in sel.messages:
             try:
-                frame = msgs.decode(data, msgs.CAN_FRAME)
-                dlc = int(frame.dlc)
-                message = can.Message(
-                    arbitration_id=int(frame.id), is_extended_id=bool(frame.is_extended),
-                    is_remote_frame=bool(frame.is_rtr), is_error_frame=bool(frame.is_error), dlc=dlc,
-                    data=b"" if frame.is_rtr else bytes(frame.data[:dlc]), check=True,
-                )
+                typename = sel.typenames[cid]
+                decoded = msgs.decode(data, typename)
+                frames = decoded.frames if typename == msgs.CAN_FRAME_ARRAY else [decoded]
+                batch = [(msgs.to_seconds(f.header.stamp), self.message(f)) for f in frames]
             except Exception as exc:  # a damaged record is skipped, not fatal
                 bad += 1
                 log.debug("skipping a malformed frame at log time %d: %s", log_ns, exc)
                 continue
-            out.append((log_ns, self.send, (msgs.to_seconds(frame.header.stamp), message)))
+            if batch:
+                out.append((log_ns, self.send, batch))
         if bad:
             log.warning("skipped %d malformed can/rx records", bad)
         return out
 
+    @staticmethod
+    def message(frame: Any) -> can.Message:
+        dlc = int(frame.dlc)
+        return can.Message(
+            arbitration_id=int(frame.id), is_extended_id=bool(frame.is_extended),
+            is_remote_frame=bool(frame.is_rtr), is_error_frame=bool(frame.is_error), dlc=dlc,
+            data=b"" if frame.is_rtr else bytes(frame.data[:dlc]), check=True,
+        )
+
     def restart(self) -> None:
         self._origin = None
 
-    def send(self, arg: tuple[float, can.Message]) -> None:
-        stamp, message = arg
+    def send(self, batch: list[tuple[float, can.Message]]) -> None:
         now = time.time()
-        if self.speed is None or stamp <= 0.0:
-            message.timestamp = now
-        else:
-            if self._origin is None:
-                self._origin = (now, stamp)
-            message.timestamp = self._origin[0] + (stamp - self._origin[1]) / self.speed
+        for stamp, message in batch:
+            if self.speed is None or stamp <= 0.0:
+                message.timestamp = now
+            else:
+                if self._origin is None:
+                    self._origin = (now, stamp)
+                message.timestamp = self._origin[0] + (stamp - self._origin[1]) / self.speed
         self._drain()
         try:
-            self.bus.send(message, timeout=0.1)
+            send_frames(self.bus, [m for _, m in batch], timeout=0.1)
         except can.CanError as exc:
             self.send_errors += 1
             if self.send_errors == 1:

@@ -7,7 +7,8 @@ diff against the recorded outputs prints, per field, the number of outputs compa
 On its own log with unchanged code the diff is exactly zero; after a change to localization or control it shows what
 the change does to yesterday's data.
 
-- localization: input robot/wheels/ticks, output robot/odom. One output per ticks message; compared with each recorded
+- localization: input robot/wheels/ticks, output robot/odom. One output per ticks message that opens a localization
+  period in message time (every one at the default rates), as the process publishes; compared with each recorded
   odometry message at the same stamp (fields x, y, yaw [m, m, rad], v, omega [m/s, rad/s]).
 - control: inputs robot/odom, robot/planning/reference, robot/planning/goal. Which of them a tick acted on depends on
   when messages arrived, so the recorded robot/control/status names them (odom_stamp, reference_stamp, goal_stamp,
@@ -99,10 +100,9 @@ def resim_localization(path: Path, cfg: Config, sink: McapSink | None) -> Result
     produced: dict[int, Any] = {}
     ticks = sorted(log_msgs[ticks_key], key=lambda m: msgs.to_nanoseconds(m.header.stamp))  # stable: ties keep order
     for m in ticks:
-        core.on_ticks(m)
-        out = core.output()
-        if out is None or msgs.to_nanoseconds(out.header.stamp) in produced:
-            continue  # nothing yet, or ticks refused (out of order): the state did not move
+        out = core.on_ticks(m)
+        if out is None:
+            continue  # ticks refused (out of order), or not the first of their localization period
         stamp = msgs.to_nanoseconds(out.header.stamp)
         produced[stamp] = out
         if sink is not None:

@@ -1,7 +1,8 @@
 """Viewer process: logs the run into a Rerun recording (.rrd), optionally serving the web viewer on 127.0.0.1 only.
 
-Subscriber callbacks only buffer decoded messages into thread-safe deques; the main loop (20 Hz) drains them and does
-every Rerun call, so the SDK is driven from one thread. Time is the ``stamp`` timestamp timeline, taken from the message
+Live, Zenoh queues the samples of each stream (`trundle.transport.Inbox`: nothing runs in Python per message on
+receive); the main loop (20 Hz) takes them, decodes them and does every Rerun call, so the SDK is driven from one
+thread. Time is the ``stamp`` timestamp timeline, taken from the message
 header stamps (the wall-clock ``log_time``/``log_tick`` timelines are switched off).
 
 What is logged (entity paths):
@@ -57,7 +58,7 @@ from tools.mcap_log import iter_decoded, read_metadata, recorded_config
 from trundle import msgs, topics
 from trundle.component import Component, run_main, stop_on_signals
 from trundle.config import Config
-from trundle.transport import Counter, subscribe
+from trundle.transport import Counter, Inbox
 
 log = logging.getLogger("viewer")
 
@@ -660,6 +661,18 @@ STREAM_TOPICS = {topics.GROUND_TRUTH: GROUND_TRUTH, topics.ODOM: ODOM, topics.PL
 FILE_STEP = 2000  # messages fed between two logging steps in file mode
 
 
+def take(inbox: Inbox, typename: str, stream: str, vlog: ViewerLog, counters: Counter) -> None:
+    """Decode what one live stream received since the last call into the ViewerLog; bad payloads counted."""
+    for sample in inbox.drain():
+        try:
+            msg = msgs.decode(sample.payload.to_bytes(), typename)
+        except Exception as exc:  # a malformed payload must not stop the viewer
+            counters.inc("bad_payload")
+            log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
+            continue
+        vlog.push(stream, msg)
+
+
 def log_file(vlog: ViewerLog, path: Path, namespace: str, stop: threading.Event) -> int:
     """Feed a recorded MCAP through the same logging as live mode, in log order; the number of messages fed."""
     streams = {topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t): name
@@ -752,24 +765,25 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     rec, uri = open_recording(out, args.grpc_port if web else None)
     web_proc: subprocess.Popen[bytes] | None = None
     comp: Component | None = None
-    gt_sub: Any = None
+    inboxes: list[tuple[Inbox, str, str]] = []
     try:
         if web and uri is not None:
             web_proc = start_web_viewer(args.web_port, uri)
         comp = Component("viewer", cfg)
         vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose),
                          wheel_separation=cfg.robot.wheel_separation)
-        # Component.subscribe prefixes the robot namespace; ground truth lives under sim/.
-        gt_sub = subscribe(comp.session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type,
-                           vlog.callback(GROUND_TRUTH), comp.counters)
-        for topic, stream in STREAM_TOPICS.items():
-            if topic is not topics.GROUND_TRUTH:
-                comp.subscribe(topic, vlog.callback(stream))
+        # Zenoh queues what arrives until the loop takes it: nothing runs in Python per message on receive
+        inboxes = [(Inbox(comp.session, topics.sim_key(t) if t in topics.SIM_TOPICS else comp.key(t)), t.type, stream)
+                   for t, stream in STREAM_TOPICS.items()]
+        for _inbox, typename, _stream in inboxes:
+            msgs.prepare(typename)
         loop = comp.rate(LOOP_HZ)
         comp.ready()
         log.info("recording to %s%s", out, f", web viewer on http://{LOOPBACK}:{args.web_port}" if web else "")
         web_exit: int | None = None
         while not comp.stop.is_set():
+            for inbox, typename, stream in inboxes:
+                take(inbox, typename, stream, vlog, comp.counters)
             vlog.step()
             if (web_proc is not None and web_exit is None and not comp.stop.is_set()
                     and (web_exit := web_proc.poll()) is not None):
@@ -777,15 +791,17 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
                 log.error("web viewer process exited with %d; still recording to %s", web_exit, out)
             comp.diagnostics(extra=vlog.stats())
             loop.sleep()
+        for inbox, typename, stream in inboxes:
+            take(inbox, typename, stream, vlog, comp.counters)
         vlog.step(final=True)
         log.info("stopping: %s", vlog.stats())
     finally:
         close_recording(rec, out)
         if web_proc is not None:
             stop_web_viewer(web_proc)
-        if gt_sub is not None:
+        for inbox, _typename, _stream in inboxes:
             with contextlib.suppress(Exception):
-                gt_sub.undeclare()
+                inbox.undeclare()
         if comp is not None:
             comp.close()
     log.info("wrote %s (%d bytes)", out, out.stat().st_size)

@@ -1,7 +1,9 @@
 """The thin shell every process shares: CLI options, logging, signals, Zenoh session, liveliness, diagnostics.
 
-A component is a short loop: read inputs (subscriber callbacks store the latest messages), call the pure core, publish,
-sleep to the next absolute deadline. `Component` owns everything around that loop so each process module stays short.
+A component computes when its input arrives: a subscriber handler (on Zenoh's receive thread) calls the pure core and
+publishes, and the main thread only guards staleness and sends the 1 Hz diagnostics. `Component` owns everything
+around that so each process module stays short: the session, the stop flag, counters, the stages' latency
+(`stage`, served as JSON on `<namespace>/_stats/<component>` and summarised in the diagnostics) and readiness.
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ from typing import Any
 
 from trundle import msgs, topics
 from trundle.config import PYTHON_CAN, Config, ConfigError, load_config
+from trundle.latency import LatencyStats
 from trundle.rate import FixedRate
-from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, subscribe
+from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, stats_key, subscribe
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +85,30 @@ def stop_on_signals(stop: threading.Event, name: str) -> None:
         signal.signal(sig, handler)
 
 
+class LogBudget:
+    """At most `budget` lines per wall-clock second through `logger`; the rest are counted and summarised once a
+    second, so a flood of bad input cannot fill the disk."""
+
+    def __init__(self, logger: logging.Logger, budget: int = 20) -> None:
+        self.logger = logger
+        self.budget = budget
+        self._window = time.monotonic()
+        self._used = 0
+        self.suppressed = 0
+
+    def log(self, level: int, message: str, *args: Any) -> None:
+        now = time.monotonic()
+        if now - self._window >= 1.0:
+            if self.suppressed:
+                self.logger.warning("%d further log messages suppressed in the last second", self.suppressed)
+            self._window, self._used, self.suppressed = now, 0, 0
+        if self._used < self.budget:
+            self._used += 1
+            self.logger.log(level, message, *args)
+        else:
+            self.suppressed += 1
+
+
 class Latest:
     """The newest message of one subscription and its monotonic receive time; written by a callback thread."""
 
@@ -120,8 +147,10 @@ class Component:
         self._last_diag = 0.0
         self._token: Any = None
         self._config_queryable: Any = None
+        self._stats_queryable: Any = None
         self._subs: list[Any] = []
         self.loops: list[FixedRate] = []
+        self.stages: list[LatencyStats] = []
         stop_on_signals(self.stop, name)
 
     def key(self, topic: topics.Topic) -> str:
@@ -135,8 +164,9 @@ class Component:
         key = topics.sim_key(topic) if sim else self.key(topic)
         return Publisher(self.session, key, topic.type)
 
-    def subscribe(self, topic: topics.Topic, callback: Any) -> None:
-        self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters))
+    def subscribe(self, topic: topics.Topic, callback: Any, timed: bool = False) -> None:
+        """Call `callback(msg)` (`callback(msg, arrival)` when timed) on each message, on Zenoh's receive thread."""
+        self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters, timed))
 
     def latest(self, topic: topics.Topic) -> Latest:
         holder = Latest()
@@ -148,14 +178,35 @@ class Component:
         self.loops.append(loop)
         return loop
 
+    def stage(self, name: str, budget: float) -> LatencyStats:
+        """Latency of one stage [s]; a sample above `budget` [s] is an overrun."""
+        stats = LatencyStats(name, budget)
+        self.stages.append(stats)
+        return stats
+
+    def stats_json(self, since: float = float("-inf")) -> str:
+        """Every stage's kept latency samples after wall time `since`: {stage: {budget, count, overruns, samples}}."""
+        return json.dumps({s.name: {"budget": s.budget, "count": s.count, "overruns": s.overruns,
+                                    "samples": s.samples(since)} for s in self.stages})
+
     def ready(self) -> None:
         """Announce readiness: the launcher waits for this liveliness token. The effective config is then served on
         `<namespace>/_config/<name>` (JSON), so a recorder joining later records every component's configuration."""
         config_json = self.cfg.to_json()
         self._config_queryable = self.session.declare_queryable(
             config_key(self.ns, self.name), lambda query: query.reply(query.key_expr, config_json))
+        self._stats_queryable = self.session.declare_queryable(stats_key(self.ns, self.name), self._on_stats_query)
         self._token = self.session.liveliness().declare_token(alive_key(self.ns, self.name))
         log.info("%s ready", self.name)
+
+    def _on_stats_query(self, query: Any) -> None:
+        try:
+            since = float(dict(query.parameters).get("since", "-inf"))
+        except ValueError:
+            query.reply_err("since must be a wall-clock time [s]")
+            return
+        query.reply(stats_key(self.ns, self.name), self.stats_json(since))  # its own key: replies to a wildcard query
+        # from every component stay apart
 
     def diagnostics(self, extra: dict[str, Any] | None = None, level: int = msgs.OK, message: str = "running",
                     force: bool = False) -> None:
@@ -165,10 +216,12 @@ class Component:
             return
         self._last_diag = now
         values: dict[str, Any] = {
-            "loops": sum(loop.ticks for loop in self.loops),
-            "overruns": sum(loop.overruns for loop in self.loops),
+            "loops": sum(loop.ticks for loop in self.loops) + sum(stage.count for stage in self.stages),
+            "overruns": sum(loop.overruns for loop in self.loops) + sum(stage.overruns for stage in self.stages),
             "missed_deadlines": sum(loop.missed for loop in self.loops),
         }
+        for stage in self.stages:
+            values.update(stage.diagnostics())
         values.update(self.counters.snapshot())
         if extra:
             values.update(extra)
@@ -183,8 +236,9 @@ class Component:
             sub.undeclare()
         if self._token is not None:
             self._token.undeclare()
-        if self._config_queryable is not None:
-            self._config_queryable.undeclare()
+        for queryable in (self._config_queryable, self._stats_queryable):
+            if queryable is not None:
+                queryable.undeclare()
         self.session.close()
 
 

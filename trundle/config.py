@@ -108,8 +108,14 @@ class EmulatorConfig:
 
 @dataclass
 class BridgeConfig:
-    command_rate_hz: float = 100.0  # Set_Input_Vel rate; zeros are sent when commands are stale
-    command_timeout: float = 0.1  # a wheel command older than this is replaced by zero [s]
+    # Wheel commands are forwarded as they arrive. Once the newest is older than command_timeout [s], zeros go out at
+    # command_rate_hz instead (so the controllers' watchdogs see a live host commanding a stop).
+    command_rate_hz: float = 100.0
+    command_timeout: float = 0.1
+    # After an axis drops out (watchdog expiry, estop, any error) both wheels are held at zero. "watchdog": re-arm an
+    # axis whose only error is the watchdog expiry once fresh wheel commands flow again (the emulator's default);
+    # "never": leave it disarmed until the bridge is restarted (the safe choice on a real robot: someone looks first).
+    rearm: str = "watchdog"
     startup_timeout: float = 3.0  # time for both axes to report CLOSED_LOOP_CONTROL [s]
     input_mode: str = "PASSTHROUGH"  # or "VEL_RAMP"
     # Left and right encoder frames closer than this in time are one sample [s]; keep below the encoder period.
@@ -337,6 +343,8 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
+    if cfg.bridge.rearm not in ("watchdog", "never"):
+        raise ConfigError(f"bridge.rearm must be watchdog or never, got '{cfg.bridge.rearm}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):
         raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
     if not 0.0 < cfg.planning.headroom <= 1.0:

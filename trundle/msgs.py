@@ -1,8 +1,10 @@
 """ROS 2 message types in CDR: the one schema of every Zenoh payload and every MCAP channel.
 
-Standard types come from rosbags' ROS 2 Humble type store. Two non-standard types are registered here:
-``can_msgs/msg/Frame`` (as defined by ros2_socketcan's can_msgs, for raw CAN frames) and ``trundle_msgs/msg/WheelTicks``
-(raw integer encoder counts, kept exactly). Their definitions go into every MCAP file, so viewers decode them.
+Standard types come from rosbags' ROS 2 Humble type store. Three non-standard types are registered here:
+``can_msgs/msg/Frame`` (as defined by ros2_socketcan's can_msgs, for raw CAN frames), ``trundle_msgs/msg/CanFrameArray``
+(the frames read off or written to the bus together, in one message: a message costs a wake-up at each receiver, a
+frame inside one costs almost nothing) and ``trundle_msgs/msg/WheelTicks`` (raw integer encoder counts, kept exactly).
+Their definitions go into every MCAP file, so viewers decode them.
 """
 
 from __future__ import annotations
@@ -24,6 +26,13 @@ uint8 dlc
 uint8[8] data
 """
 
+CAN_FRAME_ARRAY_MSG = """\
+# CAN frames read off or written to the bus together (one read of the bus, the frames of one command), oldest first.
+# header.stamp is the newest frame's; header.frame_id the bus channel.
+std_msgs/Header header
+can_msgs/Frame[] frames
+"""
+
 WHEEL_TICKS_MSG = """\
 # Raw encoder counts of the drive wheels, exactly as the motor controllers report them (Get_Encoder_Count).
 std_msgs/Header header
@@ -40,6 +49,7 @@ TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 CAN_FRAME = "can_msgs/msg/Frame"
+CAN_FRAME_ARRAY = "trundle_msgs/msg/CanFrameArray"
 WHEEL_TICKS = "trundle_msgs/msg/WheelTicks"
 
 CDR_ENCODING_PREFIX = "application/cdr;"
@@ -49,6 +59,7 @@ CDR_ENCODING_PREFIX = "application/cdr;"
 def typestore() -> Any:
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg(CAN_FRAME_MSG, CAN_FRAME))
+    store.register(get_types_from_msg(CAN_FRAME_ARRAY_MSG, CAN_FRAME_ARRAY))
     store.register(get_types_from_msg(WHEEL_TICKS_MSG, WHEEL_TICKS))
     return store
 
@@ -222,6 +233,11 @@ def can_frame(t: float, arbitration_id: int, data: bytes, is_rtr: bool = False, 
         dlc=int(len(data) if dlc is None else dlc),
         data=payload,
     )
+
+
+def can_frame_array(t: float, frame_id: str, frames: list[Any]) -> Any:
+    """trundle_msgs/CanFrameArray of can_msgs/Frame messages (see can_frame), stamped t."""
+    return msg_class(CAN_FRAME_ARRAY)(header=header(t, frame_id), frames=list(frames))
 
 
 # diagnostic_msgs/DiagnosticStatus levels

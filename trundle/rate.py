@@ -1,8 +1,14 @@
-"""Fixed-rate loop timing with absolute deadlines: no drift, overruns counted.
+"""Scheduling: in message time (`PhaseLock`) and, where no message drives a loop, on the clock (`FixedRate`).
 
-Deadlines sit on a grid t0 + k T. Sleeping to the next grid point (not "T after the work finished") keeps the long-run
-rate exact. When the work overruns one or more deadlines, the missed ones are skipped, the loop realigns to the grid,
-and the overrun is counted. This is the only place that reads the clock for scheduling.
+`PhaseLock` decides which messages of a stream a stage computes on: the first one stamped at or after each boundary
+k T of its period in message time. A stage fed at 100 Hz with T = 20 ms computes on every other message, at a rate
+fixed by the stamps and phase-locked to the encoder stream that produced them; replay at any speed picks the same
+messages. No clock is read.
+
+`FixedRate` keeps a loop on a grid t0 + k T of the monotonic clock. Sleeping to the next grid point (not "T after
+the work finished") keeps the long-run rate exact. When the work overruns one or more deadlines, the missed ones are
+skipped, the loop realigns to the grid, and the overrun is counted. This is the only place that reads the clock for
+scheduling.
 """
 
 from __future__ import annotations
@@ -10,6 +16,32 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+
+
+class PhaseLock:
+    """True for the first stamp at or after each boundary k * period [ns] of message time, False for the rest.
+
+    Stamps are integer nanoseconds, so the choice is exact and the same on every replay of the same messages. A stamp
+    in an interval already used (a repeat, or an older message arriving late) is not chosen; one more than
+    `restart_after` [s] older than the last chosen starts a new time base (a log replayed again from its start).
+    """
+
+    __slots__ = ("_last", "period_ns", "restart_after_ns")
+
+    def __init__(self, rate_hz: float, restart_after: float = 1.0) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be > 0 Hz, got {rate_hz}")
+        self.period_ns = max(1, round(1e9 / rate_hz))
+        self.restart_after_ns = round(restart_after * 1e9)
+        self._last: int | None = None  # index k of the last interval used
+
+    def due(self, stamp_ns: int) -> bool:
+        k = stamp_ns // self.period_ns
+        last = self._last
+        if last is not None and k <= last and (last - k) * self.period_ns <= self.restart_after_ns:
+            return False
+        self._last = k
+        return True
 
 
 class FixedRate:

@@ -6,6 +6,11 @@ rendezvous process may leave. Multicast scouting is off, so nothing is sent on t
 
 Every payload is a ROS 2 message in CDR; the Zenoh encoding names its type (``application/cdr;nav_msgs/msg/Odometry``),
 so a recorder joining a running stack knows every schema without a table.
+
+Receiving costs a wake-up per delivery, so there are two ways in: `subscribe` runs the handler directly on Zenoh's
+receive thread (no Python thread in between: the real-time path computes there, in microseconds, and must never block),
+and `Inbox` leaves the samples in Zenoh's own queue until the owner's loop drains them (the tools, which look at many
+topics a few times a second and need no Python to run per sample).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -25,6 +31,7 @@ log = logging.getLogger(__name__)
 
 ALIVE_PREFIX = "_alive"
 CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answering the component's config as JSON
+STATS_PREFIX = "_stats"  # <namespace>/_stats/<component>: a queryable answering its latency samples as JSON
 
 
 def _host_of(endpoint: str) -> str:
@@ -145,13 +152,19 @@ def subscribe(
     session: zenoh.Session,
     key: str,
     typename: str,
-    callback: Callable[[Any], None],
+    callback: Callable[..., None],
     counters: Counter,
+    timed: bool = False,
 ) -> zenoh.Subscriber:
-    """Subscribe and decode; a payload that does not decode is logged and counted, never raised."""
+    """Subscribe and decode; a payload that does not decode is logged and counted, never raised.
+
+    The handler runs on Zenoh's receive thread (see `direct`). With `timed` it is called as callback(msg, arrival),
+    arrival being the wall-clock time [s] the sample came in, before decoding: a stage's latency starts there.
+    """
     msgs.prepare(typename)
 
     def on_sample(sample: zenoh.Sample) -> None:
+        arrival = time.time()
         try:
             msg = msgs.decode(sample.payload.to_bytes(), typename)
         except Exception as exc:  # malformed payloads must not kill the process
@@ -159,12 +172,79 @@ def subscribe(
             log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
             return
         try:
-            callback(msg)
+            if timed:
+                callback(msg, arrival)
+            else:
+                callback(msg)
         except Exception:
             counters.inc("callback_error")
             log.exception("handler for %s failed", key)
 
-    return session.declare_subscriber(key, on_sample)
+    return session.declare_subscriber(key, direct(on_sample))
+
+
+def direct(callback: Callable[[Any], None]) -> Any:
+    """A handler Zenoh calls on its own receive thread. zenoh-python otherwise hands every sample to a Python thread
+    of its own per subscription: one more thread wake-up per message, and a thread per subscriber."""
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
+class Inbox:
+    """The samples of one key expression, queued by Zenoh (FIFO, `capacity` samples) until the owner drains them.
+
+    Nothing runs in Python per received sample, so a tool that looks at a stream a few times a second pays only the
+    delivery. A full queue makes Zenoh wait (the publisher's DROP congestion control then drops for this link only):
+    size it for the longest pause of the draining loop.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 10_000) -> None:
+        self.key = key
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+
+    def drain(self, limit: int = 100_000) -> list[zenoh.Sample]:
+        """The samples received since the last call, oldest first (at most `limit`)."""
+        out: list[zenoh.Sample] = []
+        recv = self._sub.try_recv
+        while len(out) < limit:
+            sample = recv()
+            if sample is None:
+                break
+            out.append(sample)
+        return out
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+class Newest:
+    """The newest message of one key: Zenoh keeps the newest sample (a ring of one), decoded only when asked for.
+
+    For a watcher that looks a few times a second at a stream published at 100 Hz: one decode per look, nothing run
+    in Python per message received. Call `get` from one thread."""
+
+    def __init__(self, session: zenoh.Session, key: str, typename: str, counters: Counter) -> None:
+        self.key = key
+        self.typename = typename
+        self._counters = counters
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        self._msg: Any = None
+        msgs.prepare(typename)
+
+    def get(self) -> Any:
+        """The newest message received so far, or None."""
+        sample = None
+        while (newer := self._sub.try_recv()) is not None:
+            sample = newer
+        if sample is not None:
+            try:
+                self._msg = msgs.decode(sample.payload.to_bytes(), self.typename)
+            except Exception as exc:  # malformed payloads must not kill the process
+                self._counters.inc("bad_payload")
+                log.error("dropping malformed %s payload on %s: %s", self.typename, self.key, exc)
+        return self._msg
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
 
 
 def alive_key(namespace: str, component: str) -> str:
@@ -173,3 +253,7 @@ def alive_key(namespace: str, component: str) -> str:
 
 def config_key(namespace: str, component: str) -> str:
     return f"{namespace}/{CONFIG_PREFIX}/{component}"
+
+
+def stats_key(namespace: str, component: str) -> str:
+    return f"{namespace}/{STATS_PREFIX}/{component}"

@@ -1,11 +1,15 @@
 """The bus going away and coming back: `ip link set vcan0 down`, then up. The bridge reports the fault on its status
 topic (robot/diagnostics, level ERROR), keeps running, and resumes when the link is up with no restart: the axes,
-idled by their watchdogs during the outage, are re-armed and commands move the wheels again."""
+idled by their watchdogs during the outage, are re-armed once fresh commands flow (bridge.rearm = watchdog, the
+default) and commands move the wheels again."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 import time
+from collections.abc import Iterator
 
 import pytest
 
@@ -24,6 +28,26 @@ def bridge_status(diag) -> tuple[int, str] | None:
     return None
 
 
+@contextlib.contextmanager
+def commanding(session, left: float, right: float, rate_hz: float = 10.0) -> Iterator[None]:
+    """wheels/cmd [rad/s] at rate_hz from a thread while the block runs, as a live control process sends them."""
+    stop = threading.Event()
+    key = topics.robot_key("robot", topics.WHEEL_CMD)
+
+    def run() -> None:
+        while not stop.wait(1 / rate_hz):  # pacing a publisher, not synchronisation
+            msg = msgs.joint_state(time.time(), list(topics.WHEEL_JOINTS), velocity=[left, right])
+            session.put(key, msgs.encode(msg, msgs.JOINT_STATE))
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
 def test_link_down_is_reported_survived_and_recovered_without_a_restart(session, procs: Procs):
     diagnostics = Latest(session, topics.DIAGNOSTICS)
     wheels = Latest(session, topics.WHEEL_STATE)
@@ -39,9 +63,10 @@ def test_link_down_is_reported_survived_and_recovered_without_a_restart(session,
         time.sleep(2.0)  # an outage longer than the controllers' watchdog timeout
         assert procs.procs["bridge"].poll() is None, "the bridge died on a downed link"
         ip_link("vcan0", "up")
-    diagnostics.wait(lambda d: bridge_status(d) == (msgs.OK, "running"), 30, "bridge diagnostics OK again")
     bridge.wait_for("back after", 30)
-    bridge.wait_for("re-arming left_wheel_joint", 30)
+    with commanding(session, 0.0, 0.0):  # control, alive all along, keeps commanding: fresh commands flow
+        bridge.wait_for("re-arming left_wheel_joint", 30)
+        diagnostics.wait(lambda d: bridge_status(d) == (msgs.OK, "running"), 30, "bridge diagnostics OK again")
     restarted = time.monotonic()
     wheels.wait(lambda s: True, 20, "wheel state after the outage")
     command(session, 2.0, 2.0, seconds=4.0)

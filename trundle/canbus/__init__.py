@@ -9,9 +9,10 @@ import can
 from trundle.config import PYTHON_CAN, CanConfig, ZenohConfig
 
 
-def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> dict[str, Any]:
+def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> dict[str, Any]:
     """The keyword arguments for can.Bus. Whatever is not given here python-can fills from its own configuration
-    (environment variables and config files, as its docs describe), which is all of it for "python-can"."""
+    (environment variables and config files, as its docs describe), which is all of it for "python-can". The Zenoh
+    virtual bus shares `session` (the process's own) when given and the bus is on the process's endpoint."""
     kwargs = dict(cfg.options)
     if cfg.context:
         kwargs["config_context"] = cfg.context
@@ -22,6 +23,8 @@ def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> dict[str, Any]:
         kwargs["channel"] = cfg.channel
     if cfg.interface == "zenoh":
         kwargs.setdefault("endpoint", zenoh_cfg.endpoint)
+        if session is not None and kwargs["endpoint"] == zenoh_cfg.endpoint:  # a bus of its own is a wire apart
+            kwargs["session"] = session
     elif cfg.interface != "virtual" and cfg.bitrate:
         kwargs.setdefault("bitrate", cfg.bitrate)
     return kwargs
@@ -34,9 +37,10 @@ def describe(bus: can.BusABC, cfg: CanConfig) -> str:
     return f"{cfg.interface}/{cfg.channel}"
 
 
-def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> can.BusABC:
-    """Open the configured bus. The Zenoh virtual bus gets the stack's rendezvous endpoint unless configured."""
-    kwargs = bus_kwargs(cfg, zenoh_cfg)
+def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> can.BusABC:
+    """Open the configured bus. The Zenoh virtual bus gets the stack's rendezvous endpoint unless configured, and
+    shares `session` if given."""
+    kwargs = bus_kwargs(cfg, zenoh_cfg, session)
     try:
         return can.Bus(**kwargs)
     except OSError as exc:  # socketcan without kernel support raises plain OSError, not CanError
@@ -50,3 +54,13 @@ def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig) -> can.BusABC:
                 " Install its python-can plugin, or use one python-can lists (`python -m can.logger --help`).")
         raise can.CanInitializationError(f"no CAN interface '{kwargs.get('interface')}': {exc}.{hint}") from exc
 
+
+
+def send_frames(bus: can.BusABC, messages: list[can.Message], timeout: float | None = None) -> None:
+    """Send the frames of one instant together: in one message on the Zenoh virtual bus, one by one on any other."""
+    batch = getattr(bus, "send_batch", None)
+    if batch is not None:
+        batch(messages, timeout)
+        return
+    for m in messages:
+        bus.send(m, timeout)

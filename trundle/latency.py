@@ -1,0 +1,72 @@
+"""Latency of one stage of a process, as the process itself sees it: samples, percentiles, overruns.
+
+A stage records one sample per input it handles: how long after a reference instant it was done (its own compute
+since the input arrived, or the age of the measurement it acted on). Samples are kept in a bounded ring with the wall
+time they were taken at, so diagnostics can summarise the last second and a benchmark can ask a running process for
+every sample of a window (`Component` serves them on `<namespace>/_stats/<component>` as JSON). A sample above the
+stage's budget (its period, by default) is an overrun: the stage finished after its next input was due.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from typing import Any
+
+DEFAULT_CAPACITY = 30_000  # samples kept per stage: 5 min at 100 Hz
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-quantile (0..1) of sorted values, nearest rank (a value that occurred; NaN when empty)."""
+    if not sorted_values:
+        return math.nan
+    rank = max(1, math.ceil(q * len(sorted_values)))
+    return sorted_values[min(rank, len(sorted_values)) - 1]
+
+
+def summary(values: list[float]) -> dict[str, float]:
+    """n, p50, p90, p99 and max of latencies [s]."""
+    ordered = sorted(values)
+    return {"n": len(ordered), "p50": percentile(ordered, 0.5), "p90": percentile(ordered, 0.9),
+            "p99": percentile(ordered, 0.99), "max": ordered[-1] if ordered else math.nan}
+
+
+class LatencyStats:
+    """Latency samples [s] of one stage; thread-safe (stages record from Zenoh's receive threads)."""
+
+    def __init__(self, name: str, budget: float, capacity: int = DEFAULT_CAPACITY) -> None:
+        self.name = name
+        self.budget = budget  # [s] above this a sample counts as an overrun
+        self._lock = threading.Lock()
+        self._samples: deque[tuple[float, float]] = deque(maxlen=capacity)  # (wall time, latency)
+        self.count = 0
+        self.overruns = 0
+
+    def add(self, latency: float, at: float | None = None) -> None:
+        at = time.time() if at is None else at
+        with self._lock:
+            self._samples.append((at, latency))
+            self.count += 1
+            if latency > self.budget:
+                self.overruns += 1
+
+    def samples(self, since: float = -math.inf) -> list[tuple[float, float]]:
+        """(wall time, latency) of the samples taken after `since` that are still kept, oldest first."""
+        with self._lock:
+            kept = list(self._samples)
+        return [s for s in kept if s[0] > since]
+
+    def recent(self, seconds: float = 1.0) -> dict[str, float]:
+        """summary() of the last `seconds` of samples."""
+        return summary([lat for _, lat in self.samples(time.time() - seconds)])
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Key/values for the process diagnostics: the last second's p50/p99/max in ms, and the overruns so far."""
+        s = self.recent()
+        values: dict[str, Any] = {f"{self.name}.overruns": self.overruns}
+        if s["n"]:
+            for q in ("p50", "p99", "max"):
+                values[f"{self.name}.{q}_ms"] = f"{1000 * s[q]:.3f}"
+        return values
