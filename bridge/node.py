@@ -1,9 +1,10 @@
 """Bridge process: ODrive CAN Simple on the CAN bus <-> ROS 2 messages on Zenoh; the shell around `bridge.core`.
 
 From the bus: per-wheel JointState (rad, rad/s) from Get_Encoder_Estimates, raw WheelTicks from Get_Encoder_Count,
-motor status (DiagnosticArray) from each Heartbeat, and every raw frame (can/rx, one CanFrameArray per read of the
-bus). To the bus: each `wheels/cmd` as it arrives, one Set_Input_Vel per axis (zeros at bridge.command_rate_hz once
-the newest command is older than bridge.command_timeout), every frame also on can/tx. On start it brings both axes to
+motor status (DiagnosticArray, the heartbeats of one read of the bus together) from each Heartbeat, and every raw frame
+(can/rx, one CanFrameArray every bridge.mirror_period). To the bus: each `wheels/cmd` as it arrives, one Set_Input_Vel
+per axis (zeros at bridge.command_rate_hz once the newest command is older than bridge.command_timeout), every frame
+also on can/tx. On start it brings both axes to
 velocity control and CLOSED_LOOP_CONTROL and exits non-zero, naming the axis and its errors, if they do not come up.
 On stop it commands zero and puts both axes in IDLE.
 
@@ -47,6 +48,7 @@ from trundle.odrive.protocol import AxisState
 log = logging.getLogger("bridge")
 
 DRAIN_LIMIT = 10_000  # frames taken off the bus at once at most (over 20 s of both axes at the default rates)
+MIRROR_LIMIT = 1500  # frames in one can/rx or can/tx message at most (a saturated 1 Mbit/s bus fills 0.17 s)
 LEVELS = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
 DIAG_LEVELS = {"ok": msgs.OK, "warn": msgs.WARN, "error": msgs.ERROR}
 
@@ -68,10 +70,13 @@ class Bridge:
         self.pub_tx = comp.publisher(topics.CAN_TX)
         period = cfg.odrive.encoder_period
         self.frames_to_ticks = comp.stage("frames_to_ticks", period)  # encoder frames taken off the bus -> ticks out
-        self.frame_age = comp.stage("frame_age", period)  # encoder frames taken off the bus, against their stamp
+        self.frame_age = comp.stage("frame_age")  # encoder frames taken off the bus, against their stamp
         self.command_forward = comp.stage("command_forward", 1.0 / cfg.control.rate_hz)  # wheels/cmd in -> on the bus
         self.logs = LogBudget(log)
         self.report_now = threading.Event()  # the main loop publishes diagnostics at once when set
+        self._mirror_lock = threading.Lock()
+        self._mirror: dict[str, list[Any]] = {"rx": [], "tx": []}  # can_msgs/Frame not mirrored yet
+        self._next_mirror = 0.0
 
     def say(self, notes: list[Note]) -> None:
         for note in notes:
@@ -98,8 +103,7 @@ class Bridge:
             return
         wall = time.time()
         self.comp.counters.inc("tx_frames", len(out))
-        self.pub_tx.put(msgs.can_frame_array(wall, self.channel,
-                                             [msgs.can_frame(wall, m.arbitration_id, m.data) for m in out]))
+        self.mirror("tx", [msgs.can_frame(wall, m.arbitration_id, m.data) for m in out])
         if self.frame_log is not None:
             for m in out:
                 m.timestamp = wall
@@ -125,7 +129,10 @@ class Bridge:
     def wait_time(self) -> float:
         now = time.monotonic()
         with self.lock:
-            return max(0.0, self.core.next_deadline(now) - now)
+            deadline = self.core.next_deadline(now)
+        if self.cfg.bridge.mirror_period > 0:
+            deadline = min(deadline, self._next_mirror)
+        return max(0.0, deadline - now)
 
     def enable(self) -> None:
         with self.lock:
@@ -182,19 +189,38 @@ class Bridge:
         for w in d.states:
             self.pub_state.put(msgs.joint_state(w.stamp, joints, position=list(w.position),
                                                 velocity=list(w.velocity)))
-        for st in d.statuses:
-            node = self.core.nodes[st.side]
-            closed = st.state == AxisState.CLOSED_LOOP_CONTROL
-            level = msgs.ERROR if st.error else (msgs.OK if closed else msgs.WARN)
-            self.pub_status.put(msgs.diagnostic_array(st.stamp, [(
-                level, topics.WHEEL_JOINTS[st.side], f"{axis_state_name(st.state)}, {describe_errors(st.error)}",
-                f"odrive node {node}", {"axis_state": st.state, "axis_error": f"0x{st.error:08X}", **st.flags},
-            )]))
+        if d.statuses:  # the heartbeats of one read (both axes, at the default rates) in one message
+            statuses = []
+            for st in d.statuses:
+                closed = st.state == AxisState.CLOSED_LOOP_CONTROL
+                level = msgs.ERROR if st.error else (msgs.OK if closed else msgs.WARN)
+                statuses.append((level, topics.WHEEL_JOINTS[st.side],
+                                 f"{axis_state_name(st.state)}, {describe_errors(st.error)}",
+                                 f"odrive node {self.core.nodes[st.side]}",
+                                 {"axis_state": st.state, "axis_error": f"0x{st.error:08X}", **st.flags}))
+            self.pub_status.put(msgs.diagnostic_array(max(st.stamp for st in d.statuses), statuses))
         if d.mirrored:
-            newest = max((f.timestamp or arrival) for f in d.mirrored)
-            self.pub_rx.put(msgs.can_frame_array(newest, self.channel, [
-                msgs.can_frame(f.timestamp or arrival, f.arbitration_id, bytes(f.data), f.is_remote_frame,
-                               f.is_extended_id, f.is_error_frame, f.dlc) for f in d.mirrored]))
+            self.mirror("rx", [msgs.can_frame(f.timestamp or arrival, f.arbitration_id, bytes(f.data),
+                                              f.is_remote_frame, f.is_extended_id, f.is_error_frame, f.dlc)
+                               for f in d.mirrored])
+
+    def mirror(self, direction: str, frames: list[Any]) -> None:
+        """Queue frames for can/rx or can/tx; they go out every bridge.mirror_period (at once when it is 0)."""
+        with self._mirror_lock:
+            pending = self._mirror[direction]
+            pending.extend(frames)
+            full = len(pending) >= MIRROR_LIMIT
+        if full or self.cfg.bridge.mirror_period <= 0:
+            self.flush_mirror()
+
+    def flush_mirror(self) -> None:
+        """Publish the mirrored frames queued so far, one message per direction."""
+        with self._mirror_lock:
+            pending, self._mirror = self._mirror, {"rx": [], "tx": []}
+        for direction, pub in (("rx", self.pub_rx), ("tx", self.pub_tx)):
+            frames = pending[direction]
+            if frames:
+                pub.put(msgs.can_frame_array(msgs.to_seconds(frames[-1].header.stamp), self.channel, frames))
 
     def receive_failed(self, exc: Exception) -> None:
         self.comp.counters.inc("recv_error")
@@ -211,6 +237,9 @@ class Bridge:
             except can.CanError as exc:
                 self.receive_failed(exc)
             self.tick()
+            if time.monotonic() >= self._next_mirror:
+                self._next_mirror = time.monotonic() + self.cfg.bridge.mirror_period
+                self.flush_mirror()
             self.diagnostics()
 
     def diagnostics(self) -> None:
@@ -286,6 +315,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     finally:
         bridge.disable()
         comp.stop.set()
+        bridge.flush_mirror()
         bus.shutdown()
         if frame_log is not None:
             frame_log.close()

@@ -42,6 +42,7 @@ TAU = 2.0 * math.pi
 MAX_ABS_INPUT_VEL = 1000.0  # [motor turns/s]; beyond this a command is garbage, not a request
 MAX_ABS_TORQUE_FF = 100.0  # [Nm]
 SUPPORTED_INPUT_MODES = (InputMode.PASSTHROUGH, InputMode.VEL_RAMP)
+CLOSED = AxisState.CLOSED_LOOP_CONTROL
 
 
 class Event(NamedTuple):
@@ -180,10 +181,12 @@ class Axis:
 
         vel_estimate is the encoder PLL speed [motor turns/s], torque_constant Kt [Nm/A] converts torque_ff to current.
         """
-        if self.closed_loop and self.watchdog.expired(now):
+        if self.state != CLOSED:  # (the closed_loop property, inlined: this runs every step of both axes)
+            self.current = 0.0
+            return 0.0
+        if self.watchdog.expired(now):
             self._fail(AxisError.WATCHDOG_TIMER_EXPIRED, "watchdog_expired",
                        f"watchdog expired: no valid Set_Input_Vel for more than {self.watchdog.timeout:g} s")
-        if not self.closed_loop:
             self.current = 0.0
             return 0.0
         target = self.input_vel

@@ -35,7 +35,7 @@ def angle_to_counts(angle: float, cpr: int) -> int:
 
 
 class Encoder:
-    __slots__ = ("_angle", "_offset", "_pos", "_substeps", "_vel", "counts", "cpr", "pll_ki", "pll_kp")
+    __slots__ = ("_angle", "_gains", "_offset", "_pos", "_substeps", "_vel", "counts", "cpr", "pll_ki", "pll_kp")
 
     def __init__(self, cpr: int, bandwidth: float, angle: float = 0.0) -> None:
         if cpr <= 0:
@@ -46,6 +46,7 @@ class Encoder:
         self.pll_kp = 2.0 * bandwidth  # [1/s]
         self.pll_ki = 0.25 * self.pll_kp**2  # [1/s^2]
         self._substeps: dict[float, int] = {}
+        self._gains: tuple[float, int, float, float, float, float] | None = None  # (dt, n, h, kp h, ki h, snap)
         self.power_on(angle)
 
     def power_on(self, angle: float) -> None:
@@ -65,17 +66,21 @@ class Encoder:
 
     def update(self, angle: float, dt: float) -> None:
         """Sample the shaft angle `angle` [rad] reached after dt [s] and advance the PLL."""
-        n = self.substeps(dt)
-        h = dt / n
-        kp_h, ki_h = self.pll_kp * h, self.pll_ki * h
-        snap = 0.5 * ki_h
+        gains = self._gains
+        if gains is None or gains[0] != dt:  # the emulator's dt is fixed: computed once
+            n = self.substeps(dt)
+            h = dt / n
+            kp_h, ki_h = self.pll_kp * h, self.pll_ki * h
+            gains = self._gains = (dt, n, h, kp_h, ki_h, 0.5 * ki_h)
+        _, n, h, kp_h, ki_h, snap = gains
+        floor, cpr, offset = math.floor, self.cpr, self._offset
         start, span = self._angle, angle - self._angle
         pos, vel, counts = self._pos, self._vel, self.counts
         for i in range(1, n + 1):
             sample = angle if i == n else start + span * (i / n)
-            counts = angle_to_counts(sample, self.cpr) - self._offset
+            counts = floor(sample / TAU * cpr) - offset  # angle_to_counts, inlined: the emulator's hottest line
             pos += h * vel
-            delta = counts - math.floor(pos)
+            delta = counts - floor(pos)
             pos += kp_h * delta
             vel += ki_h * delta
             if abs(vel) < snap:

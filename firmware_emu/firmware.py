@@ -173,15 +173,16 @@ class Firmware:
         self.plant.advance(dl, dr, self.left.motor.omega, self.right.motor.omega)
         for drive in self.drives.values():
             self._collect(drive)
-        out: list[tuple[int, bytes] | None] = []
         heartbeat, encoder = self._heartbeat.due(now), self._encoder.due(now)
-        if heartbeat or encoder:
-            for drive in self.drives.values():
-                if heartbeat:
-                    out.append(self._encode_get(drive, Cmd.HEARTBEAT))
-                if encoder:
-                    out.append(self._encode_get(drive, Cmd.GET_ENCODER_ESTIMATES))
-                    out.append(self._encode_get(drive, Cmd.GET_ENCODER_COUNT))
+        if not (heartbeat or encoder):
+            return []
+        out: list[tuple[int, bytes] | None] = []
+        for drive in self.drives.values():
+            if heartbeat:
+                out.append(self._encode_get(drive, Cmd.HEARTBEAT))
+            if encoder:
+                out.append(self._encode_get(drive, Cmd.GET_ENCODER_ESTIMATES))
+                out.append(self._encode_get(drive, Cmd.GET_ENCODER_COUNT))
         return self._frames(out)
 
     def next_output_time(self) -> float:

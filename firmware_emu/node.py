@@ -99,7 +99,7 @@ class Emulator:
         self.pending_truth: list[Any] = []
         self.due_at = 0.0  # sim time of the newest pending output
         self.output_lateness = comp.stage("output_lateness", cfg.odrive.encoder_period)
-        self.command_age = comp.stage("command_age", 1.0 / cfg.control.rate_hz)
+        self.command_age = comp.stage("command_age")
         self.outputs = 0
         self.commands = {protocol.arbitration_id(n, protocol.Cmd.SET_INPUT_VEL) for n in firmware.drives}
         self._next_diag = 0.0

@@ -199,7 +199,7 @@ class ControlShell:
         self.cmd_vel = comp.publisher(topics.CMD_VEL)
         self.status_pub = comp.publisher(topics.CONTROL_STATUS)
         self.compute = comp.stage("odom_to_command", self.period)  # odometry in -> wheel command out
-        self.age = comp.stage("command_age", self.period)  # the encoder sample instant -> wheel command out
+        self.age = comp.stage("command_age")  # the encoder sample instant -> wheel command out
         self.odom: Any = None  # the newest odometry message
         self.last_odom = time.monotonic()  # when it arrived
         self.late = False  # odometry older than max_odometry_age: logged once per episode

@@ -100,7 +100,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     lock = threading.Lock()  # Zenoh may call back on more than one receive thread
     period = 1.0 / cfg.localization.rate_hz
     compute = comp.stage("ticks_to_odom", period)  # ticks in -> odometry out
-    age = comp.stage("odom_age", period)  # the encoder sample instant -> odometry out
+    age = comp.stage("odom_age")  # the encoder sample instant -> odometry out
 
     def on_ticks(ticks: Any, arrival: float) -> None:
         with lock:

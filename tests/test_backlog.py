@@ -15,6 +15,7 @@ from bridge.backlog import PLAUSIBLE_LAG, lag, newest_per_id
 from bridge.core import CAUGHT_UP_AFTER, BridgeCore, Note
 from bridge.node import Bridge
 from tests.test_e2e import free_port
+from trundle import msgs
 from trundle.component import Component
 from trundle.config import load_config
 from trundle.odrive import protocol
@@ -137,13 +138,18 @@ def bridge() -> Iterator[Bridge]:
         comp.close()
 
 
-def test_one_read_of_the_bus_takes_everything_queued_and_mirrors_it_in_one_message(bridge: Bridge):
-    frames = backlog(time.time() - 0.2, 2)
-    bridge.bus = QueueBus(frames)  # type: ignore[assignment]
+def test_one_read_of_the_bus_takes_everything_queued_and_the_mirror_goes_out_once_a_period(bridge: Bridge):
+    first, second = backlog(time.time() - 0.2, 2), backlog(time.time() - 0.05, 1)
+    bridge.bus = QueueBus(first)  # type: ignore[assignment]
     assert bridge.pump() == 8
-    (rx,) = bridge.published["rx"]  # type: ignore[attr-defined]
-    assert [f.id for f in rx.frames] == [f.arbitration_id for f in frames]
-    assert len(bridge.published["ticks"]) == 2  # type: ignore[attr-defined]
+    assert len(bridge.published["ticks"]) == 2  # type: ignore[attr-defined]  # published at once
+    bridge.bus = QueueBus(second)  # type: ignore[assignment]
+    assert bridge.pump() == 4
+    assert bridge.published["rx"] == []  # type: ignore[attr-defined]  # the mirror waits for bridge.mirror_period
+    bridge.flush_mirror()
+    (rx,) = bridge.published["rx"]  # type: ignore[attr-defined]  # both reads, in one message, in order
+    assert [f.id for f in rx.frames] == [f.arbitration_id for f in first + second]
+    assert msgs.to_seconds(rx.header.stamp) == pytest.approx(second[-1].timestamp, abs=1e-6)
 
 
 def test_a_receive_failing_mid_drain_still_handles_what_was_drained(bridge: Bridge):
@@ -158,6 +164,7 @@ def test_a_receive_failing_mid_drain_still_handles_what_was_drained(bridge: Brid
     bridge.bus = FailsAfter(frames)  # type: ignore[assignment]
     with pytest.raises(can.CanOperationError):
         bridge.pump()
+    bridge.flush_mirror()
     assert bridge.core.counters.get("rx_frames") == 8  # the two samples drained before the failure
     (ticks,) = bridge.published["ticks"]  # type: ignore[attr-defined]
     assert list(ticks.shadow_count) == [100, 100]  # the newer of them

@@ -1,11 +1,17 @@
-"""Closed loop through the whole stack (`trundle run --scenario NAME`) against the pure simulation of the same case.
+"""Closed loop through the whole stack (`trundle run --scenario NAME`) against the pure simulation of the same case,
+with a CPU hog (`python -c "while True: pass"`, default priority) busy on one of the machine's cores throughout: a
+result that holds only on a quiet machine does not hold.
 
-Two of the chapter's cases, run as real processes over Zenoh and the virtual CAN bus:
+Five of the chapter's cases, run as real processes over Zenoh and the virtual CAN bus: the four hardest for the
+closed loop (`trundle report`'s eight, parking_behind_k5, reeds_shepp_v, square_b02) and parking by posture regulation:
 - the figure of eight with nonlinear tracking (Fig. 11.15): one whole eight, 94 s;
+- a cubic path into a bay behind (Fig. 11.5, k = 5), a Reeds-Shepp path with two cusps (Fig. 11.12), the square
+  tracked by input/output linearization with b = 0.2 m (Fig. 11.17, two laps);
 - parking by posture regulation from behind (Fig. 11.20).
-Each must end within 5 cm of the pure simulation (`stack.core.cases.simulate_case`), judged from the recorded MCAP.
-Both logs are then re-simulated (`tools.resim`): localization and control re-run on their recorded inputs must give
-the recorded outputs bit for bit, and a calibration change must show in the diff where (11.14) says it does.
+Each must meet the report's criterion, ending within 5 cm of the pure simulation (`stack.core.cases.simulate_case`),
+judged from the recorded MCAP. The eight and the posture parking logs are then re-simulated (`tools.resim`):
+localization and control re-run on their recorded inputs must give the recorded outputs bit for bit, and a
+calibration change must show in the diff where (11.14) says it does.
 
 The eight also bounds the odometry's drift with integer ticks. The emulator stamps each encoder frame with the
 instant it sampled it, so odometry and ground truth share stamps and are compared sample by sample. Exact
@@ -43,6 +49,17 @@ HEADING_DRIFT_BOUND = 3e-5  # [rad]
 POSITION_DRIFT_BOUND = 1e-3  # [m]
 
 
+@pytest.fixture(scope="module")
+def busy_core():
+    """A busy loop at default priority for as long as this module's cases run."""
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        yield hog
+    finally:
+        hog.kill()
+        hog.wait()
+
+
 def run_scenario(name: str, out: Path) -> tuple[subprocess.CompletedProcess[str], Path, str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.run([sys.executable, "-m", "trundle", "run", "--scenario", name, "--zenoh", endpoint,
@@ -53,13 +70,21 @@ def run_scenario(name: str, out: Path) -> tuple[subprocess.CompletedProcess[str]
 
 
 @pytest.fixture(scope="module")
-def eight(tmp_path_factory):
+def eight(busy_core, tmp_path_factory):
     return run_scenario("eight", tmp_path_factory.mktemp("eight"))
 
 
 @pytest.fixture(scope="module")
-def parking(tmp_path_factory):
+def parking(busy_core, tmp_path_factory):
     return run_scenario("parking_behind", tmp_path_factory.mktemp("parking"))
+
+
+HARD_CASES = ("parking_behind_k5", "reeds_shepp_v", "square_b02")  # and the eight: the report's hardest closed loops
+
+
+@pytest.fixture(scope="module")
+def hard(busy_core, tmp_path_factory):
+    return {name: run_scenario(name, tmp_path_factory.mktemp(name)) for name in HARD_CASES}
 
 
 def judged(result) -> dict:
@@ -85,6 +110,19 @@ def test_closed_loop_ends_within_5_cm_of_the_pure_simulation(fixture, request):
     # and the closed loop meets the chapter's claim by itself
     ok, claim = closed.verdict()
     assert ok, f"{claim}: {closed.metrics()}"
+
+
+@pytest.mark.parametrize("name", HARD_CASES)
+def test_the_hardest_cases_end_within_5_cm_of_the_pure_simulation(name, hard, busy_core):
+    assert busy_core.poll() is None  # the hog ran all along
+    scenario = judged(hard[name])
+    case = CASES[name]
+    closed = load_run(hard[name][1] / "run.mcap", case, DEFAULT_DRIVE)
+    assert closed is not None
+    assert closed.t[-1] >= case.run_duration() - 0.05  # the whole case ran
+    end = simulate_case(case).pose_at(float(closed.t[-1]))
+    assert closed.final.distance_to(end) < 0.05, f"{closed.final} vs pure {end}: {closed.metrics()}"
+    assert scenario["final_vs_pure_m"] == pytest.approx(closed.final.distance_to(end), abs=1e-9)
 
 
 def test_eight_reference_path_is_recorded_and_tracked_below_1_cm_after_20_s(eight):
@@ -117,9 +155,9 @@ def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float
 def test_eight_odometry_drift_with_integer_ticks_stays_within_the_stated_bound(eight):
     judged(eight)
     pos, head, common = odometry_vs_truth(eight[1])
-    # compared all along the eight: most 10 ms samples (localization publishes its latest state at 100 Hz, so a late
-    # loop skips a stamp) and never a second without one
-    assert len(common) > 0.5 * 94 * 100 and max(np.diff(common)) < 1.0
+    # compared all along the eight: localization publishes on every ticks message, so nearly every 10 ms sample (a
+    # bridge behind the bus may shed a few) and never half a second without one
+    assert len(common) > 0.9 * 94 * 100 and max(np.diff(common)) < 0.5
     assert pos.max() < POSITION_DRIFT_BOUND, f"max {pos.max():.6f} m"
     assert head.max() < HEADING_DRIFT_BOUND, f"max {head.max():.2e} rad"
 

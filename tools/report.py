@@ -137,9 +137,9 @@ def run_closed_loop(case: Case, out: Path, args: argparse.Namespace) -> tuple[Pa
 def rows(o: Outcome) -> list[dict[str, Any]]:
     """One row per run. Pass criteria: the chapter's claim in pure simulation; the closed loop ending within 5 cm of
     the pure simulation. On the closed loop the chapter's claim (made for the ideal unicycle) is reported, not required:
-    the emulated drive's inertia and current limit, and 15-35 ms from encoder sample to wheel command (cmd_vel is logged
-    a median 15 ms, p95 25 ms after the odometry stamp it used; the bridge forwards at 100 Hz), show at every velocity
-    discontinuity (the square's corners, the start and stop of a planned trajectory)."""
+    the emulated drive's inertia and current limit, a few milliseconds from encoder sample to wheel command (the
+    emulator's command_age; `make bench` measures it) and control at 50 Hz, show at every velocity discontinuity (the
+    square's corners, the start and stop of a planned trajectory)."""
     out = []
     for label, run in (("pure simulation", o.pure), ("closed loop", o.closed)):
         row: dict[str, Any] = {"figure": o.case.figure, "case": o.case.name, "run": label}

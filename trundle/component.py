@@ -9,8 +9,10 @@ around that so each process module stays short: the session, the stop flag, coun
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
+import math
 import signal
 import threading
 import time
@@ -178,16 +180,16 @@ class Component:
         self.loops.append(loop)
         return loop
 
-    def stage(self, name: str, budget: float) -> LatencyStats:
-        """Latency of one stage [s]; a sample above `budget` [s] is an overrun."""
+    def stage(self, name: str, budget: float = math.inf) -> LatencyStats:
+        """Latency of one stage [s]; a sample above `budget` [s] is an overrun (an age, with no budget, has none)."""
         stats = LatencyStats(name, budget)
         self.stages.append(stats)
         return stats
 
     def stats_json(self, since: float = float("-inf")) -> str:
         """Every stage's kept latency samples after wall time `since`: {stage: {budget, count, overruns, samples}}."""
-        return json.dumps({s.name: {"budget": s.budget, "count": s.count, "overruns": s.overruns,
-                                    "samples": s.samples(since)} for s in self.stages})
+        return json.dumps({s.name: {"budget": s.budget if math.isfinite(s.budget) else None, "count": s.count,
+                                    "overruns": s.overruns, "samples": s.samples(since)} for s in self.stages})
 
     def ready(self) -> None:
         """Announce readiness: the launcher waits for this liveliness token. The effective config is then served on
@@ -197,6 +199,7 @@ class Component:
             config_key(self.ns, self.name), lambda query: query.reply(query.key_expr, config_json))
         self._stats_queryable = self.session.declare_queryable(stats_key(self.ns, self.name), self._on_stats_query)
         self._token = self.session.liveliness().declare_token(alive_key(self.ns, self.name))
+        gc.freeze()  # what start-up built lives as long as the process: later collections need not walk it again
         log.info("%s ready", self.name)
 
     def _on_stats_query(self, query: Any) -> None:

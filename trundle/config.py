@@ -127,6 +127,10 @@ class BridgeConfig:
     # it then drains the queue and decodes only the newest frame of each id (`bridge.backlog`; superseded frames are
     # counted as shed_frames, written to can_log, not published on can/rx). 0 = decode every frame however late [s].
     max_frame_lag: float = 0.1
+    # Raw frames are mirrored on can/rx and can/tx (for the log, replay and inspection, not for control) in one message
+    # per this period [s]: a message costs every receiver a wake-up, and at the default rates the mirror would be most
+    # of the messages on the machine. 0 = one message per read of the bus and per command.
+    mirror_period: float = 0.1
     # Also write every raw frame to this file, in a CAN tools' format chosen by its suffix: .log (candump, for
     # canplayer), .asc, .blf (Vector), .csv, .trc. "" = none (the MCAP's can/rx and can/tx hold them anyway).
     can_log: str = ""
@@ -331,7 +335,8 @@ def validate(cfg: Config) -> None:
         if not value > 0:
             raise ConfigError(f"config '{name}' must be > 0, got {value}")
     for name, value in (("control.max_odometry_age", cfg.control.max_odometry_age),
-                        ("bridge.max_frame_lag", cfg.bridge.max_frame_lag)):
+                        ("bridge.max_frame_lag", cfg.bridge.max_frame_lag),
+                        ("bridge.mirror_period", cfg.bridge.mirror_period)):
         if not value >= 0:
             raise ConfigError(f"config '{name}' must be >= 0 (0 turns it off), got {value}")
     if cfg.robot.left.node_id == cfg.robot.right.node_id:

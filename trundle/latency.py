@@ -36,7 +36,7 @@ def summary(values: list[float]) -> dict[str, float]:
 class LatencyStats:
     """Latency samples [s] of one stage; thread-safe (stages record from Zenoh's receive threads)."""
 
-    def __init__(self, name: str, budget: float, capacity: int = DEFAULT_CAPACITY) -> None:
+    def __init__(self, name: str, budget: float = math.inf, capacity: int = DEFAULT_CAPACITY) -> None:
         self.name = name
         self.budget = budget  # [s] above this a sample counts as an overrun
         self._lock = threading.Lock()

@@ -39,12 +39,12 @@ WHEEL_TICKS = Topic("wheels/ticks", msgs.WHEEL_TICKS, "100 Hz", "bridge",
                     "raw integer encoder counts (Get_Encoder_Count), kept exactly")
 WHEEL_CMD = Topic("wheels/cmd", msgs.JOINT_STATE, "50 Hz", "control",
                   "wheel speed command [rad/s] in velocity[], left then right (inverse of (11.14))")
-MOTOR_STATUS = Topic("motors/status", msgs.DIAGNOSTIC_ARRAY, "10 Hz per axis", "bridge",
-                     "axis state and error flags from each Heartbeat")
-CAN_RX = Topic("can/rx", msgs.CAN_FRAME_ARRAY, "~100 Hz", "bridge",
-               "every raw frame received (not those a bridge behind the bus sheds), one message per read of the bus")
-CAN_TX = Topic("can/tx", msgs.CAN_FRAME_ARRAY, "~50 Hz", "bridge",
-               "every raw frame sent to the bus, one message per command (both axes)")
+MOTOR_STATUS = Topic("motors/status", msgs.DIAGNOSTIC_ARRAY, "10 Hz", "bridge",
+                     "axis state and error flags from each Heartbeat, one status per axis")
+CAN_RX = Topic("can/rx", msgs.CAN_FRAME_ARRAY, "10 Hz", "bridge",
+               "every raw frame received (not those a bridge behind the bus sheds), batched every bridge.mirror_period")
+CAN_TX = Topic("can/tx", msgs.CAN_FRAME_ARRAY, "10 Hz", "bridge",
+               "every raw frame sent to the bus, batched every bridge.mirror_period")
 ODOM = Topic("odom", msgs.ODOMETRY, "100 Hz", "localization", "odometric pose in frame odom, exact integration")
 GOAL_POSE = Topic("goal_pose", msgs.POSE_STAMPED, "on demand", "user / launcher", "goal request (frame odom)")
 REFERENCE_PATH = Topic("reference_path", msgs.PATH, "on demand", "user / launcher",

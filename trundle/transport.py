@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -41,6 +42,10 @@ def _host_of(endpoint: str) -> str:
 
 
 TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see _zenoh_config
+# Zenoh's receive runtime has two worker threads by default, and with both every delivery woke both (one runs the
+# socket, the other the task): one thread does the same work with half the wake-ups. Read once, when the process opens
+# its first session; a ZENOH_RUNTIME set by the user wins.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx), tx: (handover: rx), app: (handover: rx))"
 
 
 def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
@@ -72,6 +77,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
     """
     global _log_initialised
     if not _log_initialised:
+        os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
         zenoh.init_log_from_env_or("error")
         _log_initialised = True
     proto = cfg.endpoint.split("/", 1)[0]

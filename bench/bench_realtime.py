@@ -1,0 +1,136 @@
+"""The real-time path of the default stack: sensing to actuation, CPU and memory per process, timing; quiet and with
+a busy core. Medians of RUNS runs with their spread, against baselines measured in the same run.
+
+- Sensing to actuation: each Set_Input_Vel's arrival at the emulator minus the stamp it carries, the instant of the
+  encoder sample it was computed from (`firmware_emu` command_age; matched causally, frame by frame). Baseline: five
+  bare one-way Zenoh hops (bench.hop: emulator -> bridge -> localization -> control -> bridge -> emulator), measured
+  between two processes at the stack's rate. Targets: quiet p50 <= 1.5x the hops' summed p50, p99 <= 5 ms; with one
+  busy core p99 <= 10 ms.
+- CPU [% of one core] and RSS per process over a window of steady driving (from /proc). Targets: the five stack
+  processes <= 30 % in total, with recorder, viewer and launcher <= 60 %; each <= 100 MB, the viewer <= 250 MB.
+- Timing: encoder frame interval jitter p99 <= 1 ms (from the emulator's output lateness), zero dropped steps, odometry
+  out <= 1 ms after its ticks came in and wheel commands <= 1 ms after their odometry (p99).
+
+`python -m bench realtime` runs it; RUNS and WINDOW can be set in the environment (TRUNDLE_BENCH_RUNS, ..._WINDOW).
+The JSON of every figure goes to runs/bench/realtime.json.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import statistics
+from typing import Any
+
+from bench import hop
+from bench.stack import ROOT, STACK, StackRun, Window, free_port, hogs, median_spread
+from trundle.latency import summary
+
+RUNS = int(os.environ.get("TRUNDLE_BENCH_RUNS", "3"))
+WINDOW = float(os.environ.get("TRUNDLE_BENCH_WINDOW", "12"))
+HOPS = 5
+TOOLS = ("record", "view", "run")
+MB = 1e6
+
+
+def ms(x: float) -> str:
+    return f"{1000 * x:6.2f}"
+
+
+def jitter(lateness: list[float]) -> list[float]:
+    """|interval - period| of consecutive outputs, from each output's lateness against its instant [s]."""
+    return [abs(b - a) for a, b in itertools.pairwise(lateness)]
+
+
+def figures(w: Window) -> dict[str, Any]:
+    s2a = w.latency("firmware_emu", "command_age")
+    lateness = w.stages.get("firmware_emu", {}).get("output_lateness", [])
+    return {
+        "sensing_to_actuation": s2a,
+        "cpu": w.cpu, "rss": w.rss,
+        "cpu_stack": w.total(STACK), "cpu_all": w.total(),
+        "jitter": summary(jitter(lateness)),
+        "ticks_to_odom": w.latency("localization", "ticks_to_odom"),
+        "odom_to_command": w.latency("control", "odom_to_command"),
+        "stages": {c: {s: summary(v) for s, v in st.items()} for c, st in w.stages.items()},
+    }
+
+
+def run_series(label: str, n_hogs: int) -> list[dict[str, Any]]:
+    out = []
+    for i in range(RUNS):
+        with hogs(n_hogs), StackRun() as stack:
+            w = stack.measure(WINDOW)
+            out.append(figures(w))
+        f = out[-1]
+        print(f"  {label} run {i + 1}: sensing->actuation p50 {ms(f['sensing_to_actuation']['p50'])} ms "
+              f"p99 {ms(f['sensing_to_actuation']['p99'])} ms; CPU stack {f['cpu_stack']:.1f} %, all "
+              f"{f['cpu_all']:.1f} %", flush=True)
+    return out
+
+
+def med(series: list[dict[str, Any]], *path: str) -> tuple[float, float, float]:
+    values = []
+    for f in series:
+        v: Any = f
+        for p in path:
+            v = v.get(p, {}) if isinstance(v, dict) else {}
+        if isinstance(v, (int, float)):
+            values.append(float(v))
+    return median_spread(values)
+
+
+def verdict(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def main() -> int:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    hops = [summary(hop.measure(endpoint, 100.0, WINDOW)) for _ in range(RUNS)]
+    hop_p50 = statistics.median(h["p50"] for h in hops)
+    print(f"baseline: bare one-way Zenoh hop at 100 Hz, p50 {ms(hop_p50)} ms (runs: "
+          + ", ".join(ms(h["p50"]).strip() for h in hops) + f"); {HOPS} hops: {ms(HOPS * hop_p50)} ms", flush=True)
+    quiet = run_series("quiet", 0)
+    busy = run_series("one busy core", 1)
+    failed = 0
+
+    def line(name: str, value: tuple[float, float, float], target: float | None, unit: str = "ms",
+             scale: float = 1000.0) -> None:
+        nonlocal failed
+        m, lo, hi = (scale * v for v in value)
+        ok = target is None or m <= target
+        failed += not ok
+        goal = "" if target is None else f"  target <= {target:g} {unit}: {verdict(ok)}"
+        print(f"  {name:<44} {m:8.2f} {unit}  [{lo:.2f} .. {hi:.2f}]{goal}")
+
+    print(f"\nmedian of {RUNS} runs [min .. max], {WINDOW:g} s windows of steady driving")
+    s2a_q = med(quiet, "sensing_to_actuation", "p50")
+    line("sensing->actuation p50, quiet", s2a_q, None)
+    ratio = s2a_q[0] / (HOPS * hop_p50)
+    ok = ratio <= 1.5
+    failed += not ok
+    print(f"  {'  ratio to 5 bare hops (p50)':<44} {ratio:8.2f} x  target <= 1.5 x: {verdict(ok)}")
+    line("sensing->actuation p99, quiet", med(quiet, "sensing_to_actuation", "p99"), 5.0)
+    line("sensing->actuation p99, one busy core", med(busy, "sensing_to_actuation", "p99"), 10.0)
+    line("encoder frame interval jitter p99", med(quiet, "jitter", "p99"), 1.0)
+    line("odometry after its ticks p99", med(quiet, "ticks_to_odom", "p99"), 1.0)
+    line("wheel command after its odometry p99", med(quiet, "odom_to_command", "p99"), 1.0)
+    line("CPU, the five stack processes", med(quiet, "cpu_stack"), 30.0, "%", 1.0)
+    line("CPU, with recorder, viewer and launcher", med(quiet, "cpu_all"), 60.0, "%", 1.0)
+    print("  per process, quiet:          CPU [%]        RSS [MB]")
+    for name in (*STACK, *TOOLS):
+        limit = 250 if name == "view" else 100
+        rss = med(quiet, "rss", name)
+        ok = rss[0] / MB <= limit
+        failed += not ok
+        print(f"    {name:<14} {med(quiet, 'cpu', name)[0]:8.1f}   {rss[0] / MB:8.1f}  (<= {limit} MB: {verdict(ok)})")
+    out = ROOT / "runs" / "bench" / "realtime.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"hops": hops, "quiet": quiet, "busy": busy}, indent=1, default=float))
+    print(f"figures of every run: {out.relative_to(ROOT)}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
