@@ -113,6 +113,7 @@ class StackRun:
         if not self._driving.wait(120):
             self.stop()
             raise RuntimeError("the stack did not start driving within 120 s:\n" + "".join(self.lines[-20:]))
+        self.session = open_session(ZenohConfig(endpoint=self.endpoint))  # discovers the stack while it settles
         return self
 
     def _read(self) -> None:
@@ -147,15 +148,16 @@ class StackRun:
     def stats(self, since: float) -> dict[str, dict[str, Any]]:
         """Every component's latency samples after wall time `since`, asked of the running stack (once more if one
         of the stack's components did not answer in time)."""
-        if self.session is None:
-            self.session = open_session(ZenohConfig(endpoint=self.endpoint))
         out: dict[str, dict[str, Any]] = {}
-        for _attempt in range(3):
+        deadline = time.monotonic() + 20.0
+        pause = threading.Event()
+        while time.monotonic() < deadline:  # until every component has answered (a new session discovers them)
             for reply in self.session.get(f"robot/{STATS_PREFIX}/*?since={since}", timeout=10.0):
                 if reply.ok is not None:
                     out[str(reply.ok.key_expr).rsplit("/", 1)[-1]] = json.loads(reply.ok.payload.to_string())
             if {"firmware_emu", "bridge", "localization", "planning", "control"} <= set(out):
                 break
+            pause.wait(0.2)
         return out
 
     def stop(self) -> int | None:

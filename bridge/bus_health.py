@@ -5,7 +5,9 @@ ENETDOWN on both) or when no frame at all has arrived for `silence_timeout` whil
 controllers powered off, a bus-off). It is healthy again at the first frame received after that: frames coming in is
 what proves the controllers can be heard. A frame sent before the fault began (still queued in the socket when the link
 went down) proves nothing, so frames carry their own stamp, compared with the wall-clock stamp of the fault. Each change
-is reported once, so the bridge logs a fault once and not at the command rate.
+is reported once, so the bridge logs a fault once and not at the command rate. Silence counts only over time the
+monitor was running: a gap between two checks longer than the timeout is the bridge itself not running (stopped,
+starved), not the bus going quiet, and is left out.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ class BusHealth:
         self.since_stamp: float | None = None  # the same instant on the frames' clock (wall time) [s]
         self.faults = 0
         self._last_frame: float | None = None
+        self._last_check: float | None = None
+        self._blind = 0.0  # time since the last frame during which this monitor was not running [s]
 
     @property
     def faulted(self) -> bool:
@@ -51,7 +55,7 @@ class BusHealth:
 
     def frame(self, now: float, stamp: float | None = None) -> Change | None:
         """A frame arrived (sent at `stamp`); a Change only when this ends a fault."""
-        self._last_frame = now
+        self._last_frame, self._blind = now, 0.0
         if self.reason is None:
             return None
         if stamp is not None and self.since_stamp is not None and stamp < self.since_stamp:
@@ -60,8 +64,14 @@ class BusHealth:
         return Change(False, reason, now - self.since)
 
     def check(self, now: float, stamp: float | None = None) -> Change | None:
-        """Called periodically: a Change when the bus has just gone silent."""
-        if self._last_frame is not None and now - self._last_frame > self.silence_timeout:
-            return self._fault(now, f"no frame received for {now - self._last_frame:.2f} s "
+        """Called periodically (more often than the timeout): a Change when the bus has just gone silent."""
+        if self._last_check is not None and now - self._last_check > self.silence_timeout:
+            self._blind += now - self._last_check
+        self._last_check = now
+        if self._last_frame is None:
+            return None
+        silent = now - self._last_frame - self._blind
+        if silent > self.silence_timeout:
+            return self._fault(now, f"no frame received for {silent:.2f} s "
                                     f"(more than bridge.bus_silence_timeout = {self.silence_timeout:g} s)", stamp)
         return None

@@ -115,6 +115,7 @@ class BridgeCore:
         self.health = BusHealth(b.bus_silence_timeout)
         self.armed = False  # both axes reached CLOSED_LOOP_CONTROL once (bring-up done)
         self.stall: str | None = None  # why both wheels are held at zero, None while driving
+        self.last_stall = ""  # the newest stall's reason, kept once it is over (for the run's summary)
         self.command: tuple[float, float] | None = None  # [rad/s] left, right
         self.command_at = -math.inf  # arrival of the newest command [s, the shell's monotonic clock]
         self.next_zero = -math.inf  # when the next stale-guard zeros are due
@@ -225,8 +226,8 @@ class BridgeCore:
             return
         down = [s for s in (LEFT, RIGHT) if not self.closed_loop(s)]
         if down and self.stall is None:
-            self.stall = "; ".join(f"{JOINTS[s]} {axis_state_name(self.axis_state[s])}, "
-                                   f"{describe_errors(self.axis_error[s])}" for s in down)
+            self.stall = self.last_stall = "; ".join(f"{JOINTS[s]} {axis_state_name(self.axis_state[s])}, "
+                                                     f"{describe_errors(self.axis_error[s])}" for s in down)
             policy = self.cfg.bridge.rearm
             then = ("re-arming once fresh commands flow (bridge.rearm = watchdog) if the watchdog expiry is its only "
                     "error" if policy == "watchdog" else "not re-arming (bridge.rearm = never): restart the bridge")

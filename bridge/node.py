@@ -247,8 +247,8 @@ class Bridge:
             level, message = self.core.status()
             extra: dict[str, Any] = {"left_state": self.core.axis_state[LEFT],
                                      "right_state": self.core.axis_state[RIGHT], **self.core.counters}
-            if self.core.stall is not None:
-                extra["stall"] = self.core.stall
+            if self.core.last_stall:
+                extra["stall"] = self.core.last_stall
         self.comp.diagnostics(extra=extra, level=DIAG_LEVELS[level], message=message,
                               force=self.report_now.is_set())
         self.report_now.clear()

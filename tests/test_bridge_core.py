@@ -1,10 +1,18 @@
-"""Bridge pure pieces: wheel/motor unit conversions and left/right pairing of encoder frames."""
+"""Bridge pure pieces: wheel/motor unit conversions, left/right pairing of encoder frames, and BridgeCore: commands
+forwarded at once, both wheels or neither, re-arming by policy, zeros once commands are stale."""
 
 import math
+from typing import Any
 
+import can
 import pytest
 
+from bridge.core import JOINTS, REARM_EVERY, BridgeCore
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
+from trundle import topics
+from trundle.config import load_config
+from trundle.odrive import protocol
+from trundle.odrive.protocol import AxisError, AxisState, Cmd
 
 
 def test_units_round_trip_and_direction():
@@ -28,3 +36,145 @@ def test_pairer_refuses_partners_outside_the_window():
     assert p.dropped == 1
     pair = p.add(LEFT, 1.021, 11)
     assert pair is not None and (pair.left, pair.right) == (11, 20)
+
+
+# ---- BridgeCore: forwarding, both wheels or neither, re-arming --------------------------------------------------
+
+
+WATCHDOG = int(AxisError.WATCHDOG_TIMER_EXPIRED)
+
+
+def heartbeat(node: int, state: AxisState, error: int = 0, stamp: float = 0.0) -> can.Message:
+    arb, data = protocol.encode(node, Cmd.HEARTBEAT, Axis_Error=error, Axis_State=int(state), Motor_Error_Flag=0,
+                                Encoder_Error_Flag=0, Controller_Error_Flag=0, Trajectory_Done_Flag=0)
+    return can.Message(timestamp=stamp, arbitration_id=arb, data=data, is_extended_id=False)
+
+
+def core(*overrides: str) -> BridgeCore:
+    return BridgeCore(load_config(None, list(overrides)))
+
+
+def hear(c: BridgeCore, now: float, left: tuple[AxisState, int], right: tuple[AxisState, int]) -> list[Any]:
+    """Both axes' heartbeats read at monotonic `now`; the notes."""
+    return c.on_frames([heartbeat(0, *left), heartbeat(1, *right)], 0.0, now).notes
+
+
+def velocities(frames: list[Any]) -> dict[int, float]:
+    """node -> Input_Vel [motor turns/s] of the Set_Input_Vel frames."""
+    out = {}
+    for f in frames:
+        d = protocol.decode(f.arbitration_id, f.data)
+        if d.cmd == Cmd.SET_INPUT_VEL:
+            out[d.node_id] = float(d.signals["Input_Vel"])
+    return out
+
+
+def sent(frames: list[Any]) -> list[tuple[int, Cmd]]:
+    return [(protocol.decode(f.arbitration_id, f.data).node_id, protocol.decode(f.arbitration_id, f.data).cmd)
+            for f in frames]
+
+
+CLOSED, IDLE = AxisState.CLOSED_LOOP_CONTROL, AxisState.IDLE
+UP = (CLOSED, 0)
+
+
+def command(c: BridgeCore, now: float, left: float = 1.0, right: float = 2.0, stamp: float = 123.25) -> list[Any]:
+    frames, _notes = c.on_command(list(topics.WHEEL_JOINTS), [left, right], stamp, now)
+    return frames
+
+
+def test_joint_names_are_the_topics():
+    assert JOINTS == topics.WHEEL_JOINTS
+
+
+def test_commands_go_out_at_once_with_their_stamp_once_both_axes_are_up_and_zero_before():
+    c = core()
+    assert velocities(command(c, 0.0)) == {0: 0.0, 1: 0.0}  # not armed yet: zeros
+    hear(c, 0.1, UP, UP)
+    frames = command(c, 0.2, 1.0, 2.0)
+    turns = 10.0 / (2 * math.pi)  # gear ratio 10, 1 rad/s at the wheel
+    assert velocities(frames) == pytest.approx({0: 1.0 * turns, 1: 2.0 * turns})
+    assert {f.stamp for f in frames} == {123.25}  # the encoder sample's instant, carried to the emulator
+
+
+def test_an_axis_that_drops_out_stops_both_wheels_until_it_is_back():
+    c = core()
+    hear(c, 0.0, UP, UP)
+    notes = hear(c, 1.0, UP, (IDLE, WATCHDOG))
+    assert any("axis down: right_wheel_joint IDLE, WATCHDOG_TIMER_EXPIRED" in n.message for n in notes)
+    assert velocities(command(c, 1.01)) == {0: 0.0, 1: 0.0}  # the left wheel is not driven alone
+    level, message = c.status()
+    assert level == "error" and "stalled" in message and "right_wheel_joint" in message
+    assert c.counters["stalls"] == 1
+    hear(c, 2.0, UP, UP)
+    assert c.status() == ("ok", "running")
+    assert velocities(command(c, 2.01, 1.0, 1.0))[0] > 0.0
+
+
+def tick(c: BridgeCore, now: float, left: tuple[AxisState, int], right: tuple[AxisState, int],
+         commanded: bool = True) -> tuple[list[Any], list[Any]]:
+    """A moment of a live bus at `now`: the axes' heartbeats (they come every 0.1 s), a command from control if
+    `commanded`, and what the clock calls for. (frames the clock sends, notes)."""
+    notes = hear(c, now, left, right)
+    if commanded:
+        command(c, now)
+    frames, more = c.due(now)
+    return frames, notes + more
+
+
+def test_a_watchdog_only_trip_is_re_armed_once_fresh_commands_flow():
+    c = core()  # bridge.rearm = watchdog
+    tick(c, 0.0, UP, UP)
+    tick(c, 1.0, (IDLE, WATCHDOG), UP, commanded=False)
+    frames, _ = tick(c, 1.2, (IDLE, WATCHDOG), UP, commanded=False)  # no fresh command: nothing to re-arm for
+    assert (0, Cmd.SET_AXIS_STATE) not in sent(frames)
+    frames, notes = tick(c, 1.3, (IDLE, WATCHDOG), UP)
+    assert [s for s in sent(frames) if s[1] != Cmd.SET_INPUT_VEL] == [
+        (0, Cmd.CLEAR_ERRORS), (0, Cmd.SET_CONTROLLER_MODE), (0, Cmd.SET_AXIS_STATE)]  # the left axis only
+    assert any("re-arming left_wheel_joint" in n.message for n in notes)
+    assert sent(tick(c, 1.3 + REARM_EVERY / 2, (IDLE, WATCHDOG), UP)[0]) == []  # not again before REARM_EVERY
+    assert (0, Cmd.SET_AXIS_STATE) in sent(tick(c, 1.3 + REARM_EVERY, (IDLE, WATCHDOG), UP)[0])
+    tick(c, 2.0, UP, UP)
+    assert c.stall is None and velocities(command(c, 2.1))[0] > 0.0
+
+
+def test_rearm_never_leaves_the_axis_down():
+    c = core("bridge.rearm=never")
+    tick(c, 0.0, UP, UP)
+    _, notes = tick(c, 1.0, (IDLE, WATCHDOG), UP)
+    assert any("bridge.rearm = never" in n.message for n in notes)
+    for k in range(20):
+        frames, _ = tick(c, 1.1 + 0.1 * k, (IDLE, WATCHDOG), UP)
+        assert (0, Cmd.SET_AXIS_STATE) not in sent(frames)
+        assert velocities(command(c, 1.1 + 0.1 * k)) == {0: 0.0, 1: 0.0}
+
+
+def test_an_axis_with_another_error_is_not_re_armed_and_a_failing_one_is_given_up():
+    c = core("bridge.startup_timeout=1.0")
+    tick(c, 0.0, UP, UP)
+    estop = (IDLE, int(AxisError.ESTOP_REQUESTED))
+    said = []
+    for k in range(10):
+        frames, notes = tick(c, 1.0 + 0.1 * k, estop, UP)
+        assert sent(frames) == []
+        said += [n for n in notes if "not re-arming left_wheel_joint" in n.message]
+    assert len(said) == 1 and "ESTOP_REQUESTED" in said[0].message  # said once, not at every attempt
+    c2 = core("bridge.startup_timeout=1.0")
+    tick(c2, 0.0, UP, UP)
+    attempts, gave_up = 0, []
+    for k in range(30):
+        frames, notes = tick(c2, 1.0 + 0.1 * k, UP, (IDLE, WATCHDOG))
+        attempts += (1, Cmd.SET_AXIS_STATE) in sent(frames)
+        gave_up += [n for n in notes if "giving up" in n.message]
+    assert attempts == 3 and len(gave_up) == 1  # 0, 0.5 and 1.0 s into the episode, then it says so once
+
+
+def test_stale_commands_turn_into_zeros_at_the_command_rate():
+    c = core()  # command_timeout 0.1 s, command_rate_hz 100
+    hear(c, 0.0, UP, UP)
+    command(c, 1.0)
+    assert c.due(1.05)[0] == []  # fresh: nothing from the clock
+    assert c.next_deadline(1.05) == pytest.approx(1.1)
+    zeros = c.due(1.1)[0]
+    assert velocities(zeros) == {0: 0.0, 1: 0.0}
+    assert c.due(1.105)[0] == [] and velocities(c.due(1.11)[0]) == {0: 0.0, 1: 0.0}

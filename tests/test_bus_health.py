@@ -43,3 +43,13 @@ def test_a_frame_queued_before_the_fault_does_not_end_it():
 def test_timeout_must_be_positive():
     with pytest.raises(ValueError, match="must be > 0"):
         BusHealth(0.0)
+
+
+def test_a_bridge_that_did_not_run_does_not_call_the_bus_silent():
+    h = BusHealth(silence_timeout=0.5)
+    h.frame(10.0)
+    assert h.check(10.2) is None
+    assert h.check(10.9) is None  # 0.7 s between checks: the bridge was stopped, so that was not heard silence
+    assert h.check(11.1) is None  # 0.4 s of silence heard since
+    change = h.check(11.3)  # 0.6 s heard: the bus is silent
+    assert change is not None and change.fault and "no frame received for 0.60 s" in change.reason

@@ -30,3 +30,38 @@ def test_a_signal_inside_the_stop_handler_does_not_reenter_it():
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+
+
+def test_real_time_priority_is_set_by_the_real_time_commands_only(monkeypatch):
+    import os
+
+    from trundle import realtime
+    from trundle.config import load_config
+
+    calls: list[tuple[int, int, int]] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: calls.append(
+        (pid, policy, param.sched_priority)))
+    monkeypatch.setattr(realtime, "threads", lambda: [])
+    cfg = load_config(None, [])
+    for command in ("record", "view", "planning", "run"):
+        assert realtime.apply(cfg, command) is False
+    assert calls == []
+    for command in ("emu", "bridge", "localization", "control"):
+        assert realtime.apply(cfg, command) is True
+    assert calls == [(0, os.SCHED_FIFO, 20)] * 4
+    assert realtime.apply(load_config(None, ["realtime.priority=0"]), "bridge") is False and len(calls) == 4
+
+
+def test_without_the_privilege_a_real_time_command_says_so_and_runs_normally(monkeypatch, caplog):
+    import os
+
+    from trundle import realtime
+    from trundle.config import load_config
+
+    def refuse(*_args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    with caplog.at_level("WARNING"):
+        assert realtime.apply(load_config(None, []), "control") is False
+    assert "no real-time priority" in caplog.text and "ulimit -r 20" in caplog.text

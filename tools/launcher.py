@@ -9,8 +9,9 @@ SIGTERM take the same path. Children get PR_SET_PDEATHSIG, so even a killed laun
 
 Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
 emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
-with no error); if anything is off it says what and starts nothing that would arm the motors (exit 1). There is no
-ground truth then: the summary reports odometry and control's own verdict. --can-log FORMAT also writes the raw frames
+with no error); if anything is off it says what and starts nothing that would arm the motors (exit 1). An axis that
+drops out is not re-armed by itself then (bridge.rearm = never unless you --set it). There is no ground truth then:
+the summary reports odometry and control's own verdict. --can-log FORMAT also writes the raw frames
 as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
 --ready-timeout gives slow machines longer to start.
 
@@ -624,6 +625,10 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, "launcher")
     args.overrides.extend(can_overrides(args))  # every child gets the bus too
     args.can_interface = args.can_channel = args.bitrate = None
+    if args.no_emulator:
+        # A real robot whose axis dropped out (a watchdog trip) is looked at before it moves again; the user's own
+        # --set bridge.rearm=watchdog still wins.
+        args.overrides.insert(0, "bridge.rearm=never")
     if args.goal and args.scenario:
         parser.error("--goal and --scenario exclude each other: a scenario brings its own goal or reference")
     if args.goal:

@@ -18,7 +18,7 @@ import threading
 import time
 from typing import Any
 
-from trundle import msgs, topics
+from trundle import msgs, realtime, topics
 from trundle.config import PYTHON_CAN, Config, ConfigError, load_config
 from trundle.latency import LatencyStats
 from trundle.rate import FixedRate
@@ -147,6 +147,7 @@ class Component:
         self.session = open_session(cfg.zenoh)
         self._diag = self.publisher(topics.DIAGNOSTICS)
         self._last_diag = 0.0
+        self._extra: dict[str, Any] = {}
         self._token: Any = None
         self._config_queryable: Any = None
         self._stats_queryable: Any = None
@@ -214,6 +215,8 @@ class Component:
     def diagnostics(self, extra: dict[str, Any] | None = None, level: int = msgs.OK, message: str = "running",
                     force: bool = False) -> None:
         """Publish loop and error counters, at most once per second unless forced."""
+        if extra is not None:
+            self._extra = extra  # the final diagnostics at close repeat the newest process-specific values
         now = time.monotonic()
         if not force and now - self._last_diag < 1.0:
             return
@@ -226,8 +229,7 @@ class Component:
         for stage in self.stages:
             values.update(stage.diagnostics())
         values.update(self.counters.snapshot())
-        if extra:
-            values.update(extra)
+        values.update(self._extra)
         self._diag.put(msgs.diagnostic_array(time.time(), [(level, self.name, message, self.name, values)]))
 
     def close(self) -> None:
@@ -266,4 +268,7 @@ def run_main(name: str, build: Any, argv: list[str] | None, description: str, ex
     if extra_args is not None:
         extra_args(parser)
     args, cfg = parse_config(parser, argv, name)
-    return 2 if cfg is None else int(build(cfg, args) or 0)
+    if cfg is None:
+        return 2
+    realtime.apply(cfg, name)  # before any Zenoh session opens: its threads inherit the policy
+    return int(build(cfg, args) or 0)

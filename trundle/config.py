@@ -196,6 +196,16 @@ class ScenarioConfig:
 
 
 @dataclass
+class RealtimeConfig:
+    # SCHED_FIFO priority (1-99) of the processes on the real-time path: the emulator (which stands for hardware), the
+    # bridge, localization and control; their Zenoh threads inherit it, so an input is handled the moment it arrives
+    # whatever else the computer does. Planning (a plan can take seconds) and the tools keep normal scheduling.
+    # Needs root or an rtprio limit (limits.conf, `ulimit -r`); without one a process says so once and runs normally.
+    # The kernel keeps 5 % of each CPU for normal tasks (sched_rt_runtime_us). 0 = normal scheduling everywhere.
+    priority: int = 20
+
+
+@dataclass
 class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     can: CanConfig = field(default_factory=CanConfig)
@@ -207,6 +217,7 @@ class Config:
     planning: PlanningConfig = field(default_factory=PlanningConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -348,6 +359,9 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
+    if not 0 <= cfg.realtime.priority <= 99:
+        raise ConfigError(f"realtime.priority must be 0 (off) or a SCHED_FIFO priority 1..99, "
+                          f"got {cfg.realtime.priority}")
     if cfg.bridge.rearm not in ("watchdog", "never"):
         raise ConfigError(f"bridge.rearm must be watchdog or never, got '{cfg.bridge.rearm}'")
     if cfg.bridge.input_mode not in ("PASSTHROUGH", "VEL_RAMP"):

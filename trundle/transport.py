@@ -42,10 +42,11 @@ def _host_of(endpoint: str) -> str:
 
 
 TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see _zenoh_config
-# Zenoh's receive runtime has two worker threads by default, and with both every delivery woke both (one runs the
-# socket, the other the task): one thread does the same work with half the wake-ups. Read once, when the process opens
-# its first session; a ZENOH_RUNTIME set by the user wins.
-ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx), tx: (handover: rx), app: (handover: rx))"
+# Zenoh's runtimes (receive with two worker threads, transmit, acceptor, network, application) each woke for every
+# delivery or put: one thread running them all does the same work with a third of the wake-ups. Read once, when the
+# process opens its first session; a ZENOH_RUNTIME set by the user wins.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx), tx: (handover: rx), " \
+                "app: (handover: rx))"
 
 
 def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:

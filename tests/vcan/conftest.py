@@ -55,7 +55,7 @@ VCAN_RATES = [
     "bridge.command_rate_hz=10", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
     "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "bridge.max_frame_lag=0.3",
     "localization.rate_hz=10", "control.rate_hz=10",
-    "planning.reference_rate_hz=10", "scenario.timeout=120",
+    "planning.reference_rate_hz=10", "scenario.timeout=120", "realtime.priority=0",
     "control.params.posture.k1=0.25", "control.params.posture.k2=0.625", "control.params.posture.k3=0.75",
     "control.goal_tolerance=0.02", "control.heading_tolerance=0.035", "control.max_odometry_age=2.0",
 ]

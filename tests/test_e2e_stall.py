@@ -1,0 +1,222 @@
+"""A watchdog trip never silently ends a run: the whole stack driving to a goal, with an axis knocked out mid-run.
+
+An idle ODrive axis drives no current: its wheel coasts (down in about 4 s from full speed, on the emulated
+friction), so ground truth shows a trip as a slowing robot, and a wheel held at zero as a wheel braked to rest.
+
+- The bridge frozen (SIGSTOP) for longer than the controllers' watchdog: both axes expire and idle. The bridge,
+  running again, sees it, holds both wheels at zero, reports the stall (robot/diagnostics ERROR, the launcher's
+  summary), and with bridge.rearm = watchdog re-arms once control's commands flow: the goal is still reached.
+  With bridge.rearm = never the robot comes to rest and stays there, and the run says why.
+- One axis idled by another node on the bus (Set_Axis_State IDLE to the right wheel): the left wheel is not driven
+  alone: it is commanded zero and brakes to rest, while the idle right one coasts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from tests.test_e2e import free_port, processes_mentioning
+from trundle import msgs, topics
+from trundle.config import ZenohConfig
+from trundle.odrive import protocol
+from trundle.odrive.protocol import AxisState, Cmd
+from trundle.transport import Counter, open_session, subscribe
+
+pytestmark = pytest.mark.e2e
+GOAL = (2.5, 0.0, 0.0)  # [m, m, rad]: about 8 s of driving at the default speed bound
+
+
+class Run:
+    """`trundle run` to GOAL on a private endpoint, with a session on it that watches ground truth and diagnostics."""
+
+    def __init__(self, out: Path, *overrides: str) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.out = out
+        argv = [sys.executable, "-m", "trundle", "run", "--zenoh", self.endpoint, "--out-dir", str(out),
+                "--viewer", "off", "--goal", ",".join(map(str, GOAL))]
+        for o in overrides:
+            argv += ["--set", o]
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.lock = threading.Lock()
+        self.truth: list[tuple[float, float, float, float]] = []  # (monotonic arrival, x, v, omega)
+        self.bridge_status: list[tuple[int, str]] = []
+        self.session: Any = None
+        self.subs: list[Any] = []
+
+    def connect(self) -> None:
+        """Join the stack once the launcher listens on its endpoint."""
+        deadline = time.monotonic() + 60
+        while self.session is None:
+            try:
+                self.session = open_session(ZenohConfig(endpoint=self.endpoint), rendezvous=False)
+            except Exception:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise
+                time.sleep(0.2)  # the launcher is still starting (importing): polling for its endpoint
+
+        def on_truth(m: Any) -> None:
+            with self.lock:
+                self.truth.append((time.monotonic(), m.pose.pose.position.x, m.twist.twist.linear.x,
+                                   m.twist.twist.angular.z))
+
+        def on_diag(m: Any) -> None:
+            with self.lock:
+                self.bridge_status += [(int(st.level[0]) if isinstance(st.level, bytes) else int(st.level),
+                                        st.message) for st in m.status if st.name == "bridge"]
+
+        self.subs = [subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH), msgs.ODOMETRY, on_truth, Counter()),
+                     subscribe(self.session, topics.robot_key("robot", topics.DIAGNOSTICS), msgs.DIAGNOSTIC_ARRAY,
+                               on_diag, Counter())]
+
+    def wait_truth(self, pred: Callable[[tuple[float, float, float, float]], bool], timeout: float) -> float:
+        """Monotonic time of the first ground-truth sample from now on that satisfies `pred`."""
+        with self.lock:
+            start = len(self.truth)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                hit = next((s for s in self.truth[start:] if pred(s)), None)
+            if hit is not None:
+                return hit[0]
+            time.sleep(0.02)  # polling the list the subscriber fills
+        raise AssertionError(f"no such ground truth within {timeout} s; last {self.truth[-1:]}")
+
+    def pid(self, component: str) -> int:
+        (pid,) = [p for p in processes_mentioning(f"trundle {component} --zenoh {self.endpoint}")]
+        return pid
+
+    def finish(self, timeout: float = 120) -> tuple[int, str, dict[str, Any]]:
+        out, err = self.proc.communicate(timeout=timeout)
+        for sub in self.subs:
+            sub.undeclare()
+        if self.session is not None:
+            self.session.close()
+        (run_dir,) = sorted(self.out.iterdir())
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert processes_mentioning(self.endpoint) == []
+        return self.proc.returncode, out + err, summary
+
+
+@contextlib.contextmanager
+def running(out: Path, *overrides: str) -> Iterator[Run]:
+    run = Run(out, *overrides)
+    try:
+        run.connect()
+        run.wait_truth(lambda s: s[2] > 0.2, 90)  # driving
+        yield run
+    finally:
+        if run.proc.poll() is None:
+            run.proc.send_signal(signal.SIGINT)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                run.proc.wait(timeout=60)
+
+
+def freeze(pid: int, seconds: float) -> None:
+    """The process does not run for `seconds`: a stall longer than the controllers' watchdog (0.2 s)."""
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(seconds)  # the length of the injected fault, not a synchronisation
+    finally:
+        os.kill(pid, signal.SIGCONT)
+
+
+def speeds(run: Run, after: float, before: float = math.inf) -> list[float]:
+    with run.lock:
+        return [v for at, _x, v, _w in run.truth if after <= at < before]
+
+
+def test_a_frozen_bridge_trips_both_watchdogs_and_the_run_recovers_and_says_so(tmp_path):
+    with running(tmp_path) as run:
+        frozen = time.monotonic()
+        freeze(run.pid("bridge"), 0.6)
+        thawed = time.monotonic()
+        run.wait_truth(lambda s: s[2] > 0.49, 15.0)  # re-armed: driving at full speed again
+        coasting = speeds(run, frozen + 0.3, thawed)
+        code, output, summary = run.finish()
+    assert coasting and max(coasting) - min(coasting) > 0.02  # the idle axes let the wheels coast down
+    assert code == 0, output[-4000:]
+    assert summary["reached"] and summary["goal_position_error_m"] < 0.05
+    stall = summary["stalls"]["bridge"]
+    assert stall["stalls"] >= 1 and "WATCHDOG_TIMER_EXPIRED" in stall["last"]
+    assert "STALL: bridge held both wheels at zero" in output
+    assert any(level == msgs.ERROR and message.startswith("stalled") for level, message in run.bridge_status)
+    bridge_log = (next(tmp_path.iterdir()) / "logs" / "bridge.log").read_text()
+    assert "axis down" in bridge_log and "re-arming left_wheel_joint" in bridge_log
+    assert "re-arming right_wheel_joint" in bridge_log
+
+
+def test_with_rearm_never_a_tripped_robot_comes_to_rest_and_stays(tmp_path):
+    with running(tmp_path, "bridge.rearm=never", "scenario.timeout=15") as run:
+        freeze(run.pid("bridge"), 0.6)
+        rest = run.wait_truth(lambda s: abs(s[2]) < 1e-3, 10.0)  # coasted to rest, nothing drives it again
+        time.sleep(2.0)  # a window to see that it stays
+        later = speeds(run, rest)
+        code, output, summary = run.finish()
+    assert later and max(abs(v) for v in later) < 1e-3
+    assert code == 1, output[-3000:]  # the goal is not reached, and the summary says why
+    assert not summary["reached"] and summary["stalls"]["bridge"]["stalls"] >= 1
+    bridge_log = (next(tmp_path.iterdir()) / "logs" / "bridge.log").read_text()
+    assert "not re-arming (bridge.rearm = never)" in bridge_log and "re-arming left" not in bridge_log
+
+
+def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
+    with running(tmp_path, "bridge.rearm=never", "scenario.timeout=15") as run:
+        wheels: list[tuple[float, float, float]] = []  # (monotonic arrival, left, right) [rad/s]
+        lock = threading.Lock()
+
+        def on_wheels(m: Any) -> None:
+            with lock:
+                wheels.append((time.monotonic(), float(m.velocity[0]), float(m.velocity[1])))
+
+        sub = subscribe(run.session, topics.robot_key("robot", topics.WHEEL_STATE), msgs.JOINT_STATE, on_wheels,
+                        Counter())
+        bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=run.endpoint)
+        try:
+            arb, data = protocol.encode(1, Cmd.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.IDLE))
+            deadline = time.monotonic() + 20
+            while not any("stalled" in message for _level, message in list(run.bridge_status)):
+                assert time.monotonic() < deadline, "the right axis never went down"
+                if bus.has_receivers:  # a frame sent before the emulator's subscription reaches us would be lost
+                    bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                time.sleep(0.2)  # resending until the bridge reports the axis down
+            idled = time.monotonic()
+            time.sleep(1.5)  # the window the wheels are watched in
+        finally:
+            bus.shutdown()
+            sub.undeclare()
+        with lock:
+            after = [w for w in wheels if w[0] > idled + 0.5]
+        _code, _output, summary = run.finish()
+    assert after
+    assert max(abs(left) for _t, left, _r in after) < 0.05  # the left wheel, commanded zero, braked to rest
+    assert min(right for _t, _l, right in after) > 1.0  # the idle right one still coasts
+    assert "right_wheel_joint IDLE" in summary["stalls"]["bridge"]["last"]
+
+
+def test_the_real_time_path_runs_under_sched_fifo_with_its_threads_and_the_rest_does_not(tmp_path):
+    with running(tmp_path) as run:
+        policies = {}
+        for name in ("emu", "bridge", "localization", "planning", "control", "record"):
+            pid = run.pid(name)
+            policies[name] = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{pid}/task")}
+        run.proc.send_signal(signal.SIGINT)
+        run.finish()
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root here (the processes said so and ran normally)")
+    for name in ("emu", "bridge", "localization", "control"):
+        assert policies[name] == {os.SCHED_FIFO}, (name, policies[name])  # every thread, Zenoh's included
+    assert policies["planning"] == {os.SCHED_OTHER} and policies["record"] == {os.SCHED_OTHER}

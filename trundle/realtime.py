@@ -1,0 +1,50 @@
+"""Real-time scheduling of the processes on the real-time path (config section `realtime`).
+
+The emulator, the bridge, localization and control run under SCHED_FIFO at realtime.priority: a waking handler
+preempts anything at normal priority at once, where the normal scheduler lets a busy process finish its slice first
+(a few milliseconds, per hop). It is set by the command's entry point (`trundle.component.run_main`), on the main
+thread before the Zenoh session opens, so the runtime threads that run the handlers inherit it (with
+SCHED_RESET_ON_FORK they would not: the flag resets new threads too; none of these processes starts another). Without
+the privilege (no root, no rtprio limit) the process logs once how to grant it and runs with normal scheduling.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+
+from trundle.config import Config
+
+log = logging.getLogger(__name__)
+
+REALTIME_COMMANDS = frozenset({"emu", "bridge", "localization", "control"})  # `trundle COMMAND`
+
+
+def threads() -> list[int]:
+    """The ids of this process's threads (Linux)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+
+
+def apply(cfg: Config, component: str) -> bool:
+    """Put this process under SCHED_FIFO if command `component` is on the real-time path and realtime.priority > 0;
+    whether it now is."""
+    priority = cfg.realtime.priority
+    if component not in REALTIME_COMMANDS or priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        for tid in threads():  # those started at import (numpy's BLAS pool): all of the process, not just this one
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        log.warning("%s: no real-time priority (SCHED_FIFO %d refused: %s); running with normal scheduling, so other "
+                    "work on this computer can delay it. Run as root, or grant rtprio (`ulimit -r %d`, "
+                    "/etc/security/limits.conf), or set realtime.priority = 0 to silence this", component, priority,
+                    exc.strerror or exc, priority)
+        return False
+    log.info("%s: SCHED_FIFO priority %d", component, priority)
+    return True
