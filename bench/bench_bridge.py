@@ -1,11 +1,11 @@
 """Bridge throughput on a saturated bus: at least 9,000 frames/s sustained with zero loss, against bare python-can.
 
 A 1 Mbit/s CAN bus carries at most about 9,000 8-byte frames per second. `bench.canload` sends that, frame by frame
-through python-can's `send`, on the default Zenoh virtual bus (the traffic of two ODrive axes at a very high encoder
-rate, and their heartbeats so the bridge arms). The same load goes, in turn, to:
+through python-can's `send`, on the default Zenoh virtual bus: the robot's two ODrive axes at their default rates
+(closed-loop heartbeats, so the bridge arms) on a bus other devices fill up. The same load goes, in turn, to:
 - baseline: a bare python-can receiver on the same bus, counting frames;
-- the bridge (`trundle bridge`, bridge.max_frame_lag = 0: every frame decoded, none shed), counted on its can/rx
-  mirror, every frame of which it received, decoded and published.
+- the bridge (`trundle bridge`, bridge.max_frame_lag = 0: no frame shed), counted on its can/rx mirror: every frame
+  received and mirrored, its own axes' decoded and published.
 Zero loss: as many frames out as went in. The rate is frames over the span from the first to the last one received.
 """
 

@@ -1,8 +1,9 @@
 """A saturated CAN bus on the Zenoh virtual bus, for the bridge throughput benchmark.
 
-`python -m bench.canload send ENDPOINT RATE SECONDS`: python-can's per-frame `send`, RATE frames/s for SECONDS, the
-traffic of two ODrive axes at a very high encoder rate (Get_Encoder_Estimates and Get_Encoder_Count of nodes 0 and 1,
-a closed-loop Heartbeat of each every 100 ms); prints how many it sent.
+`python -m bench.canload send ENDPOINT RATE SECONDS`: python-can's per-frame `send`, RATE frames/s for SECONDS: the
+robot's two ODrive axes at their default rates (nodes 0 and 1: Get_Encoder_Estimates and Get_Encoder_Count every
+10 ms, a closed-loop Heartbeat every 100 ms) on a bus that other devices (nodes 2-9, encoder estimates) fill up to
+RATE; prints how many it sent, heartbeats apart.
 `python -m bench.canload count ENDPOINT SECONDS`: a bare python-can receiver on the same bus; prints
 "received first_s last_s" once the bus has been quiet for a second (or SECONDS passed).
 """
@@ -19,14 +20,11 @@ from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisState, Cmd
 
 
-def frames() -> list[can.Message]:
-    """One cycle of the traffic: both axes' estimates and counts."""
-    out = []
-    for node in (0, 1):
-        for arb, data in (protocol.encode(node, Cmd.GET_ENCODER_ESTIMATES, Pos_Estimate=1.5, Vel_Estimate=2.5),
-                          protocol.encode(node, Cmd.GET_ENCODER_COUNT, Shadow_Count=1234, Count_In_CPR=1234)):
-            out.append(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-    return out
+def frames(node: int) -> list[can.Message]:
+    """One encoder sample of `node`: its estimates and counts."""
+    return [can.Message(arbitration_id=arb, data=data, is_extended_id=False) for arb, data in (
+        protocol.encode(node, Cmd.GET_ENCODER_ESTIMATES, Pos_Estimate=1.5, Vel_Estimate=2.5),
+        protocol.encode(node, Cmd.GET_ENCODER_COUNT, Shadow_Count=1234, Count_In_CPR=1234))]
 
 
 def heartbeats() -> list[can.Message]:
@@ -38,22 +36,30 @@ def heartbeats() -> list[can.Message]:
 
 def send(endpoint: str, rate: float, seconds: float) -> int:
     bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)
-    cycle, beat = frames(), heartbeats()
+    robot = frames(0) + frames(1)
+    others = [m for node in range(2, 10) for m in frames(node)]
+    beat = heartbeats()
     pause = threading.Event()
     sent, start = 0, time.monotonic()
-    next_beat = start
+    next_sample = next_beat = start
     try:
         while (elapsed := time.monotonic() - start) < seconds:
-            due = int(elapsed * rate) - sent  # frames owed by now
-            for i in range(due):
-                msg = cycle[(sent + i) % len(cycle)]
-                msg.timestamp = time.time()
-                bus.send(msg)
-            sent += max(due, 0)
-            if time.monotonic() >= next_beat:
+            now = time.monotonic()
+            if now >= next_beat:
                 next_beat += 0.1
                 for msg in beat:
                     bus.send(msg)
+            if now >= next_sample:  # the robot's own encoder frames, every 10 ms
+                next_sample += 0.01
+                for msg in robot:
+                    msg.timestamp = time.time()
+                    bus.send(msg)
+                sent += len(robot)
+            for i in range(int(elapsed * rate) - sent):  # the rest of the bus, up to the rate
+                msg = others[(sent + i) % len(others)]
+                msg.timestamp = time.time()
+                bus.send(msg)
+            sent = max(sent, int(elapsed * rate))
             pause.wait(0.001)
     finally:
         time.sleep(0.5)  # the last frames leave before the session closes

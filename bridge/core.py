@@ -183,14 +183,15 @@ class BridgeCore:
             if self.command is not None and self.armed:
                 self._count("stale_command_ticks")
             out += self.set_input_vel(0.0, 0.0)
-            self.next_zero = max(self.next_zero + self.zero_period, now)
+            later = self.next_zero + self.zero_period
+            self.next_zero = later if later > now else now + self.zero_period  # behind: on from now, no burst
         rearm, rearm_notes = self._rearm(now)
         return out + rearm, notes + rearm_notes
 
     def next_deadline(self, now: float) -> float:
         """When `due` next has something to do [s, monotonic]: a bound for the shell's wait."""
         deadline = max(self.next_zero, self.command_at + self.cfg.bridge.command_timeout)
-        if self.stall is not None or not self.armed:
+        if self._may_rearm(now):  # only then: a stall that waits for a person (or for commands) is no reason to spin
             deadline = min(deadline, max(now, self.next_rearm))
         return min(deadline, now + self.health.silence_timeout / 2)
 
@@ -239,9 +240,12 @@ class BridgeCore:
             self.gave_up.clear()
             self.refused.clear()
 
+    def _may_rearm(self, now: float) -> bool:
+        return (self.stall is not None and self.cfg.bridge.rearm == "watchdog" and not self.health.faulted
+                and self.fresh_command(now))
+
     def _rearm(self, now: float) -> tuple[list[Out], list[Note]]:
-        if (self.stall is None or self.cfg.bridge.rearm != "watchdog" or self.health.faulted
-                or not self.fresh_command(now) or now < self.next_rearm):
+        if not self._may_rearm(now) or now < self.next_rearm:
             return [], []
         self.next_rearm = now + REARM_EVERY
         if self.rearm_since is None:
@@ -341,12 +345,13 @@ class BridgeCore:
     def _decode(self, f: Any, out: Decoded) -> None:
         if f.is_error_frame or f.is_remote_frame:
             return
+        if f.is_extended_id or protocol.split_id(f.arbitration_id)[0] not in self.nodes:
+            self._count("other_frames")  # another device's traffic on a shared bus: mirrored, not ours to decode
+            return
         try:
-            decoded = protocol.decode(f.arbitration_id, bytes(f.data), is_extended=f.is_extended_id)
+            decoded = protocol.decode(f.arbitration_id, bytes(f.data))
         except ProtocolError as exc:
             out.notes.append(self._note("error", "bad_frame", f"ignoring frame 0x{f.arbitration_id:03X}: {exc}"))
-            return
-        if decoded.node_id not in self.nodes:
             return
         side = self.nodes.index(decoded.node_id)
         s, stamp = decoded.signals, f.timestamp

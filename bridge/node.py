@@ -10,8 +10,13 @@ On stop it commands zero and puts both axes in IDLE.
 
 Threads: the main thread waits on the bus and handles what arrives in one go (read: every queued frame; publish:
 ticks first, they are the measurement the loop waits for), and does what the clock calls for (stale zeros,
-re-arming, bus-silence checks, diagnostics). Wheel commands are forwarded on Zenoh's receive thread, the moment they
-arrive. Both share the core under one lock.
+re-arming, bus-silence checks, the mirror, diagnostics). Wheel commands are forwarded on Zenoh's receive thread, the
+moment they arrive. Both share the core under one lock. On the Zenoh virtual bus, once both axes are up, the frames
+are handled on Zenoh's receive thread too, as they arrive (`set_frames_handler`): one thread hand-off fewer per
+message, which a saturated bus needs (9,000 frames/s at 80 % of a core, against 8,100 frames/s falling behind at
+125 % through the main thread). Not during the bring-up: publishing from that thread while the peers are still
+meshing stalled it for 0.1-0.5 s, and the axes' watchdogs expired in 5 of 8 starts (0 of 15 with the handler set
+once up, 0 of 3 runs with recorders joining mid-run).
 
 When an axis drops out (watchdog expiry, estop, any error) both wheels are commanded zero and the stall is reported on
 diagnostics (level ERROR) until both axes are back; bridge.rearm says whether a watchdog-only trip is re-armed once
@@ -40,7 +45,9 @@ import can
 from bridge.core import LEFT, RIGHT, BridgeCore, Decoded, Note, Out, axis_state_name, describe_errors
 from bridge.frame_log import FrameLog
 from trundle import msgs, topics
-from trundle.canbus import open_bus, send_frames
+from trundle.canbus import open_bus, send_frames, wire
+from trundle.canbus.wire import WireFrame
+from trundle.canbus.zenoh_bus import ZenohBus
 from trundle.component import Component, LogBudget, add_can_args, run_main
 from trundle.config import Config
 from trundle.odrive.protocol import AxisState
@@ -77,12 +84,14 @@ class Bridge:
         self._mirror_lock = threading.Lock()
         self._mirror: dict[str, list[Any]] = {"rx": [], "tx": []}  # can_msgs/Frame not mirrored yet
         self._next_mirror = 0.0
+        self._next_diag = 0.0
 
     def say(self, notes: list[Note]) -> None:
         for note in notes:
             self.logs.log(LEVELS[note.level], "%s", note.message)
             if note.level == "error" or note.counter == "bus_faults":
                 self.report_now.set()
+                self._next_diag = 0.0  # the main loop sends them as soon as it next looks at the clock
 
     # ---- to the bus ----------------------------------------------------------------------------------------------
     def send(self, frames: list[Out]) -> None:
@@ -103,7 +112,7 @@ class Bridge:
             return
         wall = time.time()
         self.comp.counters.inc("tx_frames", len(out))
-        self.mirror("tx", [msgs.can_frame(wall, m.arbitration_id, m.data) for m in out])
+        self.mirror("tx", [WireFrame(wall, m.arbitration_id, bytes(m.data), m.dlc) for m in out])
         if self.frame_log is not None:
             for m in out:
                 m.timestamp = wall
@@ -126,13 +135,15 @@ class Bridge:
         self.send(frames)
         self.say(notes)
 
-    def wait_time(self) -> float:
+    def deadline(self) -> float:
+        """When the clock next calls for something [s, monotonic]: stale zeros, re-arming, a silence check, the
+        mirror, the diagnostics."""
         now = time.monotonic()
         with self.lock:
-            deadline = self.core.next_deadline(now)
+            deadline = min(self.core.next_deadline(now), self._next_diag)
         if self.cfg.bridge.mirror_period > 0:
             deadline = min(deadline, self._next_mirror)
-        return max(0.0, deadline - now)
+        return deadline
 
     def enable(self) -> None:
         with self.lock:
@@ -200,9 +211,7 @@ class Bridge:
                                  {"axis_state": st.state, "axis_error": f"0x{st.error:08X}", **st.flags}))
             self.pub_status.put(msgs.diagnostic_array(max(st.stamp for st in d.statuses), statuses))
         if d.mirrored:
-            self.mirror("rx", [msgs.can_frame(f.timestamp or arrival, f.arbitration_id, bytes(f.data),
-                                              f.is_remote_frame, f.is_extended_id, f.is_error_frame, f.dlc)
-                               for f in d.mirrored])
+            self.mirror("rx", wire.from_messages(d.mirrored, arrival))
 
     def mirror(self, direction: str, frames: list[Any]) -> None:
         """Queue frames for can/rx or can/tx; they go out every bridge.mirror_period (at once when it is 0)."""
@@ -220,7 +229,7 @@ class Bridge:
         for direction, pub in (("rx", self.pub_rx), ("tx", self.pub_tx)):
             frames = pending[direction]
             if frames:
-                pub.put(msgs.can_frame_array(msgs.to_seconds(frames[-1].header.stamp), self.channel, frames))
+                pub.put_bytes(wire.encode(frames[-1].stamp, self.channel, frames))
 
     def receive_failed(self, exc: Exception) -> None:
         self.comp.counters.inc("recv_error")
@@ -230,19 +239,29 @@ class Bridge:
         self.comp.stop.wait(0.1)  # a downed interface fails every call at once: do not spin
 
     def serve(self, until: float | None = None) -> None:
-        """Handle the bus and the clock until stopped (or until monotonic time `until`)."""
+        """Handle the bus and the clock until stopped (or until monotonic time `until`). The bus first: what the
+        clock calls for is done only when it is due (on a saturated bus the loop turns once per frame)."""
+        deadline = time.monotonic()
         while not self.comp.stop.is_set() and (until is None or time.monotonic() < until):
+            wait = max(0.0, min(deadline, until if until is not None else deadline) - time.monotonic())
             try:
-                self.pump(timeout=min(self.wait_time(), 1.0 if until is None else max(0.0, until - time.monotonic())))
+                self.pump(timeout=wait)
             except can.CanError as exc:
                 self.receive_failed(exc)
+            now = time.monotonic()
+            if now < deadline:
+                continue
             self.tick()
-            if time.monotonic() >= self._next_mirror:
-                self._next_mirror = time.monotonic() + self.cfg.bridge.mirror_period
+            if now >= self._next_mirror:
+                self._next_mirror = now + self.cfg.bridge.mirror_period
                 self.flush_mirror()
-            self.diagnostics()
+            if now >= self._next_diag:
+                self._next_diag = now + 1.0
+                self.diagnostics()
+            deadline = self.deadline()
 
     def diagnostics(self) -> None:
+        """The 1 Hz diagnostics (at once when an error was just said)."""
         with self.lock:
             level, message = self.core.status()
             extra: dict[str, Any] = {"left_state": self.core.axis_state[LEFT],
@@ -308,9 +327,12 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp.subscribe(topics.WHEEL_CMD, bridge.on_wheel_cmd, timed=True)
     code = 0
     try:
+        comp.go_realtime()  # from arming on, the axes' watchdogs need the zeros on time
         code = bridge.bring_up()
         if code == 0:
             comp.ready()
+            if isinstance(bus, ZenohBus):  # from now on frames are handled as they arrive (see the docstring)
+                bus.set_frames_handler(lambda frames: bridge.handle(frames, time.time()))
             bridge.serve()
     finally:
         bridge.disable()

@@ -130,7 +130,8 @@ def bridge() -> Iterator[Bridge]:
     comp = Component("bridge", cfg)
     b = Bridge(cfg, comp, QueueBus([]))  # type: ignore[arg-type]
     b.published = {"rx": [], "ticks": []}  # type: ignore[attr-defined]
-    b.pub_rx.put = b.published["rx"].append  # type: ignore[attr-defined, method-assign]
+    b.pub_rx.put_bytes = lambda payload: b.published["rx"].append(  # type: ignore[attr-defined, method-assign]
+        msgs.decode(payload, msgs.CAN_FRAME_ARRAY))
     b.pub_ticks.put = b.published["ticks"].append  # type: ignore[attr-defined, method-assign]
     try:
         yield b

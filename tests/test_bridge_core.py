@@ -178,3 +178,18 @@ def test_stale_commands_turn_into_zeros_at_the_command_rate():
     zeros = c.due(1.1)[0]
     assert velocities(zeros) == {0: 0.0, 1: 0.0}
     assert c.due(1.105)[0] == [] and velocities(c.due(1.11)[0]) == {0: 0.0, 1: 0.0}
+
+
+@pytest.mark.parametrize("policy", ["never", "watchdog"])
+def test_a_stall_with_nothing_to_re_arm_for_leaves_the_clock_idle(policy):
+    # The shell waits until next_deadline: a deadline of `now` while nothing can be done is a busy loop, which under
+    # SCHED_FIFO starved the thread that handles the frames (the bridge fell seconds behind the bus).
+    c = core(f"bridge.rearm={policy}")
+    tick(c, 0.0, UP, UP)
+    tick(c, 1.0, UP, (IDLE, 0), commanded=policy == "never")  # idled by another node: no error to clear
+    now = 1.0 + 1e-3
+    c.due(now)
+    assert c.stall is not None and c.next_deadline(now) > now + 1e-3
+    if policy == "watchdog":  # fresh commands: it does try, and then waits for the next attempt
+        frames, _ = tick(c, 1.2, UP, (IDLE, WATCHDOG))
+        assert (1, Cmd.SET_AXIS_STATE) in sent(frames) and c.next_deadline(1.2) > 1.2 + 1e-3

@@ -2,7 +2,7 @@
 
 The test plays localization (`odom`) and planning (`planning/reference`, `planning/goal`) from a feeder thread at
 100 Hz, stamping odometry and reference 10 ms apart as a real encoder stream would (control computes on the first
-odometry of each 20 ms in message time, and goes stale after 3 periods without any), and reads `cmd_vel`,
+odometry of each 20 ms in message time), and reads `cmd_vel`,
 `wheels/cmd`, `control/status` and `diagnostics`. A control output carries the stamp of the odometry it used, so each
 output is told apart by the stamp of the inputs that produced it.
 """
@@ -29,13 +29,15 @@ from stack.core.reference import RefSample
 from stack.core.speed_limiter import SpeedLimits, limit
 from tests.test_e2e import free_port
 from trundle import msgs, topics
-from trundle.config import RobotConfig, ZenohConfig
+from trundle.config import ControlConfig, RobotConfig, ZenohConfig
 from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
 
 pytestmark = pytest.mark.e2e
 NS = "robot"
 ROBOT = RobotConfig()
 DRIVE = DiffDrive(ROBOT.wheel_radius, ROBOT.wheel_separation)
+CONTROL = ControlConfig()
+TEST_STALE_PERIODS = 25  # 0.5 s at 50 Hz (see the `control` fixture)
 LIMITS = SpeedLimits(ROBOT.max_linear_speed, ROBOT.max_angular_speed, ROBOT.max_wheel_speed)
 
 
@@ -187,12 +189,14 @@ def control(tmp_path):
     """start(*overrides) -> Rig: the control process with `--set` overrides, stopped (exit 0 asserted) at the end.
 
     The tests' inputs carry synthetic stamps (3000 s since the epoch, ...), so the wall-clock age check of odometry
-    is off unless a test turns it on (control.max_odometry_age, tested on its own below)."""
+    is off unless a test turns it on (control.max_odometry_age, tested on its own below). So is a stale guard as
+    tight as the default (3 periods, 60 ms): the feeder is a Python thread in a test process on a busy machine, and a
+    test of refusal or tracking must not fail on a feeder that paused. The staleness test sets the default back."""
     with contextlib.ExitStack() as stack:
 
         def start(*overrides: str) -> Rig:
             session = stack.enter_context(launched("control", tmp_path / "control.log", "control.max_odometry_age=0",
-                                                   *overrides))
+                                                   f"control.stale_periods={TEST_STALE_PERIODS}", *overrides))
             rig = Rig(session)
             stack.callback(rig.close)
             return rig
@@ -305,7 +309,7 @@ def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
 
 
 def test_stale_odometry_commands_zero(control):
-    rig = control("control.controller=nonlinear")
+    rig = control("control.controller=nonlinear", f"control.stale_periods={CONTROL.stale_periods}")
     s = 3000.0
     ref = reference(s, 0.0, 0.0, 0.0, 0.3, 0.0)
     rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)

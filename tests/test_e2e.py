@@ -70,6 +70,11 @@ def test_run_succeeds_and_leaves_files(run_result):
     assert "trundle run summary" in proc.stdout
     assert "odometry live" in proc.stderr  # the goal went out once the measurement path had no backlog
     assert processes_mentioning(endpoint) == []
+    # no axis dropped out, not even while the stack was starting (the bridge feeds the armed axes' watchdogs from
+    # the moment it arms them, whatever the other processes starting beside it are doing)
+    summary = json.loads((run_dirs[0] / "summary.json").read_text())
+    assert summary["stalls"] == {}, summary["stalls"]
+    assert "watchdog expired" not in (run_dirs[0] / "logs" / "emu.log").read_text()
 
 
 def read_mcap(path: Path):

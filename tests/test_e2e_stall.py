@@ -207,12 +207,22 @@ def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
     assert "right_wheel_joint IDLE" in summary["stalls"]["bridge"]["last"]
 
 
+ZENOH_OWN_REALTIME = "Watchdog "  # zenoh's shared-memory watchdog threads, real-time in every process by its choice
+
+
+def thread_name(pid: int, tid: str) -> str:
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+    return ""
+
+
 def test_the_real_time_path_runs_under_sched_fifo_with_its_threads_and_the_rest_does_not(tmp_path):
     with running(tmp_path) as run:
         policies = {}
         for name in ("emu", "bridge", "localization", "planning", "control", "record"):
             pid = run.pid(name)
-            policies[name] = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{pid}/task")}
+            policies[name] = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{pid}/task")
+                              if not thread_name(pid, t).startswith(ZENOH_OWN_REALTIME)}
         run.proc.send_signal(signal.SIGINT)
         run.finish()
     if os.geteuid() != 0:

@@ -6,12 +6,14 @@ import subprocess
 import sys
 import threading
 import time
+from types import SimpleNamespace
 
 import can
 import pytest
 
 from tests.test_e2e import free_port
 from trundle import msgs
+from trundle.canbus import wire
 from trundle.config import ZenohConfig
 from trundle.transport import Counter, EndpointInUseError, Publisher, open_session, subscribe, typename_of
 
@@ -159,5 +161,27 @@ def test_recv_with_a_tiny_timeout_after_draining_returns(endpoint):
             assert bus.recv(timeout=0.0) is frame
             assert bus.recv(timeout=timeout) is None
         assert time.monotonic() - started < 30.0
+    finally:
+        bus.shutdown()
+
+
+def test_a_frames_handler_takes_what_recv_has_not_yet_then_every_batch_in_order(endpoint):
+    bus = can.Bus(interface="zenoh", channel="test0", endpoint=endpoint)
+    try:
+        frames = [can.Message(arbitration_id=i, data=bytes([i]), is_extended_id=False) for i in range(1, 6)]
+        bus._rx.put(frames[:3])  # as the Zenoh callback delivers a received message
+        assert bus.recv(timeout=0.0) is frames[0]  # the rest of this batch waits in recv's hand-off
+        bus._rx.put(frames[3:4])
+        handed: list[list[int]] = []
+        bus.set_frames_handler(lambda batch: handed.append([m.arbitration_id for m in batch]))
+        assert handed == [[2, 3, 4]]  # nothing lost, nothing reordered on the switch
+        assert bus.recv(timeout=0.0) is None
+        batch = wire.encode(0.0, "test0", wire.from_messages(frames[4:], 1.0))
+        bus._on_sample(SimpleNamespace(key_expr="vcan/test0/peer", payload=SimpleNamespace(to_bytes=lambda: batch)))
+        assert handed == [[2, 3, 4], [5]] and bus.recv(timeout=0.0) is None
+        bus.set_frames_handler(None)  # back to recv
+        bus._on_sample(SimpleNamespace(key_expr="vcan/test0/peer", payload=SimpleNamespace(to_bytes=lambda: batch)))
+        got = bus.recv(timeout=0.0)
+        assert got is not None and got.arbitration_id == 5 and len(handed) == 2
     finally:
         bus.shutdown()

@@ -152,6 +152,7 @@ class Component:
         self._config_queryable: Any = None
         self._stats_queryable: Any = None
         self._subs: list[Any] = []
+        self._realtime_done = False
         self.loops: list[FixedRate] = []
         self.stages: list[LatencyStats] = []
         stop_on_signals(self.stop, name)
@@ -201,7 +202,15 @@ class Component:
         self._stats_queryable = self.session.declare_queryable(stats_key(self.ns, self.name), self._on_stats_query)
         self._token = self.session.liveliness().declare_token(alive_key(self.ns, self.name))
         gc.freeze()  # what start-up built lives as long as the process: later collections need not walk it again
+        self.go_realtime()
         log.info("%s ready", self.name)
+
+    def go_realtime(self) -> None:
+        """Take real-time priority now (once), if this process runs as a real-time command (`trundle.realtime`): at
+        ready, or earlier for a process whose duty starts before it (the bridge feeds the armed axes' watchdogs)."""
+        if realtime.command is not None and not self._realtime_done:
+            self._realtime_done = True
+            realtime.apply(self.cfg, realtime.command)
 
     def _on_stats_query(self, query: Any) -> None:
         try:
@@ -270,5 +279,5 @@ def run_main(name: str, build: Any, argv: list[str] | None, description: str, ex
     args, cfg = parse_config(parser, argv, name)
     if cfg is None:
         return 2
-    realtime.apply(cfg, name)  # before any Zenoh session opens: its threads inherit the policy
+    realtime.command = name  # the process takes real-time priority, if its command has it, once it is ready
     return int(build(cfg, args) or 0)

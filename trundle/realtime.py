@@ -2,9 +2,11 @@
 
 The emulator, the bridge, localization and control run under SCHED_FIFO at realtime.priority: a waking handler
 preempts anything at normal priority at once, where the normal scheduler lets a busy process finish its slice first
-(a few milliseconds, per hop). It is set by the command's entry point (`trundle.component.run_main`), on the main
-thread before the Zenoh session opens, so the runtime threads that run the handlers inherit it (with
-SCHED_RESET_ON_FORK they would not: the flag resets new threads too; none of these processes starts another). Without
+(a few milliseconds, per hop). A process takes it when it is ready (`Component.ready`), not before: its start-up
+(code generation, the DBC, the first plans) is seconds of CPU that under SCHED_FIFO would hold a CPU away from every
+other process starting beside it. It is set on every thread the process has then (Zenoh's, numpy's), and the
+threads started later inherit it (none of these processes starts another process). Only a process started as one of
+those commands takes it (`trundle.component.run_main` names it), never a test or a tool importing a component. Without
 the privilege (no root, no rtprio limit) the process logs once how to grant it and runs with normal scheduling.
 """
 
@@ -19,6 +21,7 @@ from trundle.config import Config
 log = logging.getLogger(__name__)
 
 REALTIME_COMMANDS = frozenset({"emu", "bridge", "localization", "control"})  # `trundle COMMAND`
+command: str | None = None  # the `trundle COMMAND` this process runs as, set by run_main
 
 
 def threads() -> list[int]:

@@ -154,6 +154,10 @@ class Publisher:
     def put(self, msg: Any) -> None:
         self._pub.put(msgs.encode(msg, self.typename))
 
+    def put_bytes(self, payload: bytes) -> None:
+        """A message of this publisher's type, already in CDR (`trundle.canbus.wire`)."""
+        self._pub.put(payload)
+
 
 def subscribe(
     session: zenoh.Session,

@@ -40,6 +40,10 @@ def test_frames_flow_commands_move_the_wheels_and_the_watchdog_stops_them(sessio
     # encoder frames flow: wheel states at about the encoder rate, one per pair of axis frames. The emulator catches
     # up with real time after a stall of the emulated CPUs by running several steps, and their frames, at once, so a
     # window can see more than the nominal rate (up to 1.5x measured); never fewer than most of it, never twice it.
+    # The window opens at the first wheel state this session receives, not at the bridge's log line: until Zenoh has
+    # matched this subscriber to the bridge's publisher (slow on the VM's emulated CPUs) the states pass it by, and a
+    # window opened earlier measured 0 Hz.
+    wheels.wait(lambda s: True, START_TIMEOUT, "a first wheel state")
     t0 = time.monotonic()
     time.sleep(5.0)  # the measuring window
     rate = len(wheels.since(t0)) / (time.monotonic() - t0)

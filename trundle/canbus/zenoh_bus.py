@@ -18,27 +18,61 @@ reception on a bus with no queueing delay; so an encoder sample's stamp is its m
 busy process got round to reading it.
 
 `session=` shares the process's Zenoh session (one session per process: a second one doubles its threads and links).
+`set_frames_handler` hands received frames to a callable on Zenoh's receive thread instead of `recv` (an extension
+for the bridge; python-can's API is unchanged for everyone else).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
+import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
 
 from trundle import msgs
+from trundle.canbus import wire
 from trundle.config import ZenohConfig
 from trundle.transport import direct, encoding_for, open_session
 
 log = logging.getLogger(__name__)
 
 KEY_PREFIX = "vcan"
+
+
+class Mailbox:
+    """Items handed from Zenoh's receive thread to the bus's reader, oldest first.
+
+    An item waiting is taken with no lock at all (deque operations are atomic); only a reader that finds none waits,
+    on an Event. Not queue.SimpleQueue: CPython 3.11's SimpleQueue.get(timeout) can wait forever after a get_nowait (it
+    recomputes a remaining timeout that has gone negative, and then waits with none); nor queue.Queue, whose three
+    conditions cost more than the frames they carry on a saturated bus.
+    """
+
+    def __init__(self) -> None:
+        self._items: deque[list[can.Message]] = deque()
+        self._arrived = threading.Event()
+
+    def put(self, item: list[can.Message]) -> None:
+        self._items.append(item)
+        self._arrived.set()
+
+    def get(self, timeout: float | None) -> list[can.Message] | None:
+        """The oldest item; waiting up to `timeout` [s] for one (None: forever, <= 0: not at all); None if none."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._items:
+                return self._items.popleft()
+            if deadline is not None and deadline - time.monotonic() <= 0:
+                return None
+            self._arrived.clear()
+            if self._items:  # arrived between the check and the clear
+                continue
+            self._arrived.wait(None if deadline is None else max(0.0, deadline - time.monotonic()))
 
 
 class ZenohBus(can.BusABC):
@@ -55,9 +89,9 @@ class ZenohBus(can.BusABC):
         self.channel_info = f"Zenoh virtual CAN '{self.channel}' via {endpoint}"
         self._id = uuid.uuid4().hex[:12]
         self._own = receive_own_messages
-        # One item per received message. Not a SimpleQueue: CPython 3.11's SimpleQueue.get(timeout) can wait forever
-        # after a get_nowait (it recomputes a remaining timeout that has gone negative, and waits without one).
-        self._rx: queue.Queue[list[can.Message]] = queue.Queue()
+        self._rx = Mailbox()  # one item per received message
+        self._handler: Callable[[list[can.Message]], None] | None = None
+        self._handler_lock = threading.Lock()
         self._pending: deque[can.Message] = deque()  # the rest of the batch recv is handing out
         self.malformed = 0
         self._owns_session = session is None
@@ -73,31 +107,37 @@ class ZenohBus(can.BusABC):
         if not self._own and str(sample.key_expr).rsplit("/", 1)[-1] == self._id:
             return
         try:
-            batch = msgs.decode(sample.payload.to_bytes(), msgs.CAN_FRAME_ARRAY)
-            received = [self._message(frame) for frame in batch.frames]
+            _stamp, _channel, frames = wire.decode(sample.payload.to_bytes())
+            now = time.time()
+            received = [can.Message(timestamp=f.stamp if f.stamp > 0.0 else now, arbitration_id=f.arbitration_id,
+                                    is_extended_id=f.is_extended, is_remote_frame=f.is_rtr, is_error_frame=f.is_error,
+                                    dlc=f.dlc, data=f.data, channel=self.channel) for f in frames]
         except Exception as exc:
             self.malformed += 1
             log.error("dropping malformed frames on %s: %s", sample.key_expr, exc)
             return
         if received:
-            self._rx.put(received)
+            with self._handler_lock:
+                if self._handler is not None:
+                    self._handler(received)
+                else:
+                    self._rx.put(received)
 
-    def _message(self, frame: Any) -> can.Message:
-        dlc = int(frame.dlc)
-        if dlc > 8:
-            raise ValueError(f"dlc {dlc} > 8")
-        stamp = msgs.to_seconds(frame.header.stamp)
-        return can.Message(
-            timestamp=stamp if stamp > 0.0 else time.time(),
-            arbitration_id=int(frame.id),
-            is_extended_id=bool(frame.is_extended),
-            is_remote_frame=bool(frame.is_rtr),
-            is_error_frame=bool(frame.is_error),
-            dlc=dlc,
-            data=b"" if frame.is_rtr else bytes(frame.data[:dlc]),
-            channel=self.channel,
-            check=True,
-        )
+    def set_frames_handler(self, handler: Callable[[list[can.Message]], None] | None) -> None:
+        """Hand every received batch of frames to `handler`, on Zenoh's receive thread, instead of queueing it for
+        `recv`: for a process that acts on frames the moment they arrive (the bridge), one thread hand-off fewer per
+        message. What `recv` has not taken yet goes to the handler first, so frames stay in order. The handler must
+        return quickly and never raise. None: back to `recv`."""
+        with self._handler_lock:
+            self._handler = handler
+            if handler is None:
+                return
+            waiting = list(self._pending)
+            self._pending.clear()
+            while (batch := self._rx.get(0.0)) is not None:
+                waiting.extend(batch)
+            if waiting:
+                handler(waiting)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.send_batch((msg,), timeout)
@@ -105,17 +145,12 @@ class ZenohBus(can.BusABC):
     def send_batch(self, messages: Iterable[can.Message], timeout: float | None = None) -> None:
         """Put `messages` on the bus in one Zenoh message (receivers see them together, in order)."""
         now = time.time()
-        frames = [msgs.can_frame(
-            m.timestamp if m.timestamp > 0.0 else now,
-            m.arbitration_id,
-            b"" if m.is_remote_frame else bytes(m.data),
-            is_rtr=m.is_remote_frame,
-            is_extended=m.is_extended_id,
-            is_error=m.is_error_frame,
-            dlc=m.dlc,
-        ) for m in messages]
+        frames = wire.from_messages(messages, now)
+        for f in frames:
+            if f.dlc > 8 or len(f.data) > 8:
+                raise can.CanOperationError(f"frame 0x{f.arbitration_id:X}: dlc {f.dlc} > 8 (CAN FD is not carried)")
         if frames:
-            self._pub.put(msgs.encode(msgs.can_frame_array(now, self.channel, frames), msgs.CAN_FRAME_ARRAY))
+            self._pub.put(wire.encode(now, self.channel, frames))
 
     @property
     def has_receivers(self) -> bool:
@@ -125,14 +160,8 @@ class ZenohBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._pending:
             return self._pending.popleft(), False
-        try:
-            if timeout is None:
-                batch = self._rx.get()
-            elif timeout <= 0:
-                batch = self._rx.get_nowait()
-            else:
-                batch = self._rx.get(timeout=timeout)
-        except queue.Empty:
+        batch = self._rx.get(timeout)
+        if batch is None:
             return None, False
         self._pending.extend(batch[1:])
         return batch[0], False
