@@ -50,6 +50,11 @@ class CpuCap:
     def add(self, pid: int) -> None:
         (self.dir / "cgroup.procs").write_text(str(pid))
 
+    def throttled(self) -> tuple[int, int]:
+        """(periods in which the group ran, periods in which the cap stopped it): the cap did bind if the second > 0."""
+        stat = dict(line.split() for line in (self.dir / "cpu.stat").read_text().splitlines() if line.strip())
+        return int(stat.get("nr_periods", 0)), int(stat.get("nr_throttled", 0))
+
     def remove(self) -> None:
         self.dir.rmdir()  # empty once its processes have exited
 
@@ -93,7 +98,7 @@ def run_case(name: str, cap: CpuCap | None) -> dict:
         scenario = json.loads(summaries[0].read_text()).get("scenario", {}) if summaries else {}
     off = scenario.get("final_vs_pure_m", float("inf"))
     return {"case": name, "exit": code, "final_vs_pure_m": off, "pass": code == 0 and off < LIMIT_M,
-            "capped_processes": len(moved)}
+            "capped_processes": len(moved), "throttled_periods": cap.throttled() if cap is not None else None}
 
 
 def run_all(cap_percent: int | None) -> list[dict]:
@@ -122,6 +127,10 @@ def main() -> int:
         cells = "  ".join(f"{100 * r['final_vs_pure_m']:8.2f} cm {'pass' if r['pass'] else 'FAIL':>4}    "
                           for r in results)
         print(f"{label:26} {cells} {worst / base if base > 0 else float('nan'):8.2f}")
+        if results[-1]["throttled_periods"] is not None:  # cumulative over the cases run in this group
+            periods, throttled = results[-1]["throttled_periods"]
+            print(f"{'':26} the cap stopped the group in {throttled} of its {periods} periods of "
+                  f"{PERIOD_US / 1000:g} ms")
     passing = [p for p in CAPS if f"{p}%" in rows and all(r["pass"] for r in rows[f"{p}%"])]
     smallest = min(passing) if passing else None
     half = "50%" in rows and all(r["pass"] for r in rows["50%"])
