@@ -134,12 +134,13 @@ def main() -> int:
     passing = [p for p in CAPS if f"{p}%" in rows and all(r["pass"] for r in rows[f"{p}%"])]
     smallest = min(passing) if passing else None
     half = "50%" in rows and all(r["pass"] for r in rows["50%"])
+    verdict = ("PASS" if half else "FAIL") if "50%" in rows else "not tried (add 50 to TRUNDLE_BENCH_CAPS)"
     print(f"smallest cap tried at which all four pass: {f'{smallest} % of one core' if smallest else 'none'}; "
-          f"target: all pass at 50 %: {'PASS' if half else 'FAIL'}")
+          f"target: all pass at 50 %: {verdict}")
     out = ROOT / "runs" / "bench"
     out.mkdir(parents=True, exist_ok=True)
     (out / "cgroup.json").write_text(json.dumps({"rows": rows, "smallest_cap_percent": smallest}, indent=1))
-    return 0 if half else 1
+    return 0 if half or "50%" not in rows else 1
 
 
 if __name__ == "__main__":
