@@ -2,8 +2,9 @@
 
 The emulator, the bridge, localization and control run under SCHED_FIFO at realtime.priority: a waking handler
 preempts anything at normal priority at once, where the normal scheduler lets a busy process finish its slice first
-(a few milliseconds, per hop). A process takes it when it is ready (`Component.ready`), not before: its start-up
-(code generation, the DBC, the first plans) is seconds of CPU that under SCHED_FIFO would hold a CPU away from every
+(a few milliseconds, per hop). A process takes it when it is ready (`Component.go_realtime`; the bridge when it
+arms the axes, whose watchdogs it feeds from then on), not before: its start-up (code generation, the DBC, the
+first plans) is seconds of CPU that under SCHED_FIFO would hold a CPU away from every
 other process starting beside it. It is set on every thread the process has then (Zenoh's, numpy's), and the
 threads started later inherit it (none of these processes starts another process). Only a process started as one of
 those commands takes it (`trundle.component.run_main` names it), never a test or a tool importing a component. Without
