@@ -26,6 +26,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from bench.stack import free_port
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
 from trundle.transport import open_session
@@ -101,14 +102,6 @@ def synthesize(path: Path, duration: float = DURATION) -> int:
         sink.write(key, topic.type, payload, ns + 300_000, ns)
     sink.close()
     return len(events)
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bench_replay(path: Path, count: int) -> tuple[float, int, str]:

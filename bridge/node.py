@@ -82,7 +82,7 @@ class Bridge:
         self.logs = LogBudget(log)
         self.report_now = threading.Event()  # the main loop publishes diagnostics at once when set
         self._mirror_lock = threading.Lock()
-        self._mirror: dict[str, list[Any]] = {"rx": [], "tx": []}  # can_msgs/Frame not mirrored yet
+        self._mirror: dict[str, list[WireFrame]] = {"rx": [], "tx": []}  # frames not mirrored yet
         self._next_mirror = 0.0
         self._next_diag = 0.0
 

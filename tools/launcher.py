@@ -169,12 +169,7 @@ class Watch:
 
     def diagnostics(self) -> dict[str, dict[str, str]]:
         """The newest diagnostic values of every process that sent any."""
-        for sample in self._diag_inbox.drain():
-            try:
-                msg = msgs.decode(sample.payload.to_bytes(), msgs.DIAGNOSTIC_ARRAY)
-            except Exception:  # counted, never fatal
-                self._counters.inc("bad_payload")
-                continue
+        for msg in self._diag_inbox.messages(msgs.DIAGNOSTIC_ARRAY, self._counters):
             for st in msg.status:
                 self._diagnostics[st.name] = msgs.diagnostic_values(st)
         return dict(self._diagnostics)

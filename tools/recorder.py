@@ -50,7 +50,7 @@ def git_revision() -> str:
 INBOX_LIMIT = 200_000  # samples waiting to be written at most (minutes of a default run); beyond, counted and dropped
 
 
-class Inbox:
+class ReceiveQueue:
     """Received samples with their receive time, appended on Zenoh's receive thread (no Python thread in between,
     the receive time as exact as the wake-up), taken by the main loop."""
 
@@ -83,7 +83,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         "config": {"config": cfg.to_json()},
     }
     sink = McapSink(out, metadata)
-    inbox = Inbox()
+    inbox = ReceiveQueue()
     subs = [comp.session.declare_subscriber(k, direct(inbox.on_sample)) for k in keys]
     # every component that announces itself gets its configuration recorded, as metadata "config/<component>", asked
     # for on a thread of its own: a component that does not answer must not hold up the writing
@@ -160,7 +160,7 @@ class ConfigRecorder:
             sink.add_metadata(f"config/{name}", {"config": config})
 
 
-def drain(inbox: Inbox, sink: McapSink, comp: Component) -> None:
+def drain(inbox: ReceiveQueue, sink: McapSink, comp: Component) -> None:
     for sample, received in inbox.take():
         typename = typename_of(sample)
         if typename is None:

@@ -663,13 +663,7 @@ FILE_STEP = 2000  # messages fed between two logging steps in file mode
 
 def take(inbox: Inbox, typename: str, stream: str, vlog: ViewerLog, counters: Counter) -> None:
     """Decode what one live stream received since the last call into the ViewerLog; bad payloads counted."""
-    for sample in inbox.drain():
-        try:
-            msg = msgs.decode(sample.payload.to_bytes(), typename)
-        except Exception as exc:  # a malformed payload must not stop the viewer
-            counters.inc("bad_payload")
-            log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
-            continue
+    for msg in inbox.messages(typename, counters):
         vlog.push(stream, msg)
 
 

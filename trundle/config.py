@@ -198,8 +198,9 @@ class ScenarioConfig:
 @dataclass
 class RealtimeConfig:
     # SCHED_FIFO priority (1-99) of the processes on the real-time path: the emulator (which stands for hardware), the
-    # bridge, localization and control; their Zenoh threads inherit it, so an input is handled the moment it arrives
-    # whatever else the computer does. Planning (a plan can take seconds) and the tools keep normal scheduling.
+    # bridge, localization and control, on every thread once the process is ready (`trundle.realtime`), so an input
+    # is handled the moment it arrives whatever else the computer does. Planning (a plan can take seconds) and the
+    # tools keep normal scheduling.
     # Needs root or an rtprio limit (limits.conf, `ulimit -r`); without one a process says so once and runs normally.
     # The kernel keeps 5 % of each CPU for normal tasks (sched_rt_runtime_us). 0 = normal scheduling everywhere.
     priority: int = 20

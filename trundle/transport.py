@@ -176,11 +176,8 @@ def subscribe(
 
     def on_sample(sample: zenoh.Sample) -> None:
         arrival = time.time()
-        try:
-            msg = msgs.decode(sample.payload.to_bytes(), typename)
-        except Exception as exc:  # malformed payloads must not kill the process
-            counters.inc("bad_payload")
-            log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
+        msg = decode_sample(sample, typename, counters)
+        if msg is None:
             return
         try:
             if timed:
@@ -192,6 +189,17 @@ def subscribe(
             log.exception("handler for %s failed", key)
 
     return session.declare_subscriber(key, direct(on_sample))
+
+
+def decode_sample(sample: zenoh.Sample, typename: str, counters: Counter) -> Any:
+    """The sample's message, or None for a payload that does not decode: logged and counted (bad_payload), never
+    raised, since a malformed payload must not kill the process."""
+    try:
+        return msgs.decode(sample.payload.to_bytes(), typename)
+    except Exception as exc:
+        counters.inc("bad_payload")
+        log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
+        return None
 
 
 def direct(callback: Callable[[Any], None]) -> Any:
@@ -223,6 +231,10 @@ class Inbox:
             out.append(sample)
         return out
 
+    def messages(self, typename: str, counters: Counter) -> list[Any]:
+        """`drain`, decoded as `typename`; bad payloads are left out, logged and counted (`decode_sample`)."""
+        return [m for s in self.drain() if (m := decode_sample(s, typename, counters)) is not None]
+
     def undeclare(self) -> None:
         self._sub.undeclare()
 
@@ -247,11 +259,9 @@ class Newest:
         while (newer := self._sub.try_recv()) is not None:
             sample = newer
         if sample is not None:
-            try:
-                self._msg = msgs.decode(sample.payload.to_bytes(), self.typename)
-            except Exception as exc:  # malformed payloads must not kill the process
-                self._counters.inc("bad_payload")
-                log.error("dropping malformed %s payload on %s: %s", self.typename, self.key, exc)
+            msg = decode_sample(sample, self.typename, self._counters)
+            if msg is not None:
+                self._msg = msg
         return self._msg
 
     def undeclare(self) -> None:

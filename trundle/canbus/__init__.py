@@ -55,7 +55,6 @@ def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> can
         raise can.CanInitializationError(f"no CAN interface '{kwargs.get('interface')}': {exc}.{hint}") from exc
 
 
-
 def send_frames(bus: can.BusABC, messages: list[can.Message], timeout: float | None = None) -> None:
     """Send the frames of one instant together: in one message on the Zenoh virtual bus, one by one on any other."""
     batch = getattr(bus, "send_batch", None)

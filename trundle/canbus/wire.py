@@ -15,6 +15,8 @@ import struct
 from collections.abc import Iterable, Sequence
 from typing import NamedTuple
 
+import can
+
 from trundle import msgs
 
 ENCAPSULATION = b"\x00\x01\x00\x00"  # plain CDR, little endian
@@ -103,11 +105,8 @@ def _decode_fast(payload: bytes) -> tuple[float, str, list[WireFrame]] | None:
     return sec + nsec * 1e-9, payload[16:end - 1].decode(errors="replace"), frames
 
 
-def from_messages(messages: Iterable[object], default_stamp: float) -> list[WireFrame]:
+def from_messages(messages: Iterable[can.Message], default_stamp: float) -> list[WireFrame]:
     """python-can Messages as wire frames; an unstamped one gets `default_stamp`."""
-    out = []
-    for m in messages:
-        t = m.timestamp if m.timestamp > 0.0 else default_stamp  # type: ignore[attr-defined]
-        out.append(WireFrame(t, m.arbitration_id, b"" if m.is_remote_frame else bytes(m.data),  # type: ignore[attr-defined]
-                             m.dlc, m.is_remote_frame, m.is_extended_id, m.is_error_frame))  # type: ignore[attr-defined]
-    return out
+    return [WireFrame(m.timestamp if m.timestamp > 0.0 else default_stamp, m.arbitration_id,
+                      b"" if m.is_remote_frame else bytes(m.data), m.dlc, m.is_remote_frame, m.is_extended_id,
+                      m.is_error_frame) for m in messages]

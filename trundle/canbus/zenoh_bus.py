@@ -178,4 +178,3 @@ class ZenohBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[dict[str, Any]]:
         return [{"interface": "zenoh", "channel": "vcan0"}]
-
