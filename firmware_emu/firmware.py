@@ -171,8 +171,9 @@ class Firmware:
         dl = self.left.step(dt, now)
         dr = self.right.step(dt, now)
         self.plant.advance(dl, dr, self.left.motor.omega, self.right.motor.omega)
-        for drive in self.drives.values():
-            self._collect(drive)
+        if self.left.axis.events or self.right.axis.events:  # rare: state changes, a watchdog expiry
+            self._collect(self.left)
+            self._collect(self.right)
         heartbeat, encoder = self._heartbeat.due(now), self._encoder.due(now)
         if not (heartbeat or encoder):
             return []

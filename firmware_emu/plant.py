@@ -28,8 +28,7 @@ class Plant:
         self.left_direction = left_direction
         self.right_direction = right_direction
         self.pose = pose
-        self.wheels = WheelSpeeds(0.0, 0.0)  # [rad/s at the wheel]
-        self.twist = Twist2D(0.0, 0.0)
+        self._motor_omega = (0.0, 0.0)  # end-of-step motor speeds, left and right [rad/s]
 
     @classmethod
     def from_config(cls, cfg: Config) -> Plant:
@@ -46,7 +45,17 @@ class Plant:
         ds, dth = self.drive.increments(self.wheel_rotation(dtheta_left, self.left_direction),
                                         self.wheel_rotation(dtheta_right, self.right_direction))
         self.pose = step_exact(self.pose, ds, dth)
-        self.wheels = WheelSpeeds(self.wheel_rotation(omega_left, self.left_direction),
-                                  self.wheel_rotation(omega_right, self.right_direction))
-        self.twist = self.drive.twist(self.wheels)
+        self._motor_omega = (omega_left, omega_right)  # wheels and twist follow when read: 1 step in 10 reads them
         return self.pose
+
+    @property
+    def wheels(self) -> WheelSpeeds:
+        """Wheel speeds at the end of the last step [rad/s at the wheel]."""
+        left, right = self._motor_omega
+        return WheelSpeeds(self.wheel_rotation(left, self.left_direction),
+                           self.wheel_rotation(right, self.right_direction))
+
+    @property
+    def twist(self) -> Twist2D:
+        """Body twist (v, omega) at the end of the last step, (11.14)."""
+        return self.drive.twist(self.wheels)

@@ -4,6 +4,8 @@ import math
 import struct
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd, ProtocolError
@@ -88,3 +90,64 @@ def test_a_short_frame_holding_all_signals_decodes_zero_padded_as_odrive_firmwar
 def test_nan_passes_through_decode_for_the_caller_to_reject():
     d = protocol.decode(0x00D, struct.pack("<ff", math.nan, 0.0))
     assert math.isnan(d.signals["Input_Vel"])
+
+
+# ---- the compiled (struct) form against cantools, the reference it is derived from ------------------------------
+
+COMPILED = [c for c in Cmd if protocol.layout(c) is not None]
+
+
+def test_every_cyclic_message_but_the_heartbeat_is_compiled():
+    assert set(COMPILED) == {Cmd.SET_AXIS_STATE, Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_ENCODER_COUNT,
+                             Cmd.SET_CONTROLLER_MODE, Cmd.SET_INPUT_VEL, Cmd.SET_LIMITS, Cmd.GET_BUS_VOLTAGE_CURRENT}
+    assert protocol.layout(Cmd.HEARTBEAT) is None  # 1-bit flags: cantools packs it
+
+
+def _cantools_encode(cmd, signals):
+    msg = protocol.database().get_message_by_frame_id(int(cmd))
+    try:
+        return bytes(msg.encode(signals, scaling=True, strict=True))
+    except Exception as exc:
+        return type(exc)
+
+
+def _value(sig):
+    if sig.is_float:
+        return st.floats(allow_nan=True, allow_infinity=True) | st.floats(-4e38, 4e38)
+    bits = sig.length
+    return st.integers(-(1 << bits), 1 << bits) | st.integers(-(1 << (bits - 1)), (1 << bits) - 1)
+
+
+@st.composite
+def _signals(draw):
+    cmd = draw(st.sampled_from(COMPILED))
+    msg = protocol.database().get_message_by_frame_id(int(cmd))
+    return cmd, {s.name: draw(_value(s)) for s in msg.signals}
+
+
+@settings(max_examples=400, deadline=None)
+@given(_signals())
+def test_compiled_encode_gives_cantools_bytes_or_its_error(case):
+    cmd, signals = case
+    expected = _cantools_encode(cmd, signals)
+    try:
+        got = protocol.encode(5, cmd, **signals)[1]
+    except Exception as exc:
+        got = type(exc)
+    assert got == expected
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(COMPILED), st.binary(min_size=0, max_size=8))
+def test_compiled_decode_gives_cantools_values(cmd, data):
+    msg = protocol.database().get_message_by_frame_id(int(cmd))
+    try:
+        got = protocol.decode(protocol.arbitration_id(2, cmd), data).signals
+    except ProtocolError:
+        assert len(data) < protocol.signal_bytes(cmd)
+        return
+    expected = msg.decode(data.ljust(msg.length, b"\x00"), decode_choices=False, scaling=True)
+    assert list(got) == list(expected)
+    for name, value in expected.items():
+        assert type(got[name]) is type(value)
+        assert got[name] == value or (math.isnan(value) and math.isnan(got[name]))

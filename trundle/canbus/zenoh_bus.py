@@ -18,6 +18,8 @@ reception on a bus with no queueing delay; so an encoder sample's stamp is its m
 busy process got round to reading it.
 
 `session=` shares the process's Zenoh session (one session per process: a second one doubles its threads and links).
+A bus hears only other sessions (unless receive_own_messages): two buses that share one session do not hear each other,
+so open one bus per session, as a process has one CAN controller.
 `set_frames_handler` hands received frames to a callable on Zenoh's receive thread instead of `recv` (an extension
 for the bridge; python-can's API is unchanged for everyone else).
 """
@@ -33,6 +35,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
+import zenoh
 
 from trundle import msgs
 from trundle.canbus import wire
@@ -88,7 +91,6 @@ class ZenohBus(can.BusABC):
         self.channel = str(channel)
         self.channel_info = f"Zenoh virtual CAN '{self.channel}' via {endpoint}"
         self._id = uuid.uuid4().hex[:12]
-        self._own = receive_own_messages
         self._rx = Mailbox()  # one item per received message
         self._handler: Callable[[list[can.Message]], None] | None = None
         self._handler_lock = threading.Lock()
@@ -99,13 +101,15 @@ class ZenohBus(can.BusABC):
         self._pub = self._session.declare_publisher(
             f"{KEY_PREFIX}/{self.channel}/{self._id}", encoding=encoding_for(msgs.CAN_FRAME_ARRAY)
         )
-        self._sub = self._session.declare_subscriber(f"{KEY_PREFIX}/{self.channel}/*", direct(self._on_sample))
+        # Not our own frames: a subscriber hears its own session's puts too, and each one would cost a callback and
+        # the GIL on the sending thread just to be dropped (100 a second from the emulator's encoder stream).
+        origin = zenoh.Locality.ANY if receive_own_messages else zenoh.Locality.REMOTE
+        self._sub = self._session.declare_subscriber(f"{KEY_PREFIX}/{self.channel}/*", direct(self._on_sample),
+                                                     allowed_origin=origin)
         msgs.prepare(msgs.CAN_FRAME_ARRAY)  # as transport.Publisher does: no code generation at the first frame
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     def _on_sample(self, sample: Any) -> None:
-        if not self._own and str(sample.key_expr).rsplit("/", 1)[-1] == self._id:
-            return
         try:
             _stamp, _channel, frames = wire.decode(sample.payload.to_bytes())
             now = time.time()

@@ -3,12 +3,20 @@
 The DBC (`odrive_can_simple.dbc`) defines each command for node 0 with frame id = cmd_id; on the bus the arbitration
 id is (node_id << 5) | cmd_id, standard 11-bit, little-endian payloads (spec notes). This module is pure: it works on
 (arbitration_id, payload bytes) and knows nothing of python-can buses.
+
+The layout comes from the DBC alone. A message whose signals are all byte-aligned, whole little-endian 8/16/32/64-bit
+fields with no scaling (every cyclic message here but the heartbeat) is also compiled, from cantools' own signal
+definitions, into a `struct` format: the encoder stream and the wheel commands, 500 frames a second, then cost a
+`struct` call each instead of cantools' generic bit packing. A value the compiled form is not sure of (out of the
+signal's range, not an int for an integer signal) goes through cantools, so both give the same bytes and the same
+errors (tests compare them over the whole range).
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from importlib import resources
@@ -86,6 +94,65 @@ def signal_bytes(cmd: Cmd) -> int:
     return max(((s.start + s.length + 7) // 8 for s in msg.signals), default=0)
 
 
+@dataclass(frozen=True)
+class Layout:
+    """A message compiled to a `struct` format (see the module docstring)."""
+
+    codec: struct.Struct
+    length: int  # DBC length [bytes]
+    names: tuple[str, ...]  # signals in payload order
+    int_ranges: tuple[tuple[int, int] | None, ...]  # (min, max) of an integer signal; None for a float
+
+
+_INT_FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I", (32, True): "i",
+                (64, False): "Q", (64, True): "q"}
+_FLOAT_FORMATS = {32: "f", 64: "d"}
+
+
+@cache
+def layout(cmd: Cmd) -> Layout | None:
+    """The compiled form of `cmd`'s message, or None when a signal is not a whole byte-aligned field."""
+    msg = database().get_message_by_frame_id(int(cmd))
+    if msg.is_multiplexed() or not msg.signals:
+        return None
+    fmt, at, names, ranges = "<", 0, [], []
+    for sig in sorted(msg.signals, key=lambda x: x.start):
+        code = _FLOAT_FORMATS.get(sig.length) if sig.is_float else _INT_FORMATS.get((sig.length, sig.is_signed))
+        if (code is None or sig.byte_order != "little_endian" or sig.start % 8 or sig.start < at
+                or sig.scale != 1 or sig.offset != 0):
+            return None
+        fmt += "x" * ((sig.start - at) // 8) + code
+        at = sig.start + sig.length
+        names.append(sig.name)
+        if sig.is_float:
+            ranges.append(None)
+        else:
+            low, high = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (
+                0, (1 << sig.length) - 1)
+            ranges.append((max(low, int(sig.minimum)) if sig.minimum is not None else low,
+                           min(high, int(sig.maximum)) if sig.maximum is not None else high))
+    if at > msg.length * 8:
+        return None
+    fmt += "x" * (msg.length - at // 8)
+    return Layout(struct.Struct(fmt), msg.length, tuple(names), tuple(ranges))
+
+
+def _pack(lay: Layout, signals: dict[str, Any]) -> bytes | None:
+    """The payload by `struct`, or None when cantools must judge (a missing signal, a value it may refuse)."""
+    if len(signals) != len(lay.names):
+        return None
+    values = []
+    for name, bounds in zip(lay.names, lay.int_ranges, strict=True):
+        v = signals.get(name)
+        if bounds is None:
+            if type(v) is not float or not math.isfinite(v) or abs(v) > 3.4e38:  # inf, NaN, beyond f32: cantools
+                return None
+        elif type(v) is not int or not bounds[0] <= v <= bounds[1]:
+            return None
+        values.append(v)
+    return lay.codec.pack(*values)
+
+
 def arbitration_id(node_id: int, cmd: Cmd) -> int:
     if not 0 <= node_id <= MAX_NODE_ID:
         raise ProtocolError(f"node id {node_id} out of range 0..{MAX_NODE_ID}")
@@ -98,8 +165,12 @@ def split_id(arb_id: int) -> tuple[int, int]:
 
 def encode(node_id: int, cmd: Cmd, **signals: Any) -> tuple[int, bytes]:
     """(arbitration id, payload) for `cmd` to/from `node_id`, signal values in DBC units."""
+    arb = arbitration_id(node_id, cmd)
+    lay = layout(cmd)
+    if lay is not None and (payload := _pack(lay, signals)) is not None:
+        return arb, payload
     msg = database().get_message_by_frame_id(int(cmd))
-    return arbitration_id(node_id, cmd), bytes(msg.encode(signals, scaling=True, strict=True))
+    return arb, bytes(msg.encode(signals, scaling=True, strict=True))
 
 
 def decode(arb_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False) -> Decoded:
@@ -113,8 +184,12 @@ def decode(arb_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = F
         raise ProtocolError(f"unknown cmd_id 0x{cmd_id:03X} from node {node_id}") from None
     if is_rtr:
         return Decoded(node_id, cmd, {}, is_rtr=True)
-    msg = database().get_message_by_frame_id(cmd_id)
     need = signal_bytes(cmd)
+    lay = layout(cmd)
+    if lay is not None and len(data) >= need:
+        payload = bytes(data[: lay.length]).ljust(lay.length, b"\x00")
+        return Decoded(node_id, cmd, dict(zip(lay.names, lay.codec.unpack(payload), strict=True)))
+    msg = database().get_message_by_frame_id(cmd_id)
     if len(data) < need:
         raise ProtocolError(f"{msg.name} from node {node_id}: {len(data)} bytes, its signals need {need}")
     try:
