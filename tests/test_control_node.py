@@ -340,7 +340,7 @@ def test_stale_odometry_commands_zero(control):
 
 
 def test_odometry_older_than_max_age_by_the_clock_commands_zero(control, tmp_path):
-    rig = control("control.max_odometry_age=0.5")  # posture, the default
+    rig = control("control.max_odometry_age=0.5")  # posture
     goal = msgs.pose_stamped(10.0, "odom", 1.0, 0.5, 0.0)
     now = time.time()
     rig.feeder.feed(odom=odometry(now, 0.0, 0.0, 0.0), goal=goal)  # current: acted on

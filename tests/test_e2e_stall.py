@@ -9,6 +9,9 @@ friction), so ground truth shows a trip as a slowing robot, and a wheel held at 
   With bridge.rearm = never the robot comes to rest and stays there, and the run says why.
 - One axis idled by another node on the bus (Set_Axis_State IDLE to the right wheel): the left wheel is not driven
   alone: it is commanded zero and brakes to rest, while the idle right one coasts.
+- Both cores busy with other work (two hogs, the stack without real-time priority) and the measurement path frozen
+  for a second (localization SIGSTOPped): control commands zero on the late inputs, both wheels brake to rest, the
+  backlog of old odometry that follows moves nothing, the log and the summary say so, and the goal is still reached.
 """
 
 from __future__ import annotations
@@ -28,10 +31,11 @@ from typing import Any
 
 import can
 import pytest
+from mcap.reader import make_reader
 
 from tests.test_e2e import free_port, processes_mentioning
 from trundle import msgs, topics
-from trundle.config import ZenohConfig
+from trundle.config import Config, ZenohConfig
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisState, Cmd
 from trundle.transport import Counter, open_session, subscribe
@@ -53,6 +57,7 @@ class Run:
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lock = threading.Lock()
         self.truth: list[tuple[float, float, float, float]] = []  # (monotonic arrival, x, v, omega)
+        self.truth_stamps: list[float] = []  # the stamp of each, the emulator's sim instant [s since the epoch]
         self.bridge_status: list[tuple[int, str]] = []
         self.session: Any = None
         self.subs: list[Any] = []
@@ -72,6 +77,7 @@ class Run:
             with self.lock:
                 self.truth.append((time.monotonic(), m.pose.pose.position.x, m.twist.twist.linear.x,
                                    m.twist.twist.angular.z))
+                self.truth_stamps.append(msgs.to_seconds(m.header.stamp))
 
         def on_diag(m: Any) -> None:
             with self.lock:
@@ -205,6 +211,62 @@ def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
     assert max(abs(left) for _t, left, _r in after) < 0.05  # the left wheel, commanded zero, braked to rest
     assert min(right for _t, _l, right in after) > 1.0  # the idle right one still coasts
     assert "right_wheel_joint IDLE" in summary["stalls"]["bridge"]["last"]
+
+
+@contextlib.contextmanager
+def hogs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """`n` busy loops at default priority: other work on the machine, one per core here."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def wheel_commands(log: Path) -> list[tuple[float, float, float, float]]:
+    """(publish time, stamp, left, right) of every recorded wheels/cmd: the publish time is the publisher's own Zenoh
+    timestamp, so publish time - stamp is the age of the odometry when control acted on it [s]."""
+    out = []
+    with open(log, "rb") as f:
+        for _schema, _channel, message in make_reader(f).iter_messages(topics=["/robot/wheels/cmd"]):
+            m = msgs.decode(message.data, msgs.JOINT_STATE)
+            out.append((message.publish_time * 1e-9, msgs.to_seconds(m.header.stamp), float(m.velocity[0]),
+                        float(m.velocity[1])))
+    return out
+
+
+def test_two_hogs_and_a_frozen_measurement_path_get_zero_commands_and_nothing_acts_on_old_data(tmp_path):
+    with hogs(2) as busy, running(tmp_path, "realtime.priority=0") as run:
+        frozen = time.time()
+        freeze(run.pid("localization"), 1.0)  # no odometry for 1 s, then a backlog of 1 s old ticks
+        thawed = time.time()
+        code, output, summary = run.finish()
+        assert all(p.poll() is None for p in busy)  # the hogs ran all along
+    run_dir = next(tmp_path.iterdir())
+    with run.lock:
+        truth = [(t, v, w) for t, (_a, _x, v, w) in zip(run.truth_stamps, run.truth, strict=True)]
+    max_age = Config().control.max_odometry_age  # [s]
+    # Both wheels brake to rest while the odometry is late: ground truth at rest over the last 0.4 s of the freeze
+    # (velocity control brakes from full speed in about 0.2 s).
+    at_rest = [(v, w) for t, v, w in truth if thawed - 0.4 <= t < thawed]
+    assert at_rest, output[-3000:]
+    assert max(abs(v) for v, _w in at_rest) < 5e-3 and max(abs(w) for _v, w in at_rest) < 0.02, at_rest
+    commands = wheel_commands(run_dir / "run.mcap")
+    during = [c for c in commands if frozen + 0.2 <= c[0] < thawed]
+    assert during and all(c[2] == c[3] == 0.0 for c in during), during  # zero commands on the late inputs
+    # Nothing acts on old data: every non-zero command was computed from odometry younger than
+    # control.max_odometry_age (+0.1 s for the compute and the put themselves, on a machine this busy).
+    moving = [c for c in commands if c[2] or c[3]]
+    assert moving
+    assert max(pub - stamp for pub, stamp, _l, _r in moving) < max_age + 0.1, [c for c in moving if c[0] - c[1] > 0.1]
+    assert code == 0, output[-4000:]
+    assert summary["reached"] and summary["goal_position_error_m"] < 0.05
+    assert summary["late_inputs"].get("stale_odometry", 0) >= 1
+    assert "LATE INPUTS: control commanded zero" in output
+    control_log = (run_dir / "logs" / "control.log").read_text()
+    assert "odometry stale for more than" in control_log
 
 
 ZENOH_OWN_REALTIME = "Watchdog "  # zenoh's shared-memory watchdog threads, real-time in every process by its choice

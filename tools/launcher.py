@@ -464,9 +464,17 @@ class Launcher:
         stalls = {name: {"stalls": int(v.get("stalls", 0)), "last": v.get("stall", "")}
                   for name, v in sorted(diags.items()) if int(v.get("stalls", 0))}
         result["stalls"] = stalls
+        control = diags.get("control", {})
+        result["late_inputs"] = {k: int(control.get(k, 0)) for k in LATE_INPUTS if int(control.get(k, 0))}
         result["message_counts"] = mcap_counts(self.run_dir / "run.mcap")
         (self.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         return result
+
+
+# control's counters of ticks that commanded zero because an input was late, as the summary names them
+LATE_INPUTS = {"stale_odometry": "no odometry for control.stale_periods periods",
+               "late_odometry_ticks": "odometry older than control.max_odometry_age",
+               "stale_reference": "no reference for control.reference_timeout"}
 
 
 class Poses(NamedTuple):
@@ -548,6 +556,10 @@ def print_summary(result: dict[str, Any]) -> None:
             print(f"  {name:<16} " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in stages.items()))
     for name, stall in result.get("stalls", {}).items():
         print(f"STALL: {name} held both wheels at zero {stall['stalls']} time(s), last: {stall['last']}")
+    if result.get("late_inputs"):
+        print("LATE INPUTS: control commanded zero on " + ", ".join(
+            f"{LATE_INPUTS[k]} ({n} {'tick' if k == 'late_odometry_ticks' else 'episode'}{'s' if n != 1 else ''})"
+            for k, n in result["late_inputs"].items()))
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:

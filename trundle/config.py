@@ -180,9 +180,11 @@ class ControlConfig:
     heading_tolerance: float = math.radians(1.0)  # [rad]
     stale_periods: int = 3  # commands go to zero after this many periods without odometry
     # Odometry stamped longer ago than this by the wall clock is stale too: the measurement path (bus, bridge,
-    # localization) is behind, and acting on it would drive blind [s]. 0 turns the check off (to drive from a replayed
+    # localization) is behind, and acting on it would drive blind [s]. The default is the motor controllers' watchdog
+    # timeout: a pose older than the longest gap the firmware lets a wheel run without a command is not acted on
+    # (after a stall, the backlog of old odometry then moves nothing). 0 turns the check off (to drive from a replayed
     # log, whose odometry carries the stamps of its day).
-    max_odometry_age: float = 0.5
+    max_odometry_age: float = 0.2
     # A reference sample is a plan, not a measurement: one up to this old is still used, advanced along its (v_d, w_d)
     # to the odometry stamp (exact on arcs), so a late sample from planning does not stop the robot [s].
     reference_timeout: float = 0.5
