@@ -1,0 +1,124 @@
+"""How the real-time path scales with its rate: the encoder stream, odometry, control and the reference stream all at
+one rate R from 50 Hz to 1 kHz (the defaults are 100 Hz encoder and odometry, 50 Hz control), CPU and latency at
+each. The rates are those whose period is a whole number of the emulator's 1 ms steps, so the encoder stream has no
+grid jitter of its own; 1 kHz is the emulator's step rate, the most an encoder stream can be.
+
+At each rate the stack keeps up when, on the median of RUNS runs:
+- odometry comes at R and control computes at R (within 5 %): no input skipped;
+- each stage is done before its next input: ticks -> odometry and odometry -> command p99 below one period 1/R, and
+  the emulator's encoder frames leave less than one period late (p99);
+- sensing to actuation (the encoder sample instant to the emulator receiving the command computed from it) p99 at
+  most 5 ms, the default rates' target.
+The bench prints the figures per rate and the highest rate at which the stack keeps up, with what fails above it.
+Baseline, measured in the same run: the default rates' CPU and latency (the first row), every other row as a ratio.
+
+`python -m bench scaling`; TRUNDLE_BENCH_RUNS (3), TRUNDLE_BENCH_WINDOW (8 s) and TRUNDLE_BENCH_RATES
+(50,100,200,250,500,1000) in the environment. The JSON of every figure goes to runs/bench/scaling.json.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+from bench.stack import ROOT, STACK, StackRun, Window, median_spread
+
+RUNS = int(os.environ.get("TRUNDLE_BENCH_RUNS", "3"))
+WINDOW = float(os.environ.get("TRUNDLE_BENCH_WINDOW", "8"))
+RATES = [float(r) for r in os.environ.get("TRUNDLE_BENCH_RATES", "50,100,200,250,500,1000").split(",")]
+S2A_P99 = 5e-3  # [s]
+
+
+def overrides(rate: float) -> tuple[str, ...]:
+    """The config of one rate R [Hz]: encoder frames, odometry, control and the reference at R."""
+    period = 1.0 / rate
+    return (f"odrive.encoder_period={period!r}", f"localization.rate_hz={rate!r}", f"control.rate_hz={rate!r}",
+            f"planning.reference_rate_hz={rate!r}",
+            f"bridge.pair_window={min(0.005, 0.4 * period)!r}")  # left and right frames of one sample: within it
+
+
+def figures(w: Window) -> dict[str, Any]:
+    def p99(component: str, stage: str) -> float:
+        return w.latency(component, stage)["p99"]
+
+    return {
+        "cpu_stack": w.total(STACK), "cpu": w.cpu,
+        "odom_rate_hz": len(w.stages.get("localization", {}).get("ticks_to_odom", [])) / w.seconds,
+        "control_rate_hz": len(w.stages.get("control", {}).get("odom_to_command", [])) / w.seconds,
+        "ticks_to_odom_p99": p99("localization", "ticks_to_odom"),
+        "odom_to_command_p99": p99("control", "odom_to_command"),
+        "output_lateness_p99": p99("firmware_emu", "output_lateness"),
+        "s2a_p50": w.latency("firmware_emu", "command_age")["p50"],
+        "s2a_p99": p99("firmware_emu", "command_age"),
+    }
+
+
+def median(series: list[dict[str, Any]], key: str) -> tuple[float, float, float]:
+    return median_spread([float(f[key]) for f in series])
+
+
+def shortfalls(rate: float, series: list[dict[str, Any]]) -> list[str]:
+    """What does not keep up at `rate` (empty: it keeps up)."""
+    period = 1.0 / rate
+    out = []
+    for key, label in (("odom_rate_hz", "odometry"), ("control_rate_hz", "control")):
+        got = median(series, key)[0]
+        if got < 0.95 * rate:
+            out.append(f"{label} at {got:.0f} Hz")
+    for key, label in (("ticks_to_odom_p99", "ticks->odometry"), ("odom_to_command_p99", "odometry->command"),
+                       ("output_lateness_p99", "encoder frames late")):
+        got = median(series, key)[0]
+        if got > period:
+            out.append(f"{label} p99 {1000 * got:.2f} ms > one period {1000 * period:.2f} ms")
+    s2a = median(series, "s2a_p99")[0]
+    if s2a > S2A_P99:
+        out.append(f"sensing->actuation p99 {1000 * s2a:.2f} ms > {1000 * S2A_P99:g} ms")
+    return out
+
+
+def main() -> int:
+    rows: dict[float, list[dict[str, Any]]] = {}
+    for rate in sorted({100.0, *RATES}, key=lambda r: (r != 100.0, r)):  # the default rate first: the baseline
+        series = []
+        for i in range(RUNS):
+            with StackRun(*overrides(rate)) as stack:
+                series.append(figures(stack.measure(WINDOW)))
+            f = series[-1]
+            print(f"  {rate:5.0f} Hz run {i + 1}: CPU stack {f['cpu_stack']:5.1f} %, odometry {f['odom_rate_hz']:5.0f} "
+                  f"Hz, control {f['control_rate_hz']:5.0f} Hz, sensing->actuation p99 {1000 * f['s2a_p99']:.2f} ms",
+                  flush=True)
+        rows[rate] = series
+    base_cpu = median(rows[100.0], "cpu_stack")[0]
+    print(f"\nmedian of {RUNS} runs [min .. max], {WINDOW:g} s windows; encoder, odometry, control and reference at R "
+          f"(the first row, R = 100 Hz, is the baseline)")
+    print(f"  {'R [Hz]':>7} {'CPU stack [%]':>22} {'x base':>7} {'s2a p50 [ms]':>13} {'s2a p99 [ms]':>13} "
+          f"{'odom->cmd p99':>14} {'keeps up':>9}")
+    keeps: dict[float, list[str]] = {}
+    for rate in sorted(rows):
+        s = rows[rate]
+        cpu, lo, hi = median(s, "cpu_stack")
+        keeps[rate] = shortfalls(rate, s)
+        print(f"  {rate:7.0f} {cpu:9.1f} [{lo:5.1f} .. {hi:5.1f}] {cpu / base_cpu:7.2f} "
+              f"{1000 * median(s, 's2a_p50')[0]:13.2f} {1000 * median(s, 's2a_p99')[0]:13.2f} "
+              f"{1000 * median(s, 'odom_to_command_p99')[0]:14.2f} {'yes' if not keeps[rate] else 'NO':>9}")
+    ok = [r for r in sorted(rows) if not keeps[r]]
+    failing = [r for r in sorted(rows) if keeps[r]]
+    first_fail = failing[0] if failing else None
+    if first_fail is None:
+        print(f"the stack keeps up at every rate tried, up to {max(rows):.0f} Hz")
+    else:
+        below = [r for r in ok if r < first_fail]
+        print(f"the stack keeps up to {max(below):.0f} Hz" if below else "the stack keeps up at no rate tried")
+        print(f"it stops keeping up at {first_fail:.0f} Hz: " + "; ".join(keeps[first_fail]))
+    out = ROOT / "runs" / "bench" / "scaling.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"runs": RUNS, "window_s": WINDOW,
+                               "rates": {f"{r:g}": {"runs": s, "shortfalls": keeps[r]} for r, s in rows.items()}},
+                              indent=1, default=float))
+    print(f"figures of every run: {out.relative_to(ROOT)}")
+    return 0  # a figure to read, not a pass/fail target: the issue asks where the stack stops keeping up
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
