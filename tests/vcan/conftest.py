@@ -4,8 +4,9 @@ These tests need a kernel with vcan and vcan0/vcan1 up: natively (a laptop after
 VM of tools.vcan_vm, which tests/test_vcan.py starts from `make test` (`make test-vcan` runs this directory alone,
 natively or in the VM, whichever this host can). Elsewhere every test here is skipped, saying so.
 
-Rates are lowered for the whole suite (VCAN_RATES) so that a software-emulated VM, where Python runs about 12x
-slower, keeps them; timeouts allow for its slow process start (about 10 s for `import can, zenoh, numpy`).
+Rates are lowered for the whole suite (VCAN_RATES, a fifth of the default encoder rate) so that a software-emulated
+VM, where Python runs about 12x slower, keeps them; the posture gains are the chapter's. Timeouts allow for its slow
+process start (about 10 s for `import can, zenoh, numpy`).
 """
 
 from __future__ import annotations
@@ -34,29 +35,32 @@ ROOT = Path(__file__).resolve().parents[2]
 PROBLEM = native_vcan_problem()
 IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
-# A tenth of the default rates: the whole stack (six processes on the VM's two emulated CPUs) keeps these, with
-# about 70 frames/s on the bus. At 20 Hz encoder frames it sometimes did not: the bridge's backlog grew to 30 s.
-# Even so the VM is saturated while the stack's processes start (each `import` costs 5-15 s of CPU there) and at
-# times after (1.9-2.0 of the 2 emulated CPUs busy; a frame costs the bridge about 1 ms there): the bridge fell 4-30 s
-# behind the bus and acted on old heartbeats (bring-up timed out with both axes "IDLE") and counts (control refused
-# odometry 25 s old). bridge.max_frame_lag = 0.3 s (3 encoder periods) lets it shed superseded frames and catch up in
-# one drain (bridge.backlog). What remains is 0.1-1.2 s from encoder sample to wheel command. The chapter's posture
-# gains give a heading loop gain of k2 + k1 (1 + k3) = 6.5 1/s, stable only below pi/2 / 6.5 = 0.24 s of delay; at half
-# of them (2.5 1/s: 0.63 s) the heading still spun at +-2 rad/s around the goal when the delay reached 0.5-1 s. A
-# quarter of them (1.06 1/s: up to about 1.5 s) is what this VM needs; the goal tolerance is what 10 Hz odometry
-# resolves.
-ENCODER_PERIOD = 0.1  # [s] 10 Hz encoder frames per axis
+# Rates: a fifth of the default encoder stream (20 Hz frames per axis, odometry and control at 20 Hz, the emulator's
+# physics at 200 Hz), the chapter's posture gains. The VM runs Python about 12x slower than this host, on two
+# emulated CPUs. Before the real-time path was made lean (issue 12) the suite needed a tenth of the default rates and
+# a quarter of the gains: the bridge fell 4-30 s behind the bus, and the delay from encoder sample to wheel command
+# (0.1-1.2 s) left the posture loop (heading loop gain k2 + k1 (1 + k3) = 6.5 1/s with the chapter's gains, stable
+# only below pi/2 / 6.5 = 0.24 s of delay) spinning around the goal. Measured now: 20 Hz with the chapter's gains
+# passes; 50 Hz does not reach the goal (the VM cannot keep that rate). TRUNDLE_VCAN_RATE_HZ and
+# TRUNDLE_VCAN_GAIN_SCALE set both for an experiment. bridge.max_frame_lag = 3 encoder periods lets the bridge shed
+# superseded frames while the VM is saturated by the processes starting (each `import` costs 5-15 s of CPU there).
+CHAPTER_POSTURE_GAINS = {"k1": 1.0, "k2": 2.5, "k3": 3.0}  # (11.80)-(11.82), Fig. 11.20
+GAIN_SCALE = float(os.environ.get("TRUNDLE_VCAN_GAIN_SCALE", "1.0"))  # of the chapter's posture gains
+RATE_HZ = float(os.environ.get("TRUNDLE_VCAN_RATE_HZ", "20"))  # encoder frames, odometry and control [Hz]
+ENCODER_PERIOD = 1.0 / RATE_HZ  # [s] per axis
 HEARTBEAT_PERIOD = 0.2
 WATCHDOG_TIMEOUT = 1.0
 COMMAND_TIMEOUT = 0.5
 VCAN_RATES = [
-    "emulator.rate_hz=100", "emulator.ground_truth_rate_hz=10", f"odrive.encoder_period={ENCODER_PERIOD}",
+    f"emulator.rate_hz={10 * RATE_HZ:g}", f"emulator.ground_truth_rate_hz={RATE_HZ:g}",
+    f"odrive.encoder_period={ENCODER_PERIOD!r}",
     f"odrive.heartbeat_period={HEARTBEAT_PERIOD}", f"odrive.watchdog_timeout={WATCHDOG_TIMEOUT}",
-    "bridge.command_rate_hz=10", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
-    "bridge.bus_silence_timeout=1.5", "bridge.pair_window=0.02", "bridge.max_frame_lag=0.3",
-    "localization.rate_hz=10", "control.rate_hz=10",
-    "planning.reference_rate_hz=10", "scenario.timeout=120", "realtime.priority=0",
-    "control.params.posture.k1=0.25", "control.params.posture.k2=0.625", "control.params.posture.k3=0.75",
+    f"bridge.command_rate_hz={RATE_HZ:g}", f"bridge.command_timeout={COMMAND_TIMEOUT}", "bridge.startup_timeout=30",
+    "bridge.bus_silence_timeout=1.5", f"bridge.pair_window={ENCODER_PERIOD / 5!r}",
+    f"bridge.max_frame_lag={3 * ENCODER_PERIOD!r}",
+    f"localization.rate_hz={RATE_HZ:g}", f"control.rate_hz={RATE_HZ:g}",
+    f"planning.reference_rate_hz={RATE_HZ:g}", "scenario.timeout=120", "realtime.priority=0",
+    *(f"control.params.posture.{k}={v * GAIN_SCALE:g}" for k, v in CHAPTER_POSTURE_GAINS.items()),
     "control.goal_tolerance=0.02", "control.heading_tolerance=0.035", "control.max_odometry_age=2.0",
 ]
 ON_VCAN0 = ["--can-interface", "socketcan", "--can-channel", "vcan0"]
