@@ -181,11 +181,11 @@ class StackRun:
 
 
 @contextlib.contextmanager
-def hogs(n: int) -> Iterator[None]:
-    """`n` busy loops at default priority, as other work on the machine."""
+def hogs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
+    """`n` busy loops at default priority, as other work on the machine (yields them, to check they ran all along)."""
     procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
     try:
-        yield
+        yield procs
     finally:
         for p in procs:
             p.kill()

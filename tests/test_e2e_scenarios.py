@@ -36,6 +36,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from bench.stack import hogs
 from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
 from tests.test_e2e import free_port, processes_mentioning
 from tools import resim
@@ -52,12 +53,8 @@ POSITION_DRIFT_BOUND = 1e-3  # [m]
 @pytest.fixture(scope="module")
 def busy_core():
     """A busy loop at default priority for as long as this module's cases run."""
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-    try:
+    with hogs(1) as (hog,):
         yield hog
-    finally:
-        hog.kill()
-        hog.wait()
 
 
 def run_scenario(name: str, out: Path) -> tuple[subprocess.CompletedProcess[str], Path, str]:

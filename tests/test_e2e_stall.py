@@ -33,6 +33,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 
+from bench.stack import hogs
 from tests.test_e2e import free_port, processes_mentioning
 from trundle import msgs, topics
 from trundle.config import Config, ZenohConfig
@@ -211,18 +212,6 @@ def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
     assert max(abs(left) for _t, left, _r in after) < 0.05  # the left wheel, commanded zero, braked to rest
     assert min(right for _t, _l, right in after) > 1.0  # the idle right one still coasts
     assert "right_wheel_joint IDLE" in summary["stalls"]["bridge"]["last"]
-
-
-@contextlib.contextmanager
-def hogs(n: int) -> Iterator[list[subprocess.Popen[bytes]]]:
-    """`n` busy loops at default priority: other work on the machine, one per core here."""
-    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-    try:
-        yield procs
-    finally:
-        for p in procs:
-            p.kill()
-            p.wait()
 
 
 def wheel_commands(log: Path) -> list[tuple[float, float, float, float]]:

@@ -24,6 +24,7 @@ from typing import Any
 
 import pytest
 
+from stack.core.controllers import CONTROLLERS
 from tests.test_e2e import free_port
 from tests.test_firmware_node import Lines
 from tools.vcan_vm import native_vcan_problem
@@ -44,7 +45,7 @@ START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # passes; 50 Hz does not reach the goal (the VM cannot keep that rate). TRUNDLE_VCAN_RATE_HZ and
 # TRUNDLE_VCAN_GAIN_SCALE set both for an experiment. bridge.max_frame_lag = 3 encoder periods lets the bridge shed
 # superseded frames while the VM is saturated by the processes starting (each `import` costs 5-15 s of CPU there).
-CHAPTER_POSTURE_GAINS = {"k1": 1.0, "k2": 2.5, "k3": 3.0}  # (11.80)-(11.82), Fig. 11.20
+CHAPTER_POSTURE_GAINS = CONTROLLERS["posture"].defaults  # (11.80)-(11.82), the chapter's Fig. 11.20
 GAIN_SCALE = float(os.environ.get("TRUNDLE_VCAN_GAIN_SCALE", "1.0"))  # of the chapter's posture gains
 RATE_HZ = float(os.environ.get("TRUNDLE_VCAN_RATE_HZ", "20"))  # encoder frames, odometry and control [Hz]
 ENCODER_PERIOD = 1.0 / RATE_HZ  # [s] per axis
