@@ -1,7 +1,7 @@
-"""How the real-time path scales with its rate: the encoder stream, odometry, control and the reference stream all at
-one rate R from 50 Hz to 1 kHz (the defaults are 100 Hz encoder and odometry, 50 Hz control), CPU and latency at
-each. The rates are those whose period is a whole number of the emulator's 1 ms steps, so the encoder stream has no
-grid jitter of its own; 1 kHz is the emulator's step rate, the most an encoder stream can be.
+"""How the real-time path scales with its rate: the encoder stream, odometry and control all at one rate R from 50 Hz
+to 1 kHz (the defaults are 100 Hz encoder and odometry, 50 Hz control), CPU and latency at each. The rates are
+those whose period is a whole number of the emulator's 1 ms steps, so the encoder stream has no grid jitter of its
+own; 1 kHz is the emulator's step rate, the most an encoder stream can be.
 
 At each rate the stack keeps up when, on the median of RUNS runs:
 - odometry comes at R and control computes at R (within 5 %): no input skipped;
@@ -31,10 +31,9 @@ S2A_P99 = 5e-3  # [s]
 
 
 def overrides(rate: float) -> tuple[str, ...]:
-    """The config of one rate R [Hz]: encoder frames, odometry, control and the reference at R."""
+    """The config of one rate R [Hz]: encoder frames, odometry and control at R."""
     period = 1.0 / rate
     return (f"odrive.encoder_period={period!r}", f"localization.rate_hz={rate!r}", f"control.rate_hz={rate!r}",
-            f"planning.reference_rate_hz={rate!r}",
             f"bridge.pair_window={min(0.005, 0.4 * period)!r}")  # left and right frames of one sample: within it
 
 
@@ -90,7 +89,7 @@ def main() -> int:
                   flush=True)
         rows[rate] = series
     base_cpu = median(rows[100.0], "cpu_stack")[0]
-    print(f"\nmedian of {RUNS} runs [min .. max], {WINDOW:g} s windows; encoder, odometry, control and reference at R "
+    print(f"\nmedian of {RUNS} runs [min .. max], {WINDOW:g} s windows; encoder, odometry and control at R "
           f"(the first row, R = 100 Hz, is the baseline)")
     print(f"  {'R [Hz]':>7} {'CPU stack [%]':>22} {'x base':>7} {'s2a p50 [ms]':>13} {'s2a p99 [ms]':>13} "
           f"{'odom->cmd p99':>14} {'keeps up':>9}")

@@ -5,10 +5,10 @@ output instant (a cyclic frame or a ground-truth sample is due) and when a frame
 every step up to that instant in one go, so no step is ever dropped and sim time stays locked to wall time:
 sim time is steps * dt and the stamps are wall0 + sim time, wall0 being the wall clock at sim time 0.
 
-- An output instant t_k: the process wakes one step early, at t_k - dt, integrates to t_k (the state at t_k depends
-  only on commands that arrived by then; see below), sleeps to t_k and sends every frame of that instant in one bus
-  message, each stamped with t_k, the instant it describes. So the frames leave on time however many steps there
-  were to integrate.
+- An output instant t_k: the process sleeps to t_k (handling the frames that arrive meanwhile), integrates to t_k
+  and sends every frame of that instant in one bus message, each stamped with t_k, the instant it describes. They
+  leave as late as the steps take to integrate (10 at the default rates, about 0.1 ms): waking one step early to
+  integrate first would cost a second wake-up per output, 100 a second.
 - A received frame is applied on the grid at its arrival: at the first step instant at or after the moment it was
   taken off the bus, i.e. it acts from the next step on (commands arriving in (t_{j-1}, t_j] drive step j+1).
   RTR requests are answered at once.
@@ -176,7 +176,8 @@ class Emulator:
         target = self.step_at(arrival)
         if target > self.steps:
             self.advance_to(target)
-            self.flush()  # outputs due before the frame arrived are late already
+            if self.wall0 + self.due_at <= arrival:
+                self.flush()  # outputs due before the frame arrived are late already; those of t_k wait for t_k
         if msg.is_error_frame:
             self.counters["error_frames"] += 1
             return
@@ -236,9 +237,8 @@ class Emulator:
         while not self.comp.stop.is_set():
             out = self.next_output_step()
             at = self.wall0 + out * self.dt
-            self.receive_until(at - self.dt)  # the state at t_k needs the commands that arrived by t_k - dt
-            self.advance_to(out)
             self.receive_until(at)
+            self.advance_to(out)
             self.flush()
             self.report()
             if time.monotonic() >= self._next_diag:

@@ -7,21 +7,21 @@ phase-locked to the encoder stream, and a tick adds only its own compute and one
 odometry has come for control.stale_periods periods, the main thread sends zero commands at the control rate.
 
 `control.controller` picks one of `stack.core.controllers.CONTROLLERS` (gains from `control.params.<controller>`,
-merged over the chapter's). Tracking controllers (approx_linearization, nonlinear, io_linearization) follow the
-`planning/reference` stream; each reference sample is brought to the stamp of the odometry it is paired with by
-`stack.core.reference.advance` (planning samples it at an earlier odometry stamp). Regulation controllers (cartesian,
-posture) drive to the goal served on `planning/goal`.
+merged over the chapter's). Tracking controllers (approx_linearization, nonlinear, io_linearization) follow the whole
+trajectory served on `planning/trajectory` (asked for by a query while none has come: a late start), sampled at each
+tick's odometry stamp, as ros2_control's trajectory controller samples its trajectory at each update; the sample
+tracked goes out on `control/reference`. Regulation controllers (cartesian, posture) drive to the goal served on
+`planning/goal`. Either way the tick needs nothing from planning in real time.
 
 Publishes the wheel speed command (`wheels/cmd`, sensor_msgs/JointState velocity[] in rad/s) through the inverse of
 (11.14), saturated by one common scale so the curvature is kept (`stack.core.speed_limiter`), the body twist
 (`cmd_vel`, geometry_msgs/TwistStamped) and control/status. Commands zero when it has nothing to act on (no goal, no
-reference), when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods,
-or stamped more than `control.max_odometry_age` ago by the wall clock: the measurement path is behind) or the
-reference does (none for `control.reference_timeout`; a younger sample is advanced to the odometry stamp), and when
+trajectory), when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods,
+or stamped more than `control.max_odometry_age` ago by the wall clock: the measurement path is behind), and when
 the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged
-once and counted. Outputs carry the stamp of the odometry they used, and control/status names the stamps of the
-odometry, reference and goal each tick acted on. The tick itself is `ControlCore.step`, which `trundle resim` re-runs
-on a log.
+once and counted. After its end a trajectory holds its last pose at rest. Outputs carry the stamp of the odometry
+they used, and control/status names the stamps of the odometry, trajectory and goal each tick acted on. The tick
+itself is `ControlCore.step`, which `trundle resim` re-runs on a log.
 """
 
 from __future__ import annotations
@@ -36,11 +36,12 @@ from typing import Any, NamedTuple
 from stack.core.controllers import CONTROLLERS, Command, Controller, ControllerError, Tolerances, make_controller
 from stack.core.diff_drive import DiffDrive, WheelSpeeds
 from stack.core.geometry import Pose2D, Twist2D
-from stack.core.reference import RefSample, advance
+from stack.core.reference import RefSample
 from stack.core.speed_limiter import SpeedLimits, limit
 from stack.core.tracking import NonPersistentReferenceError
+from stack.core.trajectory import Trajectory
 from trundle import msgs, topics
-from trundle.component import Component, run_main
+from trundle.component import Component, Latest, run_main
 from trundle.config import Config, ControlConfig
 from trundle.rate import PhaseLock
 
@@ -49,11 +50,30 @@ log = logging.getLogger("control")
 IDLE = Command(Twist2D(0.0, 0.0), 0.0, 0.0, False)
 
 
-def reference_sample(msg: Any) -> RefSample:
-    """A planning/reference message (nav_msgs/Odometry: q_d, v_d, w_d) as a sample; x_d', y_d' from (11.57)."""
-    pose = Pose2D(*msgs.pose_xytheta(msg.pose.pose))
-    v, w = float(msg.twist.twist.linear.x), float(msg.twist.twist.angular.z)
-    return RefSample(pose, v, w, v * math.cos(pose.theta), v * math.sin(pose.theta))
+class Planned(NamedTuple):
+    """A trajectory to track and the instant it starts at (an odometry stamp)."""
+
+    start_ns: int  # t0 [ns since the epoch], the message's header stamp: the key control/status names it by
+    t0: float  # [s]
+    frame: str
+    trajectory: Trajectory
+
+    def sample(self, stamp: float) -> RefSample:
+        """The reference at odometry stamp `stamp` [s]: q_d, v_d, w_d, and x_d', y_d' from (11.57)."""
+        s = stamp - self.t0
+        pose, twist = self.trajectory.pose(s), self.trajectory.twist(s)
+        return RefSample(pose, twist.v, twist.omega, twist.v * math.cos(pose.theta), twist.v * math.sin(pose.theta))
+
+
+def planned_from(msg: Any) -> Planned:
+    """A planning/trajectory message (trundle_msgs/Trajectory) as a Planned; ValueError if it cannot be tracked."""
+    columns = [msg.t, msg.x, msg.y, msg.theta, msg.v, msg.w]
+    if not all(math.isfinite(float(v)) for c in columns for v in (c.min(initial=0.0), c.max(initial=0.0))):
+        raise ValueError("the trajectory has non-finite samples")
+    if len(msg.t) and not (msg.t[1:] > msg.t[:-1]).all():
+        raise ValueError("the trajectory's times do not increase")
+    return Planned(msgs.to_nanoseconds(msg.header.stamp), msgs.to_seconds(msg.header.stamp),
+                   msg.header.frame_id or "odom", Trajectory(*columns))  # Trajectory checks the lengths
 
 
 def controller_from(c: ControlConfig) -> Controller:
@@ -76,8 +96,7 @@ class Tick(NamedTuple):
     stamp: float  # the odometry stamp when it is fresh, else the wall-clock time of the tick [s]
     odom: Any  # nav_msgs/Odometry or None
     odom_fresh: bool
-    reference: Any  # planning/reference (nav_msgs/Odometry) or None
-    reference_fresh: bool
+    trajectory: Planned | None  # the trajectory served on planning/trajectory
     goal: Any  # planning/goal (geometry_msgs/PoseStamped) or None
 
 
@@ -88,7 +107,8 @@ class Output(NamedTuple):
     scale: float
     state: str
     command: Command  # before saturation, with its error
-    used: dict[str, str]  # stamps [ns] of the odometry, reference and goal acted on ("" if none)
+    used: dict[str, str]  # stamps [ns] of the odometry, trajectory and goal acted on ("" if none)
+    reference: RefSample | None  # the trajectory's sample tracked, if the tick tracked one
 
 
 class ControlCore:
@@ -104,7 +124,6 @@ class ControlCore:
         self.drive = DiffDrive(cfg.robot.wheel_radius, cfg.robot.wheel_separation)
         self.limits = SpeedLimits(cfg.robot.max_linear_speed, cfg.robot.max_angular_speed, cfg.robot.max_wheel_speed)
         self.stale_after = c.stale_periods / c.rate_hz
-        self.reference_timeout = c.reference_timeout
         self.counters = counters
         self.goal: Pose2D | None = None
         self.state = "idle"
@@ -116,8 +135,8 @@ class ControlCore:
         self.state = new_state
 
     def step(self, tick: Tick) -> Output:
-        cmd, stamp = IDLE, tick.stamp
-        used = {"odom_stamp": "", "reference_stamp": "", "goal_stamp": ""}
+        cmd, stamp, sample = IDLE, tick.stamp, None
+        used = {"odom_stamp": "", "trajectory_stamp": "", "goal_stamp": ""}
         if tick.odom is None:
             self.state = "waiting_for_odometry"
         elif not tick.odom_fresh:
@@ -130,11 +149,11 @@ class ControlCore:
             if self.spec.needs == "goal":
                 cmd = self._regulate(pose, tick.goal, used)
             else:
-                cmd = self._track(pose, stamp, tick, used)
+                cmd, sample = self._track(pose, stamp, tick.trajectory, used)
         twist, wheels, scale = limit(cmd.twist, self.drive, self.limits)
         if scale == 0.0:
             self.counters.inc("non_finite_command")
-        return Output(stamp, twist, wheels, scale, self.state, cmd, used)
+        return Output(stamp, twist, wheels, scale, self.state, cmd, used, sample)
 
     def _regulate(self, pose: Pose2D, goal_msg: Any, used: dict[str, str]) -> Command:
         if goal_msg is not None:
@@ -152,35 +171,34 @@ class ControlCore:
         self.state = "arrived" if cmd.arrived else "regulating"
         return cmd
 
-    def _track(self, pose: Pose2D, stamp: float, tick: Tick, used: dict[str, str]) -> Command:
-        ref_msg = tick.reference
-        if ref_msg is None:
-            self.state = "waiting_for_reference"
-            return IDLE
-        if not tick.reference_fresh:
-            self._enter("stale_reference", logging.WARNING, "reference stale for more than %.3f s: commanding zero",
-                        self.reference_timeout)
-            return IDLE
-        used["reference_stamp"] = str(msgs.to_nanoseconds(ref_msg.header.stamp))
-        sample = advance(reference_sample(ref_msg), stamp - msgs.to_seconds(ref_msg.header.stamp))
+    def _track(self, pose: Pose2D, stamp: float, planned: Planned | None,
+               used: dict[str, str]) -> tuple[Command, RefSample | None]:
+        if planned is None:
+            self.state = "waiting_for_trajectory"
+            return IDLE, None
+        used["trajectory_stamp"] = str(planned.start_ns)
+        sample = planned.sample(stamp)
         try:
             cmd = self.controller.update(pose, sample, None)
         except NonPersistentReferenceError as exc:
             self._enter("refused_reference", logging.ERROR, "%s: commanding zero", exc)
-            return IDLE
+            return IDLE, sample
         self.state = "tracking"
-        return cmd
+        return cmd, sample
 
-    def messages(self, out: Output) -> tuple[Any, Any, Any]:
-        """cmd_vel, wheels/cmd and control/status of one tick, all stamped with the odometry stamp used."""
+    def messages(self, out: Output) -> tuple[Any, Any, Any, Any]:
+        """cmd_vel, wheels/cmd, control/status and control/reference (None unless the tick tracked a trajectory) of
+        one tick, all stamped with the odometry stamp used."""
         status = msgs.diagnostic_array(out.stamp, [(
             msgs.OK, "control", out.state, self.name,
             {"state": out.state, "error": f"{out.command.error:.6f}",
              "heading_error": f"{out.command.heading_error:.6f}", "scale": f"{out.scale:.4f}", **out.used},
         )])
+        ref = out.reference
         return (msgs.twist_stamped(out.stamp, "base_link", out.twist.v, out.twist.omega),
                 msgs.joint_state(out.stamp, list(topics.WHEEL_JOINTS), velocity=[out.wheels.left, out.wheels.right]),
-                status)
+                status,
+                None if ref is None else msgs.odometry(out.stamp, "odom", "base_link", *ref.pose, ref.v, ref.w))
 
 
 class ControlShell:
@@ -193,17 +211,38 @@ class ControlShell:
         self.lock = threading.Lock()  # the core and the newest odometry: Zenoh threads and the guard
         self.phase = PhaseLock(cfg.control.rate_hz)
         self.period = 1.0 / cfg.control.rate_hz
-        self.goals = comp.latest(topics.PLANNED_GOAL)
-        self.references = comp.latest(topics.REFERENCE)
+        self.tracking = self.core.spec.needs != "goal"
+        # a regulator's tick needs the goal, a tracker's the trajectory: nothing else from planning comes in
+        self.goals = comp.latest(topics.PLANNED_GOAL) if not self.tracking else Latest()
+        self.trajectory: Planned | None = None
+        if self.tracking:
+            comp.subscribe(topics.TRAJECTORY, self.on_trajectory)
         self.wheel_cmd = comp.publisher(topics.WHEEL_CMD)
         self.cmd_vel = comp.publisher(topics.CMD_VEL)
         self.status_pub = comp.publisher(topics.CONTROL_STATUS)
+        self.reference_pub = comp.publisher(topics.REFERENCE)
         self.compute = comp.stage("odom_to_command", self.period)  # odometry in -> wheel command out
         self.age = comp.stage("command_age")  # the encoder sample instant -> wheel command out
         self.odom: Any = None  # the newest odometry message
         self.last_odom = time.monotonic()  # when it arrived
         self.late = False  # odometry older than max_odometry_age: logged once per episode
         self.state = ""
+
+    def on_trajectory(self, msg: Any, asked: bool = False) -> None:
+        """A trajectory from planning (published, or `asked` for): tracked from the next tick on."""
+        try:
+            planned = planned_from(msg)
+        except ValueError as exc:
+            self.comp.counters.inc("bad_trajectory")
+            log.error("ignoring a trajectory that cannot be tracked: %s", exc)
+            return
+        with self.lock:
+            if self.trajectory is not None and (asked or self.trajectory.start_ns == planned.start_ns):
+                return  # an answer that came after a publication: the one tracked is as new or newer
+            self.trajectory = planned
+        self.comp.counters.inc("trajectories")
+        log.info("tracking a %s trajectory of %.2f s from t0 = %.3f", msg.planner, planned.trajectory.duration,
+                 planned.t0)
 
     def on_odom(self, odom: Any, arrival: float) -> None:
         """An odometry message, on Zenoh's receive thread: the tick of its control period, if it opens one."""
@@ -236,20 +275,25 @@ class ControlShell:
 
     def step(self, stamp: float, fresh: bool) -> Output:
         """One tick (call under the lock): the core on the inputs, its messages out, wheel command first."""
-        ref, ref_received = self.references.get()
-        fresh_ref = ref is not None and time.monotonic() - ref_received <= self.core.reference_timeout
-        out = self.core.step(Tick(stamp, self.odom, fresh, ref, fresh_ref, self.goals.get()[0]))
-        cmd_vel, wheels, status = self.core.messages(out)
+        out = self.core.step(Tick(stamp, self.odom, fresh, self.trajectory, self.goals.get()[0]))
+        cmd_vel, wheels, status, reference = self.core.messages(out)
         self.wheel_cmd.put(wheels)
         self.cmd_vel.put(cmd_vel)
         self.status_pub.put(status)
+        if reference is not None:
+            self.reference_pub.put(reference)
         self.state = out.state
         return out
 
     def guard(self) -> None:
-        """The main thread: zero commands at the control rate while no odometry comes; diagnostics at 1 Hz."""
+        """The main thread: zero commands at the control rate while no odometry comes; diagnostics at 1 Hz; a tracker
+        with no trajectory asks planning for the one it serves (control started, or restarted, after it was sent)."""
         stop = self.comp.stop
+        next_ask = 0.0
         while not stop.is_set():
+            if self.tracking and self.trajectory is None and time.monotonic() >= next_ask:
+                next_ask = time.monotonic() + 1.0
+                self.comp.ask(topics.TRAJECTORY, lambda msg: self.on_trajectory(msg, asked=True))
             with self.lock:
                 silent = time.monotonic() - self.last_odom
                 if silent > self.core.stale_after:

@@ -4,7 +4,8 @@ Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default
 wheel-ticks message is integrated when it arrives, on Zenoh's receive thread, and the odometry goes out at once: on
 the first ticks of each localization period in message time (`trundle.rate.PhaseLock`; at the default 100 Hz, every
 encoder sample). Poses and twists use the stamps of the tick messages; no clock enters the computation. With no ticks
-there is no odometry: a stalled measurement path shows as silence, which control guards against.
+there is no odometry: a stalled measurement path shows as silence, which control guards against. A query on the
+odometry key is answered with the newest odometry (planning takes the start of a plan that way).
 """
 
 from __future__ import annotations
@@ -101,6 +102,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     period = 1.0 / cfg.localization.rate_hz
     compute = comp.stage("ticks_to_odom", period)  # ticks in -> odometry out
     age = comp.stage("odom_age")  # the encoder sample instant -> odometry out
+    newest: list[Any] = [None]  # the last odometry sent, for queries (encoded only when asked)
 
     def on_ticks(ticks: Any, arrival: float) -> None:
         with lock:
@@ -108,12 +110,14 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         if out is None:
             return
         pub.put(out)
+        newest[0] = out
         now = time.time()
         compute.add(now - arrival, now)
         age.add(now - msgs.to_seconds(out.header.stamp), now)
         comp.counters.inc("published")
 
     comp.subscribe(topics.WHEEL_TICKS, on_ticks, timed=True)
+    comp.answer(topics.ODOM, lambda: None if newest[0] is None else msgs.encode(newest[0], msgs.ODOMETRY))
     comp.ready()
     log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn, published on the first ticks of "
              "each %.1f ms", cfg.localization.method, cfg.robot.wheel_radius, cfg.robot.wheel_separation,

@@ -1,10 +1,10 @@
 """The control process over real Zenoh: tracking, refusal, staleness, saturation and a bad controller name.
 
-The test plays localization (`odom`) and planning (`planning/reference`, `planning/goal`) from a feeder thread at
-100 Hz, stamping odometry and reference 10 ms apart as a real encoder stream would (control computes on the first
-odometry of each 20 ms in message time), and reads `cmd_vel`,
-`wheels/cmd`, `control/status` and `diagnostics`. A control output carries the stamp of the odometry it used, so each
-output is told apart by the stamp of the inputs that produced it.
+The test plays localization (`odom`) and planning (`planning/trajectory`, `planning/goal`) from a feeder thread at
+100 Hz, stamping odometry 10 ms apart as a real encoder stream would (control computes on the first odometry of each
+20 ms in message time), and reads `cmd_vel`, `wheels/cmd`, `control/status`, `control/reference` and `diagnostics`.
+A control output carries the stamp of the odometry it used, so each output is told apart by the stamp of the inputs
+that produced it.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from stack.core.speed_limiter import SpeedLimits, limit
 from tests.test_e2e import free_port
 from trundle import msgs, topics
 from trundle.config import ControlConfig, RobotConfig, ZenohConfig
-from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+from trundle.transport import Counter, Publisher, alive_key, encoding_for, open_session, subscribe
 
 pytestmark = pytest.mark.e2e
 NS = "robot"
@@ -120,12 +120,13 @@ def launched(component: str, log_file: Path, *overrides: str) -> Iterator[Any]:
 
 
 class Feeder:
-    """Publishes the latest goal, reference and odometry (in that order) every 10 ms from a thread; odometry and
-    reference are stamped with the stamp given plus 10 ms per publication, as an encoder stream advances."""
+    """Publishes the latest goal, trajectory and odometry (in that order) every 10 ms from a thread; odometry is
+    stamped with the stamp given plus 10 ms per publication, as an encoder stream advances. (Control takes a
+    trajectory once: the repeats, same t0, are ignored; they only make sure one gets through a new peer link.)"""
 
-    ORDER = (topics.PLANNED_GOAL, topics.REFERENCE, topics.ODOM)
+    ORDER = (topics.PLANNED_GOAL, topics.TRAJECTORY, topics.ODOM)
     PERIOD = 0.01
-    ADVANCING = (topics.REFERENCE.key, topics.ODOM.key)
+    ADVANCING = (topics.ODOM.key,)
 
     def __init__(self, session: Any) -> None:
         self.pubs = {t.key: Publisher(session, topics.robot_key(NS, t), t.type) for t in self.ORDER}
@@ -136,10 +137,10 @@ class Feeder:
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
-    def feed(self, odom: Any = None, reference: Any = None, goal: Any = None) -> None:
-        """From now on publish these (None: not that topic), odometry and reference from their own stamps on."""
+    def feed(self, odom: Any = None, trajectory: Any = None, goal: Any = None) -> None:
+        """From now on publish these (None: not that topic), odometry from its own stamp on."""
         with self.lock:
-            given = {topics.ODOM.key: odom, topics.REFERENCE.key: reference, topics.PLANNED_GOAL.key: goal}
+            given = {topics.ODOM.key: odom, topics.TRAJECTORY.key: trajectory, topics.PLANNED_GOAL.key: goal}
             self.current = {k: (m, msgs.to_seconds(m.header.stamp)) for k, m in given.items() if m is not None}
             self.k = 0
 
@@ -169,12 +170,13 @@ class Rig:
         self.cmd_vel = Stream(session, topics.CMD_VEL)
         self.wheels = Stream(session, topics.WHEEL_CMD)
         self.status = Stream(session, topics.CONTROL_STATUS)
+        self.reference = Stream(session, topics.REFERENCE)
         self.diagnostics = Stream(session, topics.DIAGNOSTICS)
         self.feeder = Feeder(session)
 
     def close(self) -> None:
         self.feeder.close()
-        for s in (self.cmd_vel, self.wheels, self.status, self.diagnostics):
+        for s in (self.cmd_vel, self.wheels, self.status, self.reference, self.diagnostics):
             s.close()
 
     def output_at(self, stream: Stream, stamp: Any, timeout: float = 5.0) -> Any:
@@ -232,8 +234,12 @@ def odometry(t: float, x: float, y: float, theta: float) -> Any:
     return msgs.odometry(t, "odom", "base_link", x, y, theta, 0.0, 0.0)
 
 
-def reference(t: float, x: float, y: float, theta: float, v: float, w: float) -> Any:
-    return msgs.odometry(t, "odom", "base_link", x, y, theta, v, w)
+def held(t: float, x: float, y: float, theta: float, v: float, w: float, duration: float = 1000.0) -> Any:
+    """A trajectory from t0 = t that holds the pose (x, y, theta) with inputs (v, w) throughout: not a motion of
+    (11.13), but it makes every sample the same, so a test knows the reference of any tick exactly."""
+    n = 3
+    return msgs.trajectory(msgs.stamp(t), "odom", "test", ([0.0, duration / 2, duration], [x] * n, [y] * n,
+                                                           [theta] * n, [v] * n, [w] * n))
 
 
 def control_diagnostics(pred: Callable[[dict[str, str]], bool]) -> Callable[[Any], bool]:
@@ -244,12 +250,15 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
     rig = control("control.controller=nonlinear")
     v_d, w_d, xd, yd, thd = 0.3, 0.1, 1.0, 2.0, 0.3
     s1 = 1000.25
-    rig.feeder.feed(odom=odometry(s1, xd, yd, thd), reference=reference(s1, xd, yd, thd, v_d, w_d))
+    rig.feeder.feed(odom=odometry(s1, xd, yd, thd), trajectory=held(s1, xd, yd, thd, v_d, w_d))
     cmd = rig.cmd_vel.wait_for(lambda m: since(s1)(m) and vw(m) == pytest.approx((v_d, w_d), abs=1e-3))
     assert cmd is not None, f"cmd_vel never reached the feedforward: last {rig.cmd_vel.snapshot()[-1:]}"
-    assert stamp_key(cmd) == stamp_key(msgs.stamp(s1))  # the first odometry fed: the stamp of the one it used
     status = rig.output_at(rig.status, cmd.header.stamp)
     assert state(status) == "tracking"
+    assert values(status)["trajectory_stamp"] == str(msgs.to_nanoseconds(msgs.stamp(s1)))
+    ref = rig.output_at(rig.reference, cmd.header.stamp)  # the sample it tracked, at the odometry stamp
+    assert msgs.pose_xytheta(ref.pose.pose) == pytest.approx((xd, yd, thd), abs=1e-9)
+    assert (ref.twist.twist.linear.x, ref.twist.twist.angular.z) == pytest.approx((v_d, w_d), abs=1e-12)
     assert float(values(status)["error"]) == pytest.approx(0.0, abs=1e-6)
     assert float(values(status)["scale"]) == 1.0
     wheels = rig.output_at(rig.wheels, cmd.header.stamp)
@@ -257,8 +266,8 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
     expected_wheels = DRIVE.wheel_speeds(Twist2D(v_d, w_d))
     assert list(wheels.velocity) == pytest.approx([expected_wheels.left, expected_wheels.right], abs=1e-3)
 
-    # 0.2 m to the left of the reference (same heading), reference and odometry stamped alike: advance() is the
-    # identity, so the command is exactly the controller's on (pose, sample)
+    # 0.2 m to the left of the reference (same heading), on a new trajectory: the command is exactly the controller's
+    # on (pose, sample)
     s2 = s1 + 1.0
     x, y = xd - 0.2 * math.sin(thd), yd + 0.2 * math.cos(thd)
     sample = RefSample(Pose2D(xd, yd, thd), v_d, w_d, v_d * math.cos(thd), v_d * math.sin(thd))
@@ -266,12 +275,11 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
     # (11.71)(11.72): e1 = e3 = 0, e2 = -0.2 m: u1 = 0, u2 = -k2 v_d e2 = +0.06, so w = w_d - u2 < w_d (turn right,
     # toward the reference) and v = v_d
     assert (expected.twist.v, expected.twist.omega) == pytest.approx((v_d, w_d - 1.0 * v_d * 0.2), abs=1e-12)
-    rig.feeder.feed(odom=odometry(s2, x, y, thd), reference=reference(s2, xd, yd, thd, v_d, w_d))
+    rig.feeder.feed(odom=odometry(s2, x, y, thd), trajectory=held(s2, xd, yd, thd, v_d, w_d))
     cmd = rig.cmd_vel.wait_for(lambda m: since(s2)(m)
                                and vw(m) == pytest.approx((expected.twist.v, expected.twist.omega), abs=1e-6))
     last = [m for m in rig.cmd_vel.snapshot() if since(s2)(m)][-1:]
     assert cmd is not None, f"expected {expected.twist}, got {[vw(m) for m in last]}"
-    assert stamp_key(cmd) == stamp_key(msgs.stamp(s2))  # the first tick on the new inputs already
     later = rig.cmd_vel.wait_for(since(s2 + 0.1))
     assert later is not None
     v, w = vw(later)  # and it stays there
@@ -285,7 +293,7 @@ def test_nonlinear_tracks_with_the_feedforward_then_corrects_a_lateral_offset(co
 def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
     rig = control("control.controller=approx_linearization")
     s = 2000.5
-    rig.feeder.feed(odom=odometry(s, 0.5, -0.5, 1.0), reference=reference(s, 0.5, -0.5, 1.0, 0.0, 0.5))
+    rig.feeder.feed(odom=odometry(s, 0.5, -0.5, 1.0), trajectory=held(s, 0.5, -0.5, 1.0, 0.0, 0.5))
     i = rig.status.wait_index(lambda m: state(m) == "refused_reference")
     assert i is not None, f"never refused: states {sorted({state(m) for m in rig.status.snapshot()})}"
     refused = rig.status.snapshot(i)[0]
@@ -302,7 +310,7 @@ def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
 
     # and a persistent reference is tracked again
     s2 = s + 1.0
-    rig.feeder.feed(odom=odometry(s2, 0.5, -0.5, 1.0), reference=reference(s2, 0.5, -0.5, 1.0, 0.3, 0.5))
+    rig.feeder.feed(odom=odometry(s2, 0.5, -0.5, 1.0), trajectory=held(s2, 0.5, -0.5, 1.0, 0.3, 0.5))
     cmd = rig.cmd_vel.wait_for(lambda m: since(s2)(m) and vw(m) == pytest.approx((0.3, 0.5), abs=1e-6))
     assert cmd is not None
     assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
@@ -311,11 +319,11 @@ def test_approx_linearization_refuses_a_spin_and_keeps_running(control):
 def test_stale_odometry_commands_zero(control):
     rig = control("control.controller=nonlinear", f"control.stale_periods={CONTROL.stale_periods}")
     s = 3000.0
-    ref = reference(s, 0.0, 0.0, 0.0, 0.3, 0.0)
-    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)
+    traj = held(s, 0.0, 0.0, 0.0, 0.3, 0.0)
+    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), trajectory=traj)
     assert rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6)) is not None
 
-    rig.feeder.feed(reference=ref)  # odometry stops, the reference keeps coming
+    rig.feeder.feed(trajectory=traj)  # odometry stops, the trajectory is still there
     start, stopped_at = rig.status.count(), time.monotonic()
     i = rig.status.wait_index(lambda m: state(m) == "stale_odometry", timeout=5.0, start=start)
     assert i is not None, f"never stale: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
@@ -333,7 +341,7 @@ def test_stale_odometry_commands_zero(control):
 
     # fresh odometry: tracking again
     s2 = s + 5.0
-    rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0), reference=reference(s2, 0.0, 0.0, 0.0, 0.3, 0.0))
+    rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0), trajectory=traj)
     cmd = rig.cmd_vel.wait_for(since(s2), timeout=10)
     assert cmd is not None
     assert state(rig.output_at(rig.status, cmd.header.stamp)) == "tracking"
@@ -416,25 +424,28 @@ def test_unknown_controller_exits_nonzero_naming_the_known_ones():
     assert "Traceback" not in output
 
 
-def test_a_late_reference_is_advanced_until_reference_timeout_then_commands_zero(control):
-    rig = control("control.controller=nonlinear", "control.reference_timeout=0.4")
+def test_a_tracker_that_starts_after_the_trajectory_was_sent_asks_planning_for_it(control):
+    rig = control("control.controller=nonlinear")
     s = 5000.0
-    ref = reference(s, 0.0, 0.0, 0.0, 0.3, 0.0)
-    rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0), reference=ref)
-    assert rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6)) is not None
+    served: list[Any] = []  # what planning answers a query on planning/trajectory with (nothing yet)
 
-    s2 = s + 10.0
-    rig.feeder.feed(odom=odometry(s2, 0.0, 0.0, 0.0))  # the reference stops, odometry keeps coming
-    start, stopped_at = rig.status.count(), time.monotonic()
-    i = rig.status.wait_index(lambda m: state(m) == "stale_reference", timeout=10.0, start=start)
-    assert i is not None, f"never stale: {[state(m) for m in rig.status.snapshot(start)][-5:]}"
-    waited = time.monotonic() - stopped_at
-    before = rig.status.snapshot(start)[: i - start]
-    # a late reference (shorter than the timeout) keeps the robot tracking: at 50 Hz that is ~20 ticks, not 3
-    assert len(before) >= 10 and {state(m) for m in before} == {"tracking"}
-    assert 0.3 < waited < 5.0
-    # the stale tick's command is zero, and so are those of the ticks after it
-    stale = rig.status.snapshot(i)[0]
-    assert vw(rig.output_at(rig.cmd_vel, stale.header.stamp)) == (0.0, 0.0)
-    assert rig.status.wait_index(lambda m: True, timeout=5.0, start=i + 5) is not None
-    assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot() if since(msgs.to_seconds(stale.header.stamp))(m))
+    def answer(query: Any) -> None:
+        if served:
+            query.reply(query.key_expr, msgs.encode(served[0], msgs.TRAJECTORY), encoding=encoding_for(msgs.TRAJECTORY))
+
+    server = rig.session.declare_queryable(topics.robot_key(NS, topics.TRAJECTORY), answer)
+    try:
+        rig.feeder.feed(odom=odometry(s, 0.0, 0.0, 0.0))  # odometry only: the trajectory went out before control
+        start = rig.status.count()
+        assert rig.status.wait_count(start + 40, timeout=10)  # ~0.8 s of ticks with nothing to track
+        assert {state(m) for m in rig.status.snapshot(start)} == {"waiting_for_trajectory"}
+        assert all(vw(m) == (0.0, 0.0) for m in rig.cmd_vel.snapshot(start))
+
+        served.append(held(s - 3.0, 0.0, 0.0, 0.0, 0.3, 0.0))  # planning serves one now: control asks about 1 Hz
+        cmd = rig.cmd_vel.wait_for(lambda m: vw(m) == pytest.approx((0.3, 0.0), abs=1e-6), timeout=10.0)
+        assert cmd is not None, f"states {sorted({state(m) for m in rig.status.snapshot()})}"
+        status = rig.output_at(rig.status, cmd.header.stamp)
+        assert state(status) == "tracking"
+        assert values(status)["trajectory_stamp"] == str(msgs.to_nanoseconds(msgs.stamp(s - 3.0)))
+    finally:
+        server.undeclare()

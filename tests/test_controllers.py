@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from stack.control import Planned
 from stack.core import reference
 from stack.core.cartesian_regulation import CartesianGains, CartesianRegulator
 from stack.core.controllers import (
@@ -28,7 +29,7 @@ from stack.core.flat_outputs import PlanningError
 from stack.core.geometry import Pose2D, Twist2D, wrap_angle
 from stack.core.io_linearization import IOLinearizationController, IOLinearizationGains, PointReference, point_b
 from stack.core.posture_regulation import PostureGains, PostureRegulator
-from stack.core.reference import RefSample, advance
+from stack.core.reference import RefSample
 from stack.core.tracking import (
     ApproximateLinearization,
     LinearizationGains,
@@ -348,49 +349,29 @@ def test_default_tolerances_are_used_when_none_are_given():
         assert command.error == pytest.approx(0.0, abs=1e-12) and not command.arrived
 
 
-# --- reference.advance: the reference brought to a pose's stamp, (11.57) with (v_d, w_d) held ------------------------
+# --- control's sampling of a served trajectory: q_d(t), (v_d, w_d) and (x_d', y_d') of (11.57) at an odometry stamp ---
 
-CONSTANT_INPUTS = {
-    "circle": reference.circle(),
-    "circle_backward": reference.circle(k=1),
-    "circle_clockwise": reference.circle(center=(1.0, -2.0), radius=2.0, omega=-0.5, phase=0.7),
-    "line": reference.line((1.0, -0.5), 2.3, 0.4),
-    "line_backward": reference.line((0.0, 2.0), -0.8, 1.2, k=1),
-}
-
-
-def assert_same_sample(got: RefSample, expected: RefSample, tol: float) -> None:
-    assert got.x_d == pytest.approx(expected.x_d, abs=tol)
-    assert got.y_d == pytest.approx(expected.y_d, abs=tol)
-    assert abs(wrap_angle(got.theta_d - expected.theta_d)) <= tol
-    assert -math.pi < got.theta_d <= math.pi
-    assert (got.v, got.w, got.xdot_d, got.ydot_d) == pytest.approx(
-        (expected.v, expected.w, expected.xdot_d, expected.ydot_d), abs=tol)
-
-
-@pytest.mark.parametrize("name", list(CONSTANT_INPUTS))
-@pytest.mark.parametrize("dt", [-0.03, 0.01, 0.03])
-def test_advance_is_exact_for_constant_v_d_w_d_11_57(name, dt):
-    ref = CONSTANT_INPUTS[name]
-    for t in (0.05, 4.2, 17.0, 31.4):
-        assert_same_sample(advance(ref.sample(t), dt), ref.sample(t + dt), 1e-12)
-
-
-@pytest.mark.parametrize("name", list(CONSTANT_INPUTS))
-def test_advance_by_zero_is_the_identity(name):
-    for t in (0.0, 4.2, 17.0):
-        sample = CONSTANT_INPUTS[name].sample(t)
-        moved = advance(sample, 0.0)
-        assert moved.pose == sample.pose and (moved.v, moved.w) == (sample.v, sample.w)
-        assert (moved.xdot_d, moved.ydot_d) == pytest.approx((sample.xdot_d, sample.ydot_d), abs=1e-15)
-
-
-def test_advance_moves_the_sample_by_v_d_dt_along_the_path():
-    """Not the identity for dt != 0: on a line the position moves by v_d dt along the Cartesian motion."""
-    ref = reference.line((0.0, 0.0), 0.5, 0.4)
-    sample = ref.sample(1.0)
-    moved = advance(sample, 0.03)
-    assert math.hypot(moved.x_d - sample.x_d, moved.y_d - sample.y_d) == pytest.approx(0.4 * 0.03, rel=1e-12)
+def test_a_planned_trajectory_is_sampled_at_the_odometry_stamp_and_rests_at_both_ends():
+    ref = reference.circle()
+    t = np.linspace(0.0, 10.0, 1001)
+    samples = [ref.sample(float(k)) for k in t]
+    traj = Trajectory(t, np.array([q.x_d for q in samples]), np.array([q.y_d for q in samples]),
+                      np.unwrap([q.theta_d for q in samples]), np.array([q.v for q in samples]),
+                      np.array([q.w for q in samples]))
+    t0 = 1_700_000_000.25
+    planned = Planned(int(t0 * 1e9), t0, "odom", traj)
+    # on the samples the interpolation is exact; an epoch-sized stamp resolves 0.24 us, 0.24 um at 1 m/s
+    for s in (0.0, 0.01, 3.3, 9.99):
+        got, expected = planned.sample(t0 + s), ref.sample(s)
+        assert got.pose.x == pytest.approx(expected.x_d, abs=1e-6)
+        assert got.pose.y == pytest.approx(expected.y_d, abs=1e-6)
+        assert abs(wrap_angle(got.theta_d - expected.theta_d)) < 1e-6
+        assert (got.v, got.w, got.xdot_d, got.ydot_d) == pytest.approx(
+            (expected.v, expected.w, expected.xdot_d, expected.ydot_d), abs=1e-6)  # (11.57)
+    assert planned.sample(t0 + 3.3).pose.x != pytest.approx(planned.sample(t0 + 3.4).pose.x, abs=1e-3)
+    before, after = planned.sample(t0 - 2.0), planned.sample(t0 + 12.0)
+    assert (before.v, before.w, after.v, after.w) == (0.0, 0.0, 0.0, 0.0)
+    assert before.pose == traj.pose(0.0) and after.pose == traj.pose(10.0)
 
 
 # --- Trajectory.from_poses: a received path back into a trajectory ------------------------------------------------

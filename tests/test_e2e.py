@@ -95,6 +95,7 @@ def recorded(run_result):
 def test_mcap_holds_every_topic_decoded(recorded):
     expected = {f"/robot/{t.key}" for t in topics.ROBOT_TOPICS} | {f"/sim/{t.key}" for t in topics.SIM_TOPICS}
     expected.discard(f"/robot/{topics.REFERENCE_PATH.key}")  # a goal run sends none; the scenario runs do
+    expected.discard(f"/robot/{topics.REFERENCE.key}")  # the default regulator tracks no trajectory; trackers do
     missing = expected - set(recorded)
     assert not missing, f"topics missing from the MCAP file: {sorted(missing)}"
     for topic in expected:

@@ -1,7 +1,7 @@
 """The planning process over real Zenoh: a received reference path, bad reference paths, and planner = none.
 
-The test plays localization (`odom`) and the user (`reference_path`, `goal_pose`) and reads what planning serves:
-`planning/path`, `planning/reference`, `planning/goal` and its `diagnostics`.
+The test plays localization (it answers queries on `odom`) and the user (`reference_path`, `goal_pose`) and reads
+what planning serves: `planning/path`, `planning/trajectory`, `planning/goal` and its `diagnostics`.
 """
 
 from __future__ import annotations
@@ -11,10 +11,11 @@ from typing import Any
 
 import pytest
 
+from stack.control import planned_from
 from tests.test_control_node import Stream, launched, stamp_key
 from tests.test_planning_node import retries
 from trundle import msgs, topics
-from trundle.transport import Publisher
+from trundle.transport import Publisher, encoding_for
 
 pytestmark = pytest.mark.e2e
 NS = "robot"
@@ -27,30 +28,26 @@ class Planning:
         def pub(topic: topics.Topic) -> Publisher:
             return Publisher(session, topics.robot_key(NS, topic), topic.type)
 
-        self.odom = pub(topics.ODOM)
+        self.odom: Any = None  # what localization answers with
+        self.odom_server = session.declare_queryable(topics.robot_key(NS, topics.ODOM), self._answer_odom)
         self.reference_path = pub(topics.REFERENCE_PATH)
         self.goal_pose = pub(topics.GOAL_POSE)
         self.path = Stream(session, topics.PLAN)
-        self.reference = Stream(session, topics.REFERENCE)
+        self.trajectory = Stream(session, topics.TRAJECTORY)
         self.goal = Stream(session, topics.PLANNED_GOAL)
         self.diagnostics = Stream(session, topics.DIAGNOSTICS)
 
-    def put_odom(self, t: float) -> None:
-        self.odom.put(msgs.odometry(t, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
+    def _answer_odom(self, query: Any) -> None:
+        if self.odom is not None:
+            query.reply(query.key_expr, msgs.encode(self.odom, msgs.ODOMETRY), encoding=encoding_for(msgs.ODOMETRY))
 
-    def reference_at(self, t: float) -> Any:
-        """The reference sample served for odometry stamped t (odometry published until it comes). Planning samples
-        the first odometry of each reference period (20 ms) in message time: t must open one."""
-        key = stamp_key(msgs.stamp(t))
-        for _ in retries(timeout=10.0):
-            self.put_odom(t)
-            sample = self.reference.wait_for(lambda m: stamp_key(m) == key, timeout=0.5)
-            if sample is not None:
-                return sample
-        raise AssertionError(f"no planning/reference stamped {t}")
+    def put_odom(self, t: float) -> None:
+        """Localization's newest odometry is now stamped t."""
+        self.odom = msgs.odometry(t, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def close(self) -> None:
-        for s in (self.path, self.reference, self.goal, self.diagnostics):
+        self.odom_server.undeclare()
+        for s in (self.path, self.trajectory, self.goal, self.diagnostics):
             s.close()
 
 
@@ -86,11 +83,12 @@ def until_served(send: Any, stream: Any, wait: float) -> Any:
     return None
 
 
-def test_a_reference_path_starts_at_the_odometry_stamp_and_is_sampled_at_odometry_stamps(planning):
+def test_a_reference_path_starts_at_the_newest_odometry_stamp_and_goes_out_whole(planning):
     p = planning
     t0 = 2000.125  # odometry stamp at adoption
     path_in = line(offset=37.5)
-    path_out = until_served(lambda: (p.put_odom(t0), p.reference_path.put(path_in)), p.path, 1.0)
+    p.put_odom(t0)
+    path_out = until_served(lambda: p.reference_path.put(path_in), p.path, 1.0)
     assert path_out is not None, "the reference path was never served on planning/path"
     assert stamp_key(path_out) == stamp_key(msgs.stamp(t0))
     assert path_out.header.frame_id == "odom"
@@ -101,17 +99,19 @@ def test_a_reference_path_starts_at_the_odometry_stamp_and_is_sampled_at_odometr
     assert xs == pytest.approx([0.01 * k for k in range(201)], abs=1e-9)
     assert ys == pytest.approx([0.0] * 201, abs=1e-12) and ths == pytest.approx([0.0] * 201, abs=1e-12)
 
-    for tau in (0.0, 0.02, 0.5, 1.234, 2.0, 3.999):  # each in a reference period of its own
-        ref = p.reference_at(t0 + tau)
-        x, y, th = msgs.pose_xytheta(ref.pose.pose)
-        assert (x, y, th) == pytest.approx((0.5 * tau, 0.0, 0.0), abs=1e-6), tau
-        assert ref.twist.twist.linear.x == pytest.approx(0.5, abs=1e-6), tau
-        assert ref.twist.twist.angular.z == pytest.approx(0.0, abs=1e-9), tau
-        assert ref.header.frame_id == "odom"
+    traj = p.trajectory.wait_for(lambda _m: True, timeout=5.0)
+    assert traj is not None, "no planning/trajectory"
+    assert stamp_key(traj) == stamp_key(msgs.stamp(t0)) and traj.header.frame_id == "odom"
+    assert traj.planner == "reference_path" and len(traj.t) == 201
+    planned = planned_from(traj)  # sampled as control samples it, at odometry stamps
+    for tau in (0.0, 0.02, 0.5, 1.234, 2.0, 3.999):
+        ref = planned.sample(t0 + tau)
+        assert tuple(ref.pose) == pytest.approx((0.5 * tau, 0.0, 0.0), abs=1e-6), tau
+        assert (ref.v, ref.w) == pytest.approx((0.5, 0.0), abs=1e-6), tau
     for tau in (4.5, 10.0):  # after the end: at rest on the last pose
-        ref = p.reference_at(t0 + tau)
-        assert msgs.pose_xytheta(ref.pose.pose) == pytest.approx((2.0, 0.0, 0.0), abs=1e-6), tau
-        assert (ref.twist.twist.linear.x, ref.twist.twist.angular.z) == (0.0, 0.0), tau
+        ref = planned.sample(t0 + tau)
+        assert tuple(ref.pose) == pytest.approx((2.0, 0.0, 0.0), abs=1e-6), tau
+        assert (ref.v, ref.w) == (0.0, 0.0), tau
 
 
 def test_unusable_reference_paths_are_rejected_and_counted(planning):
@@ -125,8 +125,8 @@ def test_unusable_reference_paths_are_rejected_and_counted(planning):
                               ("decreasing stamps", decreasing, "strictly increasing stamps"),
                               ("nan", not_a_number, "non-finite")):
         diag = None
+        p.put_odom(t0)
         for _ in retries(pace=0.1):  # until the planning diagnostics report this rejection
-            p.put_odom(t0)
             p.reference_path.put(bad)
             diag = p.diagnostics.wait_for(planning_diagnostics(lambda s, r=reason: r in s.message), timeout=0.0)
             if diag is not None:
@@ -140,16 +140,16 @@ def test_unusable_reference_paths_are_rejected_and_counted(planning):
     assert int(msgs.diagnostic_values(seen["decreasing stamps"])["rejected_reference_paths"]) >= 2
     assert int(msgs.diagnostic_values(seen["nan"])["rejected_reference_paths"]) >= 3
 
-    # none is adopted: no planning/path and no planning/reference while odometry keeps flowing
-    for _ in retries(timeout=2.0):
-        p.put_odom(t0)
+    # none is adopted: no planning/path and no planning/trajectory by two diagnostics later (1 Hz, sent by the loop
+    # that handles the requests)
+    assert p.diagnostics.wait_count(p.diagnostics.count() + 2, timeout=10.0)
     assert p.path.count() == 0, "an unusable reference path was served"
-    assert p.reference.count() == 0
+    assert p.trajectory.count() == 0
 
     # the process survives: a usable one is adopted afterwards
     path_out = None
+    p.put_odom(t0 + 1.0)
     for _ in retries():
-        p.put_odom(t0 + 1.0)
         p.reference_path.put(line(offset=0.0, duration=1.0))
         path_out = p.path.wait_for(lambda _m: True, timeout=1.0)
         if path_out is not None:
@@ -163,17 +163,17 @@ def test_planner_none_serves_the_goal_as_it_is(planning):
     p = planning
     t0 = 4000.0
     goal_in = msgs.pose_stamped(123.5, "odom", 1.5, -0.7, 2.0)
-    goal_out = until_served(lambda: (p.put_odom(t0), p.goal_pose.put(goal_in)), p.goal, 0.5)
+    p.put_odom(t0)
+    goal_out = until_served(lambda: p.goal_pose.put(goal_in), p.goal, 0.5)
     assert goal_out is not None, "the goal was never served on planning/goal"
     assert msgs.pose_xytheta(goal_out.pose) == pytest.approx((1.5, -0.7, 2.0), abs=1e-9)
     assert goal_out.header.frame_id == "odom"
     assert stamp_key(goal_out) == stamp_key(goal_in)
 
-    # a bounded window with odometry flowing, the goal republished, and never a path or a reference
+    # a bounded window, the goal republished, and never a path or a trajectory
     served = p.goal.count()
-    for _ in retries(timeout=1.5):
-        p.put_odom(t0 + 0.1)
+    p.put_odom(t0 + 0.1)
     assert p.goal.wait_count(served + 3, timeout=5.0), "planning/goal is not republished"
     assert all(msgs.pose_xytheta(m.pose) == pytest.approx((1.5, -0.7, 2.0), abs=1e-9) for m in p.goal.snapshot())
     assert p.path.count() == 0, "planner none published a planning/path"
-    assert p.reference.count() == 0, "planner none published a planning/reference"
+    assert p.trajectory.count() == 0, "planner none published a planning/trajectory"

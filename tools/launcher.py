@@ -473,8 +473,7 @@ class Launcher:
 
 # control's counters of ticks that commanded zero because an input was late, as the summary names them
 LATE_INPUTS = {"stale_odometry": "no odometry for control.stale_periods periods",
-               "late_odometry_ticks": "odometry older than control.max_odometry_age",
-               "stale_reference": "no reference for control.reference_timeout"}
+               "late_odometry_ticks": "odometry older than control.max_odometry_age"}
 
 
 class Poses(NamedTuple):

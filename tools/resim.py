@@ -10,10 +10,10 @@ the change does to yesterday's data.
 - localization: input robot/wheels/ticks, output robot/odom. One output per ticks message that opens a localization
   period in message time (every one at the default rates), as the process publishes; compared with each recorded
   odometry message at the same stamp (fields x, y, yaw [m, m, rad], v, omega [m/s, rad/s]).
-- control: inputs robot/odom, robot/planning/reference, robot/planning/goal. Which of them a tick acted on depends on
-  when messages arrived, so the recorded robot/control/status names them (odom_stamp, reference_stamp, goal_stamp,
-  and the state, which says whether odometry or reference was stale); the resim replays that schedule. Outputs
-  robot/cmd_vel and robot/wheels/cmd, compared tick by tick (fields v, omega, left, right, and the state).
+- control: inputs robot/odom, robot/planning/trajectory, robot/planning/goal. Which of them a tick acted on depends on
+  when messages arrived, so the recorded robot/control/status names them (odom_stamp, trajectory_stamp, goal_stamp,
+  and the state, which says whether odometry was stale); the resim replays that schedule. Outputs robot/cmd_vel and
+  robot/wheels/cmd, compared tick by tick (fields v, omega, left, right, and the state).
 
 The component's configuration is the one recorded in the log (metadata `config/<component>`, else `config`), with
 `--config` / `--set` applied on top: `--set localization.separation_scale=1.01` shows what a calibration change does.
@@ -22,6 +22,7 @@ The component's configuration is the one recorded in the log (metadata `config/<
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import sys
@@ -31,7 +32,7 @@ from typing import Any, NamedTuple
 
 from mcap.exceptions import McapError
 
-from stack.control import ControlCore, Tick
+from stack.control import ControlCore, Tick, planned_from
 from stack.localization import LocalizationCore
 from tools import mcap_log
 from tools.mcap_log import McapSink
@@ -120,18 +121,25 @@ def resim_localization(path: Path, cfg: Config, sink: McapSink | None) -> Result
 
 def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
     ns = cfg.robot.namespace
-    keys = {t: topics.robot_key(ns, t) for t in (topics.ODOM, topics.REFERENCE, topics.PLANNED_GOAL,
+    keys = {t: topics.robot_key(ns, t) for t in (topics.ODOM, topics.TRAJECTORY, topics.PLANNED_GOAL,
                                                   topics.CONTROL_STATUS, topics.CMD_VEL, topics.WHEEL_CMD)}
     log_msgs = mcap_log.read_decoded(path, keys.values())
 
     def by_stamp(topic: topics.Topic) -> dict[str, Any]:
         return {str(msgs.to_nanoseconds(m.header.stamp)): m for m in log_msgs[keys[topic]]}
 
-    odom, refs, goals = by_stamp(topics.ODOM), by_stamp(topics.REFERENCE), by_stamp(topics.PLANNED_GOAL)
+    odom, goals = by_stamp(topics.ODOM), by_stamp(topics.PLANNED_GOAL)
+    trajectories: dict[str, Any] = {}
+    for m in log_msgs[keys[topics.TRAJECTORY]]:
+        with contextlib.suppress(ValueError):  # control refused it too: no tick names it
+            trajectories[str(msgs.to_nanoseconds(m.header.stamp))] = planned_from(m)
     statuses = log_msgs[keys[topics.CONTROL_STATUS]]
     if statuses and "odom_stamp" not in msgs.diagnostic_values(statuses[0].status[0]):
         raise ConfigError("this log's control/status does not name the inputs of each tick (odom_stamp, ...): "
                           "it was recorded before resim support; record a new run")
+    if statuses and "reference_stamp" in msgs.diagnostic_values(statuses[0].status[0]):
+        raise ConfigError("this log's control followed a planning/reference stream, not the whole trajectory it "
+                          "samples now: its ticks cannot be re-run; record a new run")
     counters = Counter()
     core = ControlCore(cfg, counters)
     missing = mismatched = 0
@@ -141,7 +149,7 @@ def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
     for i, status in enumerate(statuses):
         values = msgs.diagnostic_values(status.status[0])
         state = values.get("state", "")
-        lookups: list[tuple[str, dict[str, Any]]] = [("odom_stamp", odom), ("reference_stamp", refs),
+        lookups: list[tuple[str, dict[str, Any]]] = [("odom_stamp", odom), ("trajectory_stamp", trajectories),
                                                      ("goal_stamp", goals)]
         found: dict[str, Any] = {}
         for name, table in lookups:
@@ -151,12 +159,10 @@ def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
                 missing += 1
         odom_msg = found["odom_stamp"] if values.get("odom_stamp") else (
             placeholder if state == "stale_odometry" else None)
-        ref_msg = found["reference_stamp"] if values.get("reference_stamp") else (
-            placeholder if state == "stale_reference" else None)
-        tick = Tick(msgs.to_seconds(status.header.stamp), odom_msg, bool(values.get("odom_stamp")), ref_msg,
-                    bool(values.get("reference_stamp")), found["goal_stamp"])
+        tick = Tick(msgs.to_seconds(status.header.stamp), odom_msg, bool(values.get("odom_stamp")),
+                    found["trajectory_stamp"], found["goal_stamp"])
         out = core.step(tick)
-        cmd, wheels, _status = core.messages(out)
+        cmd, wheels, _status, _reference = core.messages(out)
         mismatched += out.state != state
         if sink is not None:
             stamp = msgs.to_nanoseconds(cmd.header.stamp)

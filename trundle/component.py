@@ -22,7 +22,16 @@ from trundle import msgs, realtime, topics
 from trundle.config import PYTHON_CAN, Config, ConfigError, load_config
 from trundle.latency import LatencyStats
 from trundle.rate import FixedRate
-from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, stats_key, subscribe
+from trundle.transport import (
+    Counter,
+    Publisher,
+    alive_key,
+    config_key,
+    encoding_for,
+    open_session,
+    stats_key,
+    subscribe,
+)
 
 log = logging.getLogger(__name__)
 
@@ -164,9 +173,9 @@ class Component:
         """A key under the robot namespace that is not a topic (a queryable)."""
         return f"{self.ns}/{name}"
 
-    def publisher(self, topic: topics.Topic, sim: bool = False) -> Publisher:
+    def publisher(self, topic: topics.Topic, sim: bool = False, block: bool = False) -> Publisher:
         key = topics.sim_key(topic) if sim else self.key(topic)
-        return Publisher(self.session, key, topic.type)
+        return Publisher(self.session, key, topic.type, block)
 
     def subscribe(self, topic: topics.Topic, callback: Any, timed: bool = False) -> None:
         """Call `callback(msg)` (`callback(msg, arrival)` when timed) on each message, on Zenoh's receive thread."""
@@ -176,6 +185,45 @@ class Component:
         holder = Latest()
         self.subscribe(topic, holder.put)
         return holder
+
+    def answer(self, topic: topics.Topic, newest: Any) -> None:
+        """Answer queries on `topic`'s key with `newest()`, the newest message of it in CDR (None: no reply, so the
+        asker's get ends empty). A value wanted once, or by a late joiner, need not be a stream."""
+        key, encoding = self.key(topic), encoding_for(topic.type)
+
+        def on_query(query: Any) -> None:
+            payload = newest()
+            if payload is not None:
+                query.reply(key, payload, encoding=encoding)
+
+        self._subs.append(self.session.declare_queryable(key, on_query))
+
+    def fetch(self, topic: topics.Topic, timeout: float = 1.0) -> Any:
+        """The newest `topic` message by a query on its key (see `answer`), or None if nobody answered within
+        `timeout` [s]. Blocks: call it off Zenoh's threads (a reply arrives on one of them)."""
+        for reply in self.session.get(self.key(topic), timeout=timeout):
+            msg = self._reply_message(topic, reply)
+            if msg is not None:
+                return msg
+        return None
+
+    def ask(self, topic: topics.Topic, callback: Any, timeout: float = 1.0) -> None:
+        """`fetch` without waiting: `callback(msg)` is called on Zenoh's thread for each answer that decodes."""
+        def on_reply(reply: Any) -> None:
+            msg = self._reply_message(topic, reply)
+            if msg is not None:
+                callback(msg)
+        self.session.get(self.key(topic), on_reply, timeout=timeout)
+
+    def _reply_message(self, topic: topics.Topic, reply: Any) -> Any:
+        if reply.ok is None:
+            return None
+        try:
+            return msgs.decode(reply.ok.payload.to_bytes(), topic.type)
+        except Exception as exc:
+            self.counters.inc("bad_payload")
+            log.error("dropping a malformed %s reply on %s: %s", topic.type, self.key(topic), exc)
+            return None
 
     def rate(self, rate_hz: float) -> FixedRate:
         loop = FixedRate(rate_hz)

@@ -164,7 +164,6 @@ class PlanningConfig:
     # joining a running stack): they change only with a new plan, and a 1000-pose path every 200 ms was most of a
     # log's bytes and decoding time.
     rate_hz: float = 1.0
-    reference_rate_hz: float = 50.0  # rate of the reference trajectory stream (pose, v_d, w_d)
     dt: float = 0.01  # trajectory sampling step [s]
 
 
@@ -172,7 +171,7 @@ class PlanningConfig:
 class ControlConfig:
     rate_hz: float = 50.0
     # One of stack.core.controllers.CONTROLLERS: approx_linearization, nonlinear, io_linearization (track the
-    # planning reference), cartesian, posture (regulate to the planned goal).
+    # planned trajectory), cartesian, posture (regulate to the planned goal).
     controller: str = "posture"
     # Gains per controller, merged over the chapter's (see `trundle controllers`), e.g. {nonlinear = {k2 = 2.0}}.
     params: dict[str, Any] = field(default_factory=dict)
@@ -185,9 +184,6 @@ class ControlConfig:
     # (after a stall, the backlog of old odometry then moves nothing). 0 turns the check off (to drive from a replayed
     # log, whose odometry carries the stamps of its day).
     max_odometry_age: float = 0.2
-    # A reference sample is a plan, not a measurement: one up to this old is still used, advanced along its (v_d, w_d)
-    # to the odometry stamp (exact on arcs), so a late sample from planning does not stop the robot [s].
-    reference_timeout: float = 0.5
 
 
 @dataclass
@@ -342,7 +338,6 @@ def validate(cfg: Config) -> None:
         "planning.rate_hz": cfg.planning.rate_hz,
         "control.rate_hz": cfg.control.rate_hz,
         "control.goal_tolerance": cfg.control.goal_tolerance,
-        "control.reference_timeout": cfg.control.reference_timeout,
         "control.heading_tolerance": cfg.control.heading_tolerance,
     }
     for name, value in positive.items():
@@ -371,8 +366,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"bridge.input_mode must be PASSTHROUGH or VEL_RAMP, got '{cfg.bridge.input_mode}'")
     if not 0.0 < cfg.planning.headroom <= 1.0:
         raise ConfigError(f"planning.headroom must be in (0, 1], got {cfg.planning.headroom}")
-    if not cfg.planning.reference_rate_hz > 0 or not cfg.planning.dt > 0:
-        raise ConfigError("planning.reference_rate_hz and planning.dt must be > 0")
+    if not cfg.planning.dt > 0:
+        raise ConfigError("planning.dt must be > 0")
     for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose),
                        ("localization.initial_pose", cfg.localization.initial_pose)):
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):

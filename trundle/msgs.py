@@ -1,9 +1,12 @@
 """ROS 2 message types in CDR: the one schema of every Zenoh payload and every MCAP channel.
 
-Standard types come from rosbags' ROS 2 Humble type store. Three non-standard types are registered here:
+Standard types come from rosbags' ROS 2 Humble type store. Four non-standard types are registered here:
 ``can_msgs/msg/Frame`` (as defined by ros2_socketcan's can_msgs, for raw CAN frames), ``trundle_msgs/msg/CanFrameArray``
 (the frames read off or written to the bus together, in one message: a message costs a wake-up at each receiver, a
-frame inside one costs almost nothing) and ``trundle_msgs/msg/WheelTicks`` (raw integer encoder counts, kept exactly).
+frame inside one costs almost nothing), ``trundle_msgs/msg/WheelTicks`` (raw integer encoder counts, kept exactly) and
+``trundle_msgs/msg/Trajectory`` (a planned trajectory with its inputs v_d, w_d, in columns: the standard
+trajectory_msgs/JointTrajectory would carry them too, but as one object per sample, which takes rosbags about 50 ms
+to decode for a minute of trajectory; columns decode in well under 1 ms).
 Their definitions go into every MCAP file, so viewers decode them.
 """
 
@@ -42,6 +45,20 @@ int32[] count_in_cpr
 float64[] counts_per_wheel_turn
 """
 
+TRAJECTORY_MSG = """\
+# A time-parameterised trajectory of the robot (section 11.5), in columns: sample k is at time t[k] on the trajectory,
+# pose (x[k], y[k], theta[k]) and inputs (v[k], w[k]) of the unicycle (11.13); evaluated between samples by linear
+# interpolation. header.stamp is the instant t = 0 (an odometry stamp), header.frame_id the frame of the poses.
+std_msgs/Header header
+string planner
+float64[] t
+float64[] x
+float64[] y
+float64[] theta
+float64[] v
+float64[] w
+"""
+
 ODOMETRY = "nav_msgs/msg/Odometry"
 PATH = "nav_msgs/msg/Path"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -51,6 +68,7 @@ DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 CAN_FRAME = "can_msgs/msg/Frame"
 CAN_FRAME_ARRAY = "trundle_msgs/msg/CanFrameArray"
 WHEEL_TICKS = "trundle_msgs/msg/WheelTicks"
+TRAJECTORY = "trundle_msgs/msg/Trajectory"
 
 CDR_ENCODING_PREFIX = "application/cdr;"
 
@@ -61,6 +79,7 @@ def typestore() -> Any:
     store.register(get_types_from_msg(CAN_FRAME_MSG, CAN_FRAME))
     store.register(get_types_from_msg(CAN_FRAME_ARRAY_MSG, CAN_FRAME_ARRAY))
     store.register(get_types_from_msg(WHEEL_TICKS_MSG, WHEEL_TICKS))
+    store.register(get_types_from_msg(TRAJECTORY_MSG, TRAJECTORY))
     return store
 
 
@@ -218,6 +237,14 @@ def path_samples(msg: Any) -> tuple[list[float], list[float], list[float], list[
         ys.append(y)
         ths.append(th)
     return stamps, xs, ys, ths
+
+
+def trajectory(start: Any, frame_id: str, planner: str, columns: tuple[Any, ...]) -> Any:
+    """trundle_msgs/Trajectory starting at `start` (a builtin_interfaces/Time, kept exactly) from the columns
+    (t [s], x [m], y [m], theta [rad], v [m/s], w [rad/s])."""
+    t, x, y, theta, v, w = (np.asarray(c, dtype=np.float64) for c in columns)
+    hdr = msg_class("std_msgs/msg/Header")(stamp=start, frame_id=frame_id)
+    return msg_class(TRAJECTORY)(header=hdr, planner=planner, t=t, x=x, y=y, theta=theta, v=v, w=w)
 
 
 def can_frame(t: float, arbitration_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = False,

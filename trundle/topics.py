@@ -53,8 +53,11 @@ PLANNED_GOAL = Topic("planning/goal", msgs.POSE_STAMPED, "1 Hz", "planning",
                      "the goal being planned for (sent when adopted, then kept alive)")
 PLAN = Topic("planning/path", msgs.PATH, "1 Hz", "planning",
              "planned path, each pose stamped with its time on the trajectory (section 11.5)")
-REFERENCE = Topic("planning/reference", msgs.ODOMETRY, "50 Hz", "planning",
-                  "reference trajectory sampled at the odometry stamp: pose, v_d, w_d (frame odom)")
+TRAJECTORY = Topic("planning/trajectory", msgs.TRAJECTORY, "on demand", "planning",
+                   "the trajectory a tracking controller follows, whole: t, pose, v_d, w_d from t0 = header.stamp "
+                   "(sent when adopted; a query on the key answers the one being served)")
+REFERENCE = Topic("control/reference", msgs.ODOMETRY, "50 Hz", "control",
+                  "the trajectory sampled at the odometry stamp of each tracking tick: pose, v_d, w_d (frame odom)")
 CMD_VEL = Topic("cmd_vel", msgs.TWIST_STAMPED, "50 Hz", "control", "body twist command v [m/s], omega [rad/s]")
 CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "control",
                        "controller state, the error it acts on, saturation scale, stamps of the inputs used")
@@ -64,11 +67,14 @@ GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",
                      "plant pose in frame world (under sim/, never read by the stack)")
 
 ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, REFERENCE_PATH,
-                PLANNED_GOAL, PLAN, REFERENCE, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
+                PLANNED_GOAL, PLAN, TRAJECTORY, REFERENCE, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
 
 # Queryable of the planning process: payload a goal (PoseStamped, CDR), selector parameters the planner and its
 # parameters (planner=reeds_shepp;v_max=0.4); replies the Path, or an error naming what is wrong.
 PLAN_SERVICE = "planning/plan"
+# Queries on the key of `odom` are answered by localization with its newest odometry, and on `planning/trajectory` by
+# planning with the trajectory it serves: a process that needs the latest value once (the start of a plan, a control
+# process restarted mid-run) asks for it instead of taking a stream it would mostly drop.
 SIM_TOPICS = (GROUND_TRUTH,)
 
 

@@ -35,7 +35,6 @@ from typing import NamedTuple, Protocol
 
 from stack.core.flat_outputs import PlanningError, geometric_inputs, orientation
 from stack.core.geometry import Pose2D, wrap_angle
-from stack.core.odometry import step_exact
 from stack.core.trajectory import Trajectory
 
 ScalarFn = Callable[[float], float]
@@ -61,18 +60,6 @@ class RefSample(NamedTuple):
     @property
     def theta_d(self) -> float:
         return self.pose.theta
-
-
-def advance(sample: RefSample, dt: float) -> RefSample:
-    """The reference `dt` seconds after `sample`, with its (v_d, w_d) held: the exact arc of (11.57) over dt.
-
-    A consumer that receives reference samples and poses stamped at slightly different instants (a few milliseconds
-    apart on the bus) brings the reference to the pose's stamp with this, instead of pairing samples of different
-    times. Exact for constant (v_d, w_d) (circle, line, spin); O(dt^2) otherwise. dt may be negative.
-    """
-    pose = step_exact(sample.pose, sample.v * dt, sample.w * dt)
-    c, s = math.cos(pose.theta), math.sin(pose.theta)
-    return RefSample(pose, sample.v, sample.w, sample.v * c, sample.v * s)
 
 
 class Reference(Protocol):

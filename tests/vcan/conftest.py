@@ -60,7 +60,7 @@ VCAN_RATES = [
     "bridge.bus_silence_timeout=1.5", f"bridge.pair_window={ENCODER_PERIOD / 5!r}",
     f"bridge.max_frame_lag={3 * ENCODER_PERIOD!r}",
     f"localization.rate_hz={RATE_HZ:g}", f"control.rate_hz={RATE_HZ:g}",
-    f"planning.reference_rate_hz={RATE_HZ:g}", "scenario.timeout=120", "realtime.priority=0",
+    "scenario.timeout=120", "realtime.priority=0",
     *(f"control.params.posture.{k}={v * GAIN_SCALE:g}" for k, v in CHAPTER_POSTURE_GAINS.items()),
     "control.goal_tolerance=0.02", "control.heading_tolerance=0.035", "control.max_odometry_age=2.0",
 ]
