@@ -319,7 +319,7 @@ def test_reference_footprint_control_error_overruns_and_the_text_log_are_logged(
     rec, _ = viewer.open_recording(out)
     counters = Counter()
     vlog = viewer.ViewerLog(rec, counters, refresh_every=2)
-    states = ["waiting_for_reference", "tracking", "tracking", "stale_odometry", "tracking"]
+    states = ["waiting_for_trajectory", "tracking", "tracking", "stale_odometry", "tracking"]
     for k, state in enumerate(states):
         t = T0 + 0.02 * k
         vlog.push(viewer.GROUND_TRUTH, msgs.odometry(t, "world", "base_link", 0.1 * k, 0.0, 0.0, 1, 0))

@@ -13,7 +13,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "emu": ("firmware_emu.node", "two-axis ODrive motor controller emulator with the vehicle plant"),
     "bridge": ("bridge.node", "CAN <-> Zenoh bridge for the two ODrive axes"),
     "localization": ("stack.localization", "wheel odometry from encoder ticks -> nav_msgs/Odometry"),
-    "planning": ("stack.planning", "goal or reference path -> planned path and reference stream (section 11.5)"),
+    "planning": ("stack.planning", "goal or reference path -> planned trajectory and path (section 11.5)"),
     "control": ("stack.control", "the configured controller of section 11.6 -> wheel speed commands"),
     "report": ("tools.report", "regenerate the chapter's simulation figures with verdicts, pure and closed loop"),
     "plan": ("tools.plan_cli", "plan one path offline with any planner of section 11.5, print it, draw it"),
