@@ -35,6 +35,13 @@ def test_tables_merge_key_by_key():
     ("robot.right.node_id=0", "must differ"),
     ("localization.method=magic", "euler, rk2 or exact"),
     ("scenario.goal=[1, 2]", "[x, y, theta]"),
+    ("bridge.command_timeout=10", "must be below odrive.watchdog_timeout"),
+    ("bridge.command_timeout=0", "must be > 0"),
+    ("bridge.pair_window=0.01", "must be below odrive.encoder_period"),
+    ("bridge.startup_timeout=-1", "'bridge.startup_timeout' must be > 0"),
+    ("emulator.ground_truth_rate_hz=0", "'emulator.ground_truth_rate_hz' must be > 0"),
+    ("control.stale_periods=0", "'control.stale_periods' must be > 0"),
+    ("control.stale_periods=2.5", "must be an integer"),
 ])
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):

@@ -330,6 +330,11 @@ def validate(cfg: Config) -> None:
         "odrive.heartbeat_period": cfg.odrive.heartbeat_period,
         "odrive.encoder_period": cfg.odrive.encoder_period,
         "bridge.command_rate_hz": cfg.bridge.command_rate_hz,
+        "bridge.command_timeout": cfg.bridge.command_timeout,
+        "bridge.startup_timeout": cfg.bridge.startup_timeout,
+        "bridge.pair_window": cfg.bridge.pair_window,
+        "emulator.ground_truth_rate_hz": cfg.emulator.ground_truth_rate_hz,
+        "control.stale_periods": cfg.control.stale_periods,
         "bridge.bus_silence_timeout": cfg.bridge.bus_silence_timeout,
         "localization.rate_hz": cfg.localization.rate_hz,
         "localization.left_radius_scale": cfg.localization.left_radius_scale,
@@ -348,6 +353,13 @@ def validate(cfg: Config) -> None:
                         ("bridge.mirror_period", cfg.bridge.mirror_period)):
         if not value >= 0:
             raise ConfigError(f"config '{name}' must be >= 0 (0 turns it off), got {value}")
+    if not cfg.bridge.command_timeout < cfg.odrive.watchdog_timeout:
+        raise ConfigError(f"bridge.command_timeout ({cfg.bridge.command_timeout} s) must be below "
+                          f"odrive.watchdog_timeout ({cfg.odrive.watchdog_timeout} s): the bridge keeps feeding the "
+                          "watchdog for command_timeout after control stops, so the watchdog could never trip first")
+    if not cfg.bridge.pair_window < cfg.odrive.encoder_period:
+        raise ConfigError(f"bridge.pair_window ({cfg.bridge.pair_window} s) must be below odrive.encoder_period "
+                          f"({cfg.odrive.encoder_period} s): frames of two samples would pair as one")
     if cfg.robot.left.node_id == cfg.robot.right.node_id:
         raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
     for side in (cfg.robot.left, cfg.robot.right):
