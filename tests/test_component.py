@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 import threading
 
-from trundle.component import stop_on_signals
+from trundle.component import glue_negative_lists, stop_on_signals
 
 
 def test_a_signal_inside_the_stop_handler_does_not_reenter_it():
@@ -65,3 +67,25 @@ def test_without_the_privilege_a_real_time_command_says_so_and_runs_normally(mon
     with caplog.at_level("WARNING"):
         assert realtime.apply(load_config(None, []), "control") is False
     assert "no real-time priority" in caplog.text and "ulimit -r 20" in caplog.text
+
+
+def test_a_list_with_a_negative_first_value_is_the_option_s_value_not_an_option():
+    assert glue_negative_lists(["--goal", "-1,2,0"]) == ["--goal=-1,2,0"]
+    assert glue_negative_lists(["--from", "-0.5,-1e-3,-1.2", "--to", "1,2,0"]) == [
+        "--from=-0.5,-1e-3,-1.2", "--to", "1,2,0"]
+    assert glue_negative_lists(["--goal", "-h"]) == ["--goal", "-h"]  # an option stays an option
+    assert glue_negative_lists(["--goal=-1,2,0", "-1,2"]) == ["--goal=-1,2,0", "-1,2"]  # already has its value
+    assert glue_negative_lists(["-1,2,0"]) == ["-1,2,0"]
+
+
+def test_poses_with_negative_coordinates_are_accepted_as_typed():
+    plan = subprocess.run([sys.executable, "-m", "trundle", "plan", "--from", "-0.5,-1,-1.2", "--to", "-1,2,0"],
+                          capture_output=True, text=True, timeout=120)
+    assert plan.returncode == 0, plan.stderr
+    assert "x=-0.500 m  y=-1.000 m  theta=-1.2000 rad" in plan.stdout
+    assert "x=-1.000 m  y=2.000 m" in plan.stdout
+    # the launcher takes the goal the same way: it gets as far as the config (refused here), not an argparse error
+    run = subprocess.run([sys.executable, "-m", "trundle", "run", "--goal", "-1,2,0", "--set", "control.rate_hz=0"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and "expected one argument" not in run.stderr
+    assert "'control.rate_hz' must be > 0" in run.stderr

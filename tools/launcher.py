@@ -57,6 +57,7 @@ from trundle.component import (
     add_common_args,
     can_overrides,
     config_from_args,
+    glue_negative_lists,
     setup_logging,
     stop_on_signals,
 )
@@ -627,7 +628,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goal", metavar="X,Y,THETA", help="goal pose [m, m, rad] (default: scenario.goal)")
     parser.add_argument("--scenario", metavar="NAME", choices=sorted(CASES),
                         help="run one of the chapter's cases (listed below) instead of a goal")
-    args = parser.parse_args(argv)
+    args = parser.parse_args(glue_negative_lists(sys.argv[1:] if argv is None else argv))
     setup_logging(args.log_level, "launcher")
     args.overrides.extend(can_overrides(args))  # every child gets the bus too
     args.can_interface = args.can_channel = args.bitrate = None

@@ -13,7 +13,9 @@ import gc
 import json
 import logging
 import math
+import re
 import signal
+import sys
 import threading
 import time
 from typing import Any
@@ -304,11 +306,27 @@ class Component:
         self.session.close()
 
 
+_NUMBER = r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_NEGATIVE_LIST = re.compile(rf"-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?:,{_NUMBER})+")
+
+
+def glue_negative_lists(argv: list[str]) -> list[str]:
+    """`--goal -1,2,0` as `--goal=-1,2,0`: argparse takes a value that starts with '-' for an option unless it is a
+    plain number, so a pose typed with a negative first coordinate was refused ("expected one argument")."""
+    out: list[str] = []
+    for token in argv:
+        if (out and _NEGATIVE_LIST.fullmatch(token) and out[-1].startswith("--") and "=" not in out[-1]):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None,
                  name: str) -> tuple[argparse.Namespace, Config | None]:
     """Parse a command line, set up logging as `name`, load the config; (args, None) after logging why the config
     is refused (the command then exits 2)."""
-    args = parser.parse_args(argv)
+    args = parser.parse_args(glue_negative_lists(sys.argv[1:] if argv is None else argv))
     setup_logging(args.log_level, name)
     try:
         return args, config_from_args(args)
