@@ -42,6 +42,8 @@ def test_tables_merge_key_by_key():
     ("emulator.ground_truth_rate_hz=0", "'emulator.ground_truth_rate_hz' must be > 0"),
     ("control.stale_periods=0", "'control.stale_periods' must be > 0"),
     ("control.stale_periods=2.5", "must be an integer"),
+    ('zenoh.endpoint="tcp/0.0.0.0:7447"', "not on loopback"),
+    ('zenoh.endpoint="tcp/192.168.1.20:7447"', "zenoh.allow_remote = true"),
 ])
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -58,3 +60,10 @@ def test_planning_headroom_scales_the_robot_bounds_but_not_bounds_given_explicit
     assert limits_from(cfg, {"v_max": "0.3"}).v_max == 0.3  # a query's own bound is used as given
     with pytest.raises(ConfigError, match=r"planning.headroom must be in \(0, 1\]"):
         load_config(None, ["planning.headroom=1.5"])
+
+
+def test_loopback_endpoints_need_no_opt_in_and_a_remote_one_is_taken_when_allowed():
+    for endpoint in ("tcp/127.0.0.1:7447", "tcp/127.0.0.5:7450", "tcp/[::1]:7447", "udp/localhost:7447"):
+        assert load_config(None, [f'zenoh.endpoint="{endpoint}"']).zenoh.endpoint == endpoint
+    cfg = load_config(None, ['zenoh.endpoint="tcp/0.0.0.0:7447"', "zenoh.allow_remote=true"])
+    assert cfg.zenoh.endpoint == "tcp/0.0.0.0:7447"

@@ -8,6 +8,7 @@ radians, seconds) unless its name says otherwise (``*_hz``, ``*_turns_s``).
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import json
 import math
 import sys
@@ -28,10 +29,27 @@ class ConfigError(ValueError):
 @dataclass
 class ZenohConfig:
     # Rendezvous endpoint: the first process to start listens here, every later one connects to it.
-    # Loopback by default, so nothing leaves the machine; set e.g. "tcp/0.0.0.0:7447" only on purpose.
+    # Loopback by default, so nothing leaves the machine; another address (e.g. "tcp/0.0.0.0:7447") needs allow_remote.
     endpoint: str = "tcp/127.0.0.1:7447"
     # Extra endpoints to connect to (other machines' stacks, a zenohd router).
     connect: list[str] = field(default_factory=list)
+    # A rendezvous endpoint off loopback makes every process of the stack listen where other machines reach it:
+    # refused unless this says it is meant.
+    allow_remote: bool = False
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint ("tcp/127.0.0.1:7447", "udp/[::1]:7447", "unixsock-stream/...") stays on this host."""
+    proto, _, addr = endpoint.partition("/")
+    if proto.startswith("unixsock"):
+        return True
+    host = addr.rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name, or 0.0.0.0's like: not provably this host alone
 
 
 PYTHON_CAN = "python-can"  # can.interface value: let python-can's own configuration choose
@@ -317,6 +335,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 
 def validate(cfg: Config) -> None:
+    if not cfg.zenoh.allow_remote and not is_loopback_endpoint(cfg.zenoh.endpoint):
+        raise ConfigError(f"zenoh.endpoint '{cfg.zenoh.endpoint}' is not on loopback: every process of the stack "
+                          "would listen where other machines reach it; set zenoh.allow_remote = true if that is meant")
     positive = {
         "robot.wheel_radius": cfg.robot.wheel_radius,
         "robot.wheel_separation": cfg.robot.wheel_separation,
