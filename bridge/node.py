@@ -248,6 +248,9 @@ class Bridge:
                 self.pump(timeout=wait)
             except can.CanError as exc:
                 self.receive_failed(exc)
+            except Exception as exc:  # an interface's bug (OSError, ValueError, ...) is a link fault, not the end
+                log.exception("the CAN interface raised %s on receive", type(exc).__name__)
+                self.receive_failed(exc)
             now = time.monotonic()
             if now < deadline:
                 continue

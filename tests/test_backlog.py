@@ -169,3 +169,22 @@ def test_a_receive_failing_mid_drain_still_handles_what_was_drained(bridge: Brid
     assert bridge.core.counters.get("rx_frames") == 8  # the two samples drained before the failure
     (ticks,) = bridge.published["ticks"]  # type: ignore[attr-defined]
     assert list(ticks.shadow_count) == [100, 100]  # the newer of them
+
+
+def test_an_interface_that_raises_anything_on_receive_is_a_link_fault_and_the_bridge_keeps_serving(bridge: Bridge):
+    """Not only can.CanError: an interface's own bug (here a RuntimeError) must not end the bridge's loop."""
+    frames = backlog(time.time() - 0.05, 1)
+
+    class Buggy(QueueBus):
+        calls = 0
+
+        def recv(self, timeout: float | None = None) -> can.Message | None:
+            self.calls += 1
+            if self.calls == 1:
+                raise RuntimeError("driver bug")
+            return super().recv(timeout)
+
+    bridge.bus = Buggy(frames)  # type: ignore[assignment]
+    bridge.serve(until=time.monotonic() + 0.5)
+    assert bridge.comp.counters.snapshot().get("recv_error") == 1
+    assert bridge.core.counters.get("rx_frames") == 4  # the frames after the fault are handled
