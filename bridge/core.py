@@ -344,6 +344,7 @@ class BridgeCore:
 
     def _decode(self, f: Any, out: Decoded) -> None:
         if f.is_error_frame or f.is_remote_frame:
+            self._count("error_frames" if f.is_error_frame else "rtr_frames")  # mirrored, never decoded
             return
         if f.is_extended_id or protocol.split_id(f.arbitration_id)[0] not in self.nodes:
             self._count("other_frames")  # another device's traffic on a shared bus: mirrored, not ours to decode

@@ -271,6 +271,7 @@ class Bridge:
                                      "right_state": self.core.axis_state[RIGHT], **self.core.counters}
             if self.core.last_stall:
                 extra["stall"] = self.core.last_stall
+        extra["bus_malformed"] = getattr(self.bus, "malformed", 0)  # payloads the virtual bus could not decode
         self.comp.diagnostics(extra=extra, level=DIAG_LEVELS[level], message=message,
                               force=self.report_now.is_set())
         self.report_now.clear()

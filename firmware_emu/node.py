@@ -216,6 +216,7 @@ class Emulator:
         extra = self.fw.status()
         extra.update(self.counters)
         extra["outputs"] = self.outputs
+        extra["bus_malformed"] = getattr(self.bus, "malformed", 0)  # payloads the virtual bus could not decode
         faulted = any(d.axis.error for d in self.fw.drives.values())
         level = msgs.WARN if faulted else msgs.OK
         self.comp.diagnostics(extra=extra, level=level, message="axis error" if faulted else message, force=force)

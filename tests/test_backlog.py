@@ -188,3 +188,13 @@ def test_an_interface_that_raises_anything_on_receive_is_a_link_fault_and_the_br
     bridge.serve(until=time.monotonic() + 0.5)
     assert bridge.comp.counters.snapshot().get("recv_error") == 1
     assert bridge.core.counters.get("rx_frames") == 4  # the frames after the fault are handled
+
+
+def test_the_virtual_bus_s_malformed_payloads_are_in_the_bridge_diagnostics(bridge: Bridge):
+    bus = QueueBus([])
+    bus.malformed = 3  # type: ignore[attr-defined]  # what ZenohBus counts when a payload does not decode
+    bridge.bus = bus  # type: ignore[assignment]
+    said: dict = {}
+    bridge.comp.diagnostics = lambda **kw: said.update(kw)  # type: ignore[method-assign]
+    bridge.diagnostics()
+    assert said["extra"]["bus_malformed"] == 3

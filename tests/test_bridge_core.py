@@ -193,3 +193,19 @@ def test_a_stall_with_nothing_to_re_arm_for_leaves_the_clock_idle(policy):
     if policy == "watchdog":  # fresh commands: it does try, and then waits for the next attempt
         frames, _ = tick(c, 1.2, UP, (IDLE, WATCHDOG))
         assert (1, Cmd.SET_AXIS_STATE) in sent(frames) and c.next_deadline(1.2) > 1.2 + 1e-3
+
+
+def test_error_rtr_and_foreign_frames_are_counted_and_never_decoded():
+    c = BridgeCore(load_config(None, []))
+    node = c.nodes[0]
+    hb = can.Message(timestamp=1.0, arbitration_id=protocol.arbitration_id(node, Cmd.HEARTBEAT), data=bytes(8),
+                     is_extended_id=False)
+    frames = [can.Message(timestamp=1.0, is_error_frame=True),
+              can.Message(timestamp=1.0, arbitration_id=hb.arbitration_id, is_remote_frame=True, is_extended_id=False),
+              can.Message(timestamp=1.0, arbitration_id=protocol.arbitration_id(0x3F, Cmd.HEARTBEAT), data=bytes(8),
+                          is_extended_id=False),
+              can.Message(timestamp=1.0, arbitration_id=0x1ABCDE, data=bytes(8), is_extended_id=True)]
+    d = c.on_frames(frames, 1.0, 10.0)
+    assert d.statuses == [] and d.ticks == [] and d.states == []  # nothing of them acted on
+    assert (c.counters.get("error_frames"), c.counters.get("rtr_frames"), c.counters.get("other_frames")) == (1, 1, 2)
+    assert len(c.on_frames([hb], 1.1, 10.1).statuses) == 1  # the robot's own heartbeat still is
