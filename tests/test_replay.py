@@ -26,7 +26,7 @@ from tools.recorder import McapSink
 from tools.replay import play
 from trundle import msgs
 from trundle.config import ZenohConfig
-from trundle.transport import open_session
+from trundle.transport import alive_key, open_session
 
 pytestmark = pytest.mark.e2e
 
@@ -369,3 +369,21 @@ def test_max_speed_never_waits():
     assert [t - sent[0] for t in sent] == pytest.approx([0.0, 0.001, 0.002, 0.003, 0.004])
     assert (result.sent, result.late) == (5, 0)
     assert result.log_time == pytest.approx(4.0)
+
+
+def test_with_a_bridge_live_what_the_stack_acts_on_is_left_out_unless_allowed(log2s, endpoint, listener):
+    path, entries = log2s
+    token = listener.session.liveliness().declare_token(alive_key("robot", "bridge"))  # a robot is running here
+    try:
+        proc = replay(path, endpoint)
+        assert proc.returncode == 0, proc.stderr
+        assert "a bridge is live" in proc.stderr and "robot/odom" in proc.stderr and "--allow-commands" in proc.stderr
+        truth = [e for e in entries if e.key == TRUTH]
+        check_stream(listener.wait_for(len(truth)), truth)  # ground truth only: nothing the stack would act on
+        listener.got.clear()
+
+        proc = replay(path, endpoint, "--allow-commands")
+        assert proc.returncode == 0, proc.stderr
+        check_stream(listener.wait_for(len(entries)), entries)
+    finally:
+        token.undeclare()

@@ -18,6 +18,9 @@ publisher is declared per key. --wait-for-subscribers SECONDS then waits, up to 
 status reports a subscriber on every key (with --can on the Zenoh virtual bus: a receiver on the bus), so no message is
 published before anyone can hear it; keys still without one after the timeout are named and replayed anyway.
 
+A replay into a running robot: while a bridge is live on the endpoint, the topics the stack acts on (wheels/cmd, ticks,
+odometry, goals, trajectories: `trundle.topics.ACTED_ON`) are left out, with a warning, unless --allow-commands.
+
 Exit status: 0 when done (or stopped by Ctrl-C), 2 for a missing or unreadable file, a file that is not MCAP, or an
 empty selection; 1 if the Zenoh session or the CAN bus cannot be opened.
 
@@ -54,7 +57,7 @@ from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames
 from trundle.component import run_main, stop_on_signals
 from trundle.config import Config
-from trundle.transport import encoding_for, open_session
+from trundle.transport import alive_key, encoding_for, open_session
 
 log = logging.getLogger("replay")
 
@@ -86,6 +89,12 @@ class Selection:
 
     def keys(self) -> list[str]:
         return sorted({key_of(c) for c in self.channels.values()})
+
+    def without(self, keys: set[str]) -> Selection:
+        """This selection less the channels on `keys`."""
+        channels = {cid: c for cid, c in self.channels.items() if key_of(c) not in keys}
+        return Selection(self.path, self.log_start, channels, {cid: self.typenames[cid] for cid in channels},
+                         [m for m in self.messages if m[1] in channels])
 
 
 def key_of(channel: Channel) -> str:
@@ -408,6 +417,16 @@ def summary_line(total: PassResult, passes: int, speed: float | None) -> str:
             "schedule)")
 
 
+def bridge_is_live(cfg: Config, timeout: float = 1.0) -> bool:
+    """Whether a bridge of this robot namespace announces itself (its liveliness token) on the endpoint."""
+    session = open_session(cfg.zenoh)
+    try:
+        replies = session.liveliness().get(alive_key(cfg.robot.namespace, "bridge"), timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
+    finally:
+        session.close()
+
+
 def run(cfg: Config, args: argparse.Namespace) -> int:
     speed = None if args.max_speed else args.speed
     can_key = topics.robot_key(cfg.robot.namespace, topics.CAN_RX) if args.can else None
@@ -421,6 +440,16 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         return 2
     log.info("loaded %d messages on %d topics (%.3f s of log) in %.2f s", len(sel.messages), len(sel.keys()),
              sel.span, time.perf_counter() - t_load)
+    if not args.can and not args.allow_commands:
+        acted = {topics.robot_key(cfg.robot.namespace, t) for t in topics.ACTED_ON}
+        risky = acted.intersection(sel.keys())
+        if risky and bridge_is_live(cfg):
+            log.warning("a bridge is live on %s: not replaying %s, which the stack would act on and move the robot "
+                        "(--allow-commands replays them anyway)", cfg.zenoh.endpoint, ", ".join(sorted(risky)))
+            sel = sel.without(risky)
+            if not sel.messages:
+                log.error("nothing left to replay")
+                return 2
 
     output: ZenohOutput | CanOutput
     try:
@@ -495,6 +524,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                              "on every replayed key (with --can on the Zenoh bus: another node on the bus); "
                              "default 0, start at once")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--allow-commands", action="store_true",
+                        help="replay what the stack acts on (wheel commands, ticks, odometry, goals, trajectories) "
+                             "even when a bridge is live: by default they are left out then, so a replay cannot "
+                             "drive a robot")
 
 
 def checked_run(cfg: Config, args: argparse.Namespace) -> int:

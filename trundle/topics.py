@@ -69,6 +69,10 @@ GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",
 ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, REFERENCE_PATH,
                 PLANNED_GOAL, PLAN, TRAJECTORY, REFERENCE, CMD_VEL, CONTROL_STATUS, DIAGNOSTICS)
 
+# What the stack acts on: replayed into a running robot these would move it (`trundle replay` leaves them out while a
+# bridge is live, unless --allow-commands).
+ACTED_ON = (WHEEL_CMD, WHEEL_TICKS, ODOM, GOAL_POSE, REFERENCE_PATH, PLANNED_GOAL, TRAJECTORY)
+
 # Queryable of the planning process: payload a goal (PoseStamped, CDR), selector parameters the planner and its
 # parameters (planner=reeds_shepp;v_max=0.4); replies the Path, or an error naming what is wrong.
 PLAN_SERVICE = "planning/plan"
