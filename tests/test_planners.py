@@ -78,3 +78,17 @@ def test_plan_cli_prints_the_plan_and_draws_it(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "trundle", "plan", "--planner", "cubic", "--to", "1,1,0",
                           "--param", "k_i=-1", "--param", "k_f=1"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 1 and "same sign" in bad.stderr
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_an_absurd_goal_is_refused_at_once_for_every_planner(name):
+    """A goal 1e7 m away used to be sampled: about 2e9 points, a hang or a MemoryError that killed planning."""
+    with pytest.raises(PlanningError, match="1e\\+07 m away; one plan reaches at most 1000 m"):
+        plan(name, START, Pose2D(1e7, 0.0, 0.0), PARAMS.get(name, {}), LIMITS)
+
+
+def test_a_reeds_shepp_path_too_long_to_sample_is_refused_before_sampling():
+    slow = Limits(1e-6, 1e-5, None, None)  # 1e-6 m/s: 2 m would take ~1e10 samples at 10 ms
+    with pytest.raises(PlanningError, match=r"samples at dt = 0\.01 s, more than 1,000,000"):
+        plan("reeds_shepp", START, GOAL, {}, slow)
+    assert len(plan("reeds_shepp", START, GOAL, {}, LIMITS).trajectory.t) < 1_000_000  # an ordinary one is not

@@ -36,6 +36,8 @@ from stack.core.trajectory import GeometricPath, Trajectory
 
 SAMPLES = 201  # geometric samples per path
 
+MAX_REACH = 1000.0  # [m] from start to goal at most: an absurd goal (1e7 m) is refused, not sampled
+
 
 @dataclass(frozen=True)
 class Limits:
@@ -177,15 +179,19 @@ def plan(name: str, start: Pose2D, goal: Pose2D, params: Mapping[str, Any], limi
     for label, pose in (("start", start), ("goal", goal)):
         if not all(math.isfinite(v) for v in pose):
             raise PlanningError(f"{label} pose has non-finite values {tuple(pose)}")
+    distance = math.hypot(goal.x - start.x, goal.y - start.y)
+    if distance > MAX_REACH:
+        raise PlanningError(f"the goal is {distance:.4g} m away; one plan reaches at most {MAX_REACH:g} m "
+                            "(give a nearer goal, or a sequence of them)")
     return planner.plan(start, goal, p, limits, dt)
 
 
 def _reeds_shepp(start: Pose2D, goal: Pose2D, limits: Limits, dt: float) -> Plan:
     try:
         rs = shortest_path_for_unicycle(start, goal, limits.v_max, limits.w_max)
+        traj = rs.trajectory(limits.v_max, limits.w_max, dt)
     except ValueError as exc:
         raise PlanningError(str(exc)) from None
-    traj = rs.trajectory(limits.v_max, limits.w_max, dt)
     info: dict[str, Any] = {"word": rs.word, "group": rs.group,
                             "segment_durations_s": [round(d, 6) for d in rs.durations(limits.v_max, limits.w_max)]}
     # as a geometric path parameterised by time at full speed (s = t)

@@ -74,6 +74,8 @@ ANGLE_EPS = 1e-10
 EXIST_TOL = 1e-10
 GROUPS = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX")
 
+MAX_SAMPLES = 1_000_000  # samples of one trajectory at most: 2.8 h at the default 10 ms
+
 
 class Segment(NamedTuple):
     kind: str  # "L", "R" (arcs, turning centre left / right) or "S" (straight)
@@ -360,6 +362,10 @@ class RSPath:
         """
         _check_positive("dt", dt)
         controls = self.controls(v_max, w_max)
+        samples = sum(max(1, math.ceil(dur / dt - 1e-9)) for _v, _w, dur in controls if dur > 0.0)
+        if samples > MAX_SAMPLES:
+            raise ValueError(f"the path takes {sum(d for _v, _w, d in controls):.4g} s: {samples:.3g} samples at "
+                             f"dt = {dt:g} s, more than {MAX_SAMPLES:,} (a goal too far, or bounds too small)")
         t_list, x_list, y_list, th_list = [0.0], [self.start.x], [self.start.y], [float(self.start.theta)]
         v_list: list[float] = []
         w_list: list[float] = []
