@@ -36,7 +36,7 @@ from typing import Any, NamedTuple
 from stack.core.controllers import CONTROLLERS, Command, Controller, ControllerError, Tolerances, make_controller
 from stack.core.diff_drive import DiffDrive, WheelSpeeds
 from stack.core.geometry import Pose2D, Twist2D
-from stack.core.reference import RefSample
+from stack.core.reference import RefSample, TrajectoryReference, from_trajectory
 from stack.core.speed_limiter import SpeedLimits, limit
 from stack.core.tracking import NonPersistentReferenceError
 from stack.core.trajectory import Trajectory
@@ -56,13 +56,15 @@ class Planned(NamedTuple):
     start_ns: int  # t0 [ns since the epoch], the message's header stamp: the key control/status names it by
     t0: float  # [s]
     frame: str
-    trajectory: Trajectory
+    reference: TrajectoryReference  # as the pure simulation follows a plan
+
+    @property
+    def trajectory(self) -> Trajectory:
+        return self.reference.trajectory
 
     def sample(self, stamp: float) -> RefSample:
         """The reference at odometry stamp `stamp` [s]: q_d, v_d, w_d, and x_d', y_d' from (11.57)."""
-        s = stamp - self.t0
-        pose, twist = self.trajectory.pose(s), self.trajectory.twist(s)
-        return RefSample(pose, twist.v, twist.omega, twist.v * math.cos(pose.theta), twist.v * math.sin(pose.theta))
+        return self.reference.sample(stamp - self.t0)
 
 
 def planned_from(msg: Any) -> Planned:
@@ -73,7 +75,7 @@ def planned_from(msg: Any) -> Planned:
     if len(msg.t) and not (msg.t[1:] > msg.t[:-1]).all():
         raise ValueError("the trajectory's times do not increase")
     return Planned(msgs.to_nanoseconds(msg.header.stamp), msgs.to_seconds(msg.header.stamp),
-                   msg.header.frame_id or "odom", Trajectory(*columns))  # Trajectory checks the lengths
+                   msg.header.frame_id or "odom", from_trajectory(Trajectory(*columns)))  # it checks the lengths
 
 
 def controller_from(c: ControlConfig) -> Controller:
