@@ -4,8 +4,9 @@ Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default
 wheel-ticks message is integrated when it arrives, on Zenoh's receive thread, and the odometry goes out at once: on
 the first ticks of each localization period in message time (`trundle.rate.PhaseLock`; at the default 100 Hz, every
 encoder sample). Poses and twists use the stamps of the tick messages; no clock enters the computation. With no ticks
-there is no odometry: a stalled measurement path shows as silence, which control guards against. A query on the
-odometry key is answered with the newest odometry (planning takes the start of a plan that way).
+there is no odometry: a stalled measurement path shows as silence, which control guards against. Ticks stamped more
+than localization.max_future_stamp ahead of the clock are refused (one would put every later tick out of order).
+A query on the odometry key is answered with the newest odometry (planning takes the start of a plan that way).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D
 from stack.core.odometry import Calibration, TickOdometry
 from trundle import msgs, topics
-from trundle.component import Component, run_main
+from trundle.component import Component, LogBudget, run_main
 from trundle.config import Config
 from trundle.rate import PhaseLock
 
@@ -103,8 +104,16 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     compute = comp.stage("ticks_to_odom", period)  # ticks in -> odometry out
     age = comp.stage("odom_age")  # the encoder sample instant -> odometry out
     newest: list[Any] = [None]  # the last odometry sent, for queries (encoded only when asked)
+    max_future = cfg.localization.max_future_stamp
+    logs = LogBudget(log)
 
     def on_ticks(ticks: Any, arrival: float) -> None:
+        ahead = msgs.to_seconds(ticks.header.stamp) - arrival
+        if max_future > 0 and ahead > max_future:  # the clock only judges; it never enters the integration
+            comp.counters.inc("future_ticks")
+            logs.log(logging.ERROR, "refusing wheel ticks stamped %.3f s in the future (localization.max_future_stamp "
+                     "= %g s): check the clocks of the bus side", ahead, max_future)
+            return
         with lock:
             out = core.on_ticks(ticks)
         if out is None:

@@ -165,6 +165,10 @@ class LocalizationConfig:
     # Pose of base_link in frame odom at start [x m, y m, theta rad]; set it to emulator.initial_pose to make odom
     # coincide with the emulator's world frame.
     initial_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Ticks stamped further ahead of the wall clock than this are refused [s]: odometry moves forward only, so one
+    # tick from the future (a bad clock, a corrupt frame) would make every later one out of order and freeze the pose
+    # while control kept acting on it. 0 turns the check off (ticks with synthetic stamps).
+    max_future_stamp: float = 0.5
 
 
 @dataclass
@@ -370,6 +374,7 @@ def validate(cfg: Config) -> None:
         if not value > 0:
             raise ConfigError(f"config '{name}' must be > 0, got {value}")
     for name, value in (("control.max_odometry_age", cfg.control.max_odometry_age),
+                        ("localization.max_future_stamp", cfg.localization.max_future_stamp),
                         ("bridge.max_frame_lag", cfg.bridge.max_frame_lag),
                         ("bridge.mirror_period", cfg.bridge.mirror_period)):
         if not value >= 0:
