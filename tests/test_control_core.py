@@ -7,11 +7,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from stack.control import ControlCore, Planned, Tick
 from stack.core.cartesian_polynomial import PlanningError, plan_cubic
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D
 from stack.core.posture_regulation import PostureGains, PostureRegulator, polar_error, posture_control
+from stack.core.reference import from_trajectory
 from stack.core.speed_limiter import SpeedLimits, limit
+from stack.core.trajectory import Trajectory
+from trundle import msgs
+from trundle.config import load_config
+from trundle.transport import Counter
 
 DRIVE = DiffDrive(0.05, 0.30)
 LIMITS = SpeedLimits(0.5, 2.0, 10.0)
@@ -110,3 +116,23 @@ def test_cubic_path_refuses_mixed_signs():
         plan_cubic(Pose2D(0, 0, 0), Pose2D(1, 1, 0), 2.0, -2.0)
     with pytest.raises(PlanningError, match="non-finite"):
         plan_cubic(Pose2D(0, 0, 0), Pose2D(math.nan, 1, 0), 2.0)
+
+
+FINITE = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(st.sampled_from(["posture", "cartesian", "nonlinear", "approx_linearization", "io_linearization"]),
+       FINITE, FINITE, FINITE, FINITE, FINITE, FINITE)
+def test_a_control_tick_on_any_finite_input_commands_finite_bounded_wheel_speeds(name, x, y, th, gx, gy, gth):
+    """The whole finite float range, 1e308 included, as pose, goal and trajectory: never an exception, never NaN."""
+    cfg = load_config(None, [f"control.controller={name}"])
+    core = ControlCore(cfg, Counter())
+    odom = msgs.odometry(1000.0, "odom", "base_link", x, y, th, 0.0, 0.0)
+    goal = msgs.pose_stamped(1000.0, "odom", gx, gy, gth)
+    traj = Trajectory(np.array([0.0, 1.0]), np.array([gx, gx]), np.array([gy, gy]), np.array([gth, gth]),
+                      np.array([x, x]), np.array([y, y]))  # v_d, w_d anything finite too
+    planned = Planned(999_000_000_000, 999.0, "odom", from_trajectory(traj))
+    out = core.step(Tick(1000.0, odom, True, planned, goal))
+    left, right = out.wheels
+    assert math.isfinite(left) and math.isfinite(right)
+    assert max(abs(left), abs(right)) <= cfg.robot.max_wheel_speed * (1 + 1e-9)
