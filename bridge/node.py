@@ -60,6 +60,9 @@ LEVELS = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERR
 DIAG_LEVELS = {"ok": msgs.OK, "warn": msgs.WARN, "error": msgs.ERROR}
 
 
+URGENT = ("stalls", "axis_faults", "bus_faults")  # notes that go out on diagnostics at once (see Bridge.say)
+
+
 class Bridge:
     def __init__(self, cfg: Config, comp: Component, bus: can.BusABC, frame_log: FrameLog | None = None) -> None:
         self.cfg = cfg
@@ -80,18 +83,24 @@ class Bridge:
         self.frame_age = comp.stage("frame_age")  # encoder frames taken off the bus, against their stamp
         self.command_forward = comp.stage("command_forward", 1.0 / cfg.control.rate_hz)  # wheels/cmd in -> on the bus
         self.logs = LogBudget(log)
-        self.report_now = threading.Event()  # the main loop publishes diagnostics at once when set
+        self.report_now = threading.Event()  # the next diagnostics go out whatever the 1 Hz limit
         self._mirror_lock = threading.Lock()
         self._mirror: dict[str, list[WireFrame]] = {"rx": [], "tx": []}  # frames not mirrored yet
         self._next_mirror = 0.0
         self._next_diag = 0.0
 
     def say(self, notes: list[Note]) -> None:
+        """Log the core's notes; a fault of the robot (a stall, an axis error, a bus fault: said once per fault) also
+        goes out on diagnostics at once, from this thread. Left to the main loop's next look at the clock, a stall
+        re-armed in the meantime was never reported. Bad frames and commands are only counted: a flood of them must
+        not become a flood of diagnostics. Call it outside self.lock."""
+        urgent = False
         for note in notes:
             self.logs.log(LEVELS[note.level], "%s", note.message)
-            if note.level == "error" or note.counter == "bus_faults":
-                self.report_now.set()
-                self._next_diag = 0.0  # the main loop sends them as soon as it next looks at the clock
+            urgent = urgent or note.counter in URGENT or (note.level == "error" and not note.counter)
+        if urgent:
+            self.report_now.set()
+            self.diagnostics()
 
     # ---- to the bus ----------------------------------------------------------------------------------------------
     def send(self, frames: list[Out]) -> None:

@@ -198,3 +198,14 @@ def test_the_virtual_bus_s_malformed_payloads_are_in_the_bridge_diagnostics(brid
     bridge.comp.diagnostics = lambda **kw: said.update(kw)  # type: ignore[method-assign]
     bridge.diagnostics()
     assert said["extra"]["bus_malformed"] == 3
+
+
+def test_a_fault_goes_out_on_diagnostics_at_once_and_a_bad_frame_waits_for_the_1_hz_report(bridge: Bridge):
+    """A stall said on Zenoh's thread is published right there: left to the main loop, a stall re-armed before the
+    loop's next look at the clock was never on diagnostics."""
+    calls: list[dict] = []
+    bridge.comp.diagnostics = lambda **kw: calls.append(kw)  # type: ignore[method-assign]
+    bridge.say([Note("error", "bad_frame", "ignoring frame 0x009: too short")] * 50)
+    assert calls == []  # counted, reported with the next 1 Hz diagnostics
+    bridge.say([Note("error", "stalls", "axis down: left_wheel_joint WATCHDOG_TIMER_EXPIRED")])
+    assert len(calls) == 1 and calls[0]["force"] is True
