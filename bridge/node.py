@@ -83,7 +83,6 @@ class Bridge:
         self.frame_age = comp.stage("frame_age")  # encoder frames taken off the bus, against their stamp
         self.command_forward = comp.stage("command_forward", 1.0 / cfg.control.rate_hz)  # wheels/cmd in -> on the bus
         self.logs = LogBudget(log)
-        self.report_now = threading.Event()  # the next diagnostics go out whatever the 1 Hz limit
         self._mirror_lock = threading.Lock()
         self._mirror: dict[str, list[WireFrame]] = {"rx": [], "tx": []}  # frames not mirrored yet
         self._next_mirror = 0.0
@@ -99,8 +98,7 @@ class Bridge:
             self.logs.log(LEVELS[note.level], "%s", note.message)
             urgent = urgent or note.counter in URGENT or (note.level == "error" and not note.counter)
         if urgent:
-            self.report_now.set()
-            self.diagnostics()
+            self.diagnostics(force=True)
 
     # ---- to the bus ----------------------------------------------------------------------------------------------
     def send(self, frames: list[Out]) -> None:
@@ -272,8 +270,8 @@ class Bridge:
                 self.diagnostics()
             deadline = self.deadline()
 
-    def diagnostics(self) -> None:
-        """The 1 Hz diagnostics (at once when an error was just said)."""
+    def diagnostics(self, force: bool = False) -> None:
+        """The 1 Hz diagnostics; `force`: now, whatever the 1 Hz limit (a fault was just said)."""
         with self.lock:
             level, message = self.core.status()
             extra: dict[str, Any] = {"left_state": self.core.axis_state[LEFT],
@@ -281,9 +279,7 @@ class Bridge:
             if self.core.last_stall:
                 extra["stall"] = self.core.last_stall
         extra["bus_malformed"] = getattr(self.bus, "malformed", 0)  # payloads the virtual bus could not decode
-        self.comp.diagnostics(extra=extra, level=DIAG_LEVELS[level], message=message,
-                              force=self.report_now.is_set())
-        self.report_now.clear()
+        self.comp.diagnostics(extra=extra, level=DIAG_LEVELS[level], message=message, force=force)
 
     def bring_up(self) -> int:
         """Enable both axes, keep their watchdogs fed with zeros, and wait for CLOSED_LOOP_CONTROL in the heartbeats."""

@@ -55,7 +55,6 @@ class Planned(NamedTuple):
 
     start_ns: int  # t0 [ns since the epoch], the message's header stamp: the key control/status names it by
     t0: float  # [s]
-    frame: str
     reference: TrajectoryReference  # as the pure simulation follows a plan
 
     @property
@@ -75,7 +74,7 @@ def planned_from(msg: Any) -> Planned:
     if len(msg.t) and not (msg.t[1:] > msg.t[:-1]).all():
         raise ValueError("the trajectory's times do not increase")
     return Planned(msgs.to_nanoseconds(msg.header.stamp), msgs.to_seconds(msg.header.stamp),
-                   msg.header.frame_id or "odom", from_trajectory(Trajectory(*columns)))  # it checks the lengths
+                   from_trajectory(Trajectory(*columns)))  # it checks the lengths
 
 
 def controller_from(c: ControlConfig) -> Controller:

@@ -107,14 +107,12 @@ def received_plan(msg: Any) -> Plan:
 
 
 class PlanningCore:
-    """The plan being served (or a bare goal for a regulator) and the odometry stamp it started at; adopting goals and
-    reference paths. Deterministic in the messages it is given."""
+    """The messages of the plan being served (goal, path and trajectory from the odometry stamp it started at; a bare
+    goal for a regulator); adopting goals and reference paths. Deterministic in the messages it is given."""
 
     def __init__(self, cfg: Config, counters: Any) -> None:
         self.cfg = cfg
         self.counters = counters
-        self.plan: Plan | None = None
-        self.t0 = 0.0
         self.goal_msg: Any = None
         self.path_msg: Any = None
         self.trajectory_msg: Any = None
@@ -127,9 +125,8 @@ class PlanningCore:
     def serve(self, p: Plan, start: Any, frame: str, goal_stamp: float) -> Any:
         """Make `p`, started at odometry stamp `start` (builtin_interfaces/Time), the plan served; returns its path
         message."""
-        self.plan, self.t0 = p, msgs.to_seconds(start)
         self.goal_msg = msgs.pose_stamped(goal_stamp, frame, *p.goal)
-        self.path_msg = path_message(p, self.t0, frame)
+        self.path_msg = path_message(p, msgs.to_seconds(start), frame)
         self.trajectory_msg = trajectory_message(p, start, frame)
         self.counters.inc("plans")
         self.status = (msgs.OK, f"serving {p.planner} plan")
@@ -144,7 +141,7 @@ class PlanningCore:
             self.reject("goal", PlanningError("non-finite values"), "rejected_goals")
             log.error("goal has non-finite values %s: ignored", tuple(target))
             return False
-        self.plan, self.path_msg, self.trajectory_msg = None, None, None
+        self.path_msg, self.trajectory_msg = None, None
         self.goal_msg = msgs.pose_stamped(msgs.to_seconds(goal.header.stamp), goal.header.frame_id or "odom",
                                           *target)
         self.counters.inc("goals")

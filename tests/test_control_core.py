@@ -131,7 +131,7 @@ def test_a_control_tick_on_any_finite_input_commands_finite_bounded_wheel_speeds
     goal = msgs.pose_stamped(1000.0, "odom", gx, gy, gth)
     traj = Trajectory(np.array([0.0, 1.0]), np.array([gx, gx]), np.array([gy, gy]), np.array([gth, gth]),
                       np.array([x, x]), np.array([y, y]))  # v_d, w_d anything finite too
-    planned = Planned(999_000_000_000, 999.0, "odom", from_trajectory(traj))
+    planned = Planned(999_000_000_000, 999.0, from_trajectory(traj))
     out = core.step(Tick(1000.0, odom, True, planned, goal))
     left, right = out.wheels
     assert math.isfinite(left) and math.isfinite(right)

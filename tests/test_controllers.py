@@ -359,7 +359,7 @@ def test_a_planned_trajectory_is_sampled_at_the_odometry_stamp_and_rests_at_both
                       np.unwrap([q.theta_d for q in samples]), np.array([q.v for q in samples]),
                       np.array([q.w for q in samples]))
     t0 = 1_700_000_000.25
-    planned = Planned(int(t0 * 1e9), t0, "odom", reference.from_trajectory(traj))
+    planned = Planned(int(t0 * 1e9), t0, reference.from_trajectory(traj))
     # on the samples the interpolation is exact; an epoch-sized stamp resolves 0.24 us, 0.24 um at 1 m/s
     for s in (0.0, 0.01, 3.3, 9.99):
         got, expected = planned.sample(t0 + s), ref.sample(s)

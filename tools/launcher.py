@@ -628,7 +628,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goal", metavar="X,Y,THETA", help="goal pose [m, m, rad] (default: scenario.goal)")
     parser.add_argument("--scenario", metavar="NAME", choices=sorted(CASES),
                         help="run one of the chapter's cases (listed below) instead of a goal")
-    args = parser.parse_args(glue_negative_lists(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(glue_negative_lists(argv))
     setup_logging(args.log_level, "launcher")
     args.overrides.extend(can_overrides(args))  # every child gets the bus too
     args.can_interface = args.can_channel = args.bitrate = None

@@ -271,11 +271,12 @@ def play(items: Sequence[tuple[int, Callable[[Any], None], Any]], speed: float |
 
 
 class ZenohOutput:
-    """One publisher per (key, type) on its own session; payloads go out untouched, with the encoding of their type."""
+    """One publisher per (key, type) on the session given (closed with this output); payloads go out untouched, with
+    the encoding of their type."""
 
-    def __init__(self, cfg: Config, sel: Selection) -> None:
+    def __init__(self, cfg: Config, sel: Selection, session: Any) -> None:
         self.description = f"Zenoh {cfg.zenoh.endpoint}"
-        self._session = open_session(cfg.zenoh)
+        self._session = session
         self._pubs: dict[tuple[str, str], Any] = {}
         self._by_channel: dict[int, Callable[[bytes], None]] = {}
         try:
@@ -417,14 +418,21 @@ def summary_line(total: PassResult, passes: int, speed: float | None) -> str:
             "schedule)")
 
 
-def bridge_is_live(cfg: Config, timeout: float = 1.0) -> bool:
-    """Whether a bridge of this robot namespace announces itself (its liveliness token) on the endpoint."""
-    session = open_session(cfg.zenoh)
-    try:
-        replies = session.liveliness().get(alive_key(cfg.robot.namespace, "bridge"), timeout=timeout)
-        return any(reply.ok is not None for reply in replies)
-    finally:
-        session.close()
+def bridge_is_live(session: Any, namespace: str, timeout: float = 1.0) -> bool:
+    """Whether a bridge of this robot namespace announces itself (its liveliness token) on the session's endpoint."""
+    replies = session.liveliness().get(alive_key(namespace, "bridge"), timeout=timeout)
+    return any(reply.ok is not None for reply in replies)
+
+
+def without_acted_on(sel: Selection, session: Any, cfg: Config) -> Selection:
+    """`sel` less what the stack acts on (`topics.ACTED_ON`) when a bridge is live: a replay must not drive a robot."""
+    acted = {topics.robot_key(cfg.robot.namespace, t) for t in topics.ACTED_ON}
+    risky = acted.intersection(sel.keys())
+    if not risky or not bridge_is_live(session, cfg.robot.namespace):
+        return sel
+    log.warning("a bridge is live on %s: not replaying %s, which the stack would act on and move the robot "
+                "(--allow-commands replays them anyway)", cfg.zenoh.endpoint, ", ".join(sorted(risky)))
+    return sel.without(risky)
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
@@ -440,20 +448,20 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         return 2
     log.info("loaded %d messages on %d topics (%.3f s of log) in %.2f s", len(sel.messages), len(sel.keys()),
              sel.span, time.perf_counter() - t_load)
-    if not args.can and not args.allow_commands:
-        acted = {topics.robot_key(cfg.robot.namespace, t) for t in topics.ACTED_ON}
-        risky = acted.intersection(sel.keys())
-        if risky and bridge_is_live(cfg):
-            log.warning("a bridge is live on %s: not replaying %s, which the stack would act on and move the robot "
-                        "(--allow-commands replays them anyway)", cfg.zenoh.endpoint, ", ".join(sorted(risky)))
-            sel = sel.without(risky)
-            if not sel.messages:
-                log.error("nothing left to replay")
-                return 2
 
     output: ZenohOutput | CanOutput
     try:
-        output = CanOutput(cfg, speed) if args.can else ZenohOutput(cfg, sel)
+        if args.can:
+            output = CanOutput(cfg, speed)
+        else:
+            session = open_session(cfg.zenoh)
+            if not args.allow_commands:
+                sel = without_acted_on(sel, session, cfg)
+            if not sel.messages:
+                session.close()
+                log.error("nothing left to replay")
+                return 2
+            output = ZenohOutput(cfg, sel, session)
     except (can.CanError, zenoh.ZError) as exc:
         log.error("%s", exc)
         return 1

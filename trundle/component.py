@@ -29,6 +29,7 @@ from trundle.transport import (
     Publisher,
     alive_key,
     config_key,
+    decode_sample,
     encoding_for,
     open_session,
     stats_key,
@@ -218,14 +219,7 @@ class Component:
         self.session.get(self.key(topic), on_reply, timeout=timeout)
 
     def _reply_message(self, topic: topics.Topic, reply: Any) -> Any:
-        if reply.ok is None:
-            return None
-        try:
-            return msgs.decode(reply.ok.payload.to_bytes(), topic.type)
-        except Exception as exc:
-            self.counters.inc("bad_payload")
-            log.error("dropping a malformed %s reply on %s: %s", topic.type, self.key(topic), exc)
-            return None
+        return None if reply.ok is None else decode_sample(reply.ok, topic.type, self.counters)
 
     def rate(self, rate_hz: float) -> FixedRate:
         loop = FixedRate(rate_hz)
@@ -310,11 +304,12 @@ _NUMBER = r"-?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _NEGATIVE_LIST = re.compile(rf"-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?:,{_NUMBER})+")
 
 
-def glue_negative_lists(argv: list[str]) -> list[str]:
-    """`--goal -1,2,0` as `--goal=-1,2,0`: argparse takes a value that starts with '-' for an option unless it is a
-    plain number, so a pose typed with a negative first coordinate was refused ("expected one argument")."""
+def glue_negative_lists(argv: list[str] | None) -> list[str]:
+    """`argv` (None: the process's) with `--goal -1,2,0` as `--goal=-1,2,0`: argparse takes a value that starts with
+    '-' for an option unless it is a plain number, so a pose typed with a negative first coordinate was refused
+    ("expected one argument")."""
     out: list[str] = []
-    for token in argv:
+    for token in sys.argv[1:] if argv is None else argv:
         if (out and _NEGATIVE_LIST.fullmatch(token) and out[-1].startswith("--") and "=" not in out[-1]):
             out[-1] = f"{out[-1]}={token}"
         else:
@@ -326,7 +321,7 @@ def parse_config(parser: argparse.ArgumentParser, argv: list[str] | None,
                  name: str) -> tuple[argparse.Namespace, Config | None]:
     """Parse a command line, set up logging as `name`, load the config; (args, None) after logging why the config
     is refused (the command then exits 2)."""
-    args = parser.parse_args(glue_negative_lists(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(glue_negative_lists(argv))
     setup_logging(args.log_level, name)
     try:
         return args, config_from_args(args)

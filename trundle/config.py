@@ -38,12 +38,17 @@ class ZenohConfig:
     allow_remote: bool = False
 
 
+def endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint: "tcp/127.0.0.1:7447" -> "127.0.0.1"; "tcp/[::1]:7447" -> "[::1]"."""
+    addr = endpoint.split("/", 1)[1] if "/" in endpoint else endpoint
+    return addr.rsplit(":", 1)[0]
+
+
 def is_loopback_endpoint(endpoint: str) -> bool:
     """Whether a Zenoh endpoint ("tcp/127.0.0.1:7447", "udp/[::1]:7447", "unixsock-stream/...") stays on this host."""
-    proto, _, addr = endpoint.partition("/")
-    if proto.startswith("unixsock"):
+    if endpoint.startswith("unixsock"):
         return True
-    host = addr.rsplit(":", 1)[0].strip("[]")
+    host = endpoint_host(endpoint).strip("[]")
     if host == "localhost":
         return True
     try:

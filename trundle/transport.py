@@ -26,19 +26,13 @@ from typing import Any
 import zenoh
 
 from trundle import msgs
-from trundle.config import ZenohConfig
+from trundle.config import ZenohConfig, endpoint_host
 
 log = logging.getLogger(__name__)
 
 ALIVE_PREFIX = "_alive"
 CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answering the component's config as JSON
 STATS_PREFIX = "_stats"  # <namespace>/_stats/<component>: a queryable answering its latency samples as JSON
-
-
-def _host_of(endpoint: str) -> str:
-    # "tcp/127.0.0.1:7447" -> "127.0.0.1"; "tcp/[::1]:7447" -> "[::1]"
-    addr = endpoint.split("/", 1)[1] if "/" in endpoint else endpoint
-    return addr.rsplit(":", 1)[0]
 
 
 TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see _zenoh_config
@@ -82,7 +76,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
         zenoh.init_log_from_env_or("error")
         _log_initialised = True
     proto = cfg.endpoint.split("/", 1)[0]
-    ephemeral = f"{proto}/{_host_of(cfg.endpoint)}:0"
+    ephemeral = f"{proto}/{endpoint_host(cfg.endpoint)}:0"
     if rendezvous:
         try:
             return zenoh.open(_zenoh_config([cfg.endpoint], list(cfg.connect)))
@@ -191,9 +185,9 @@ def subscribe(
     return session.declare_subscriber(key, direct(on_sample))
 
 
-def decode_sample(sample: zenoh.Sample, typename: str, counters: Counter) -> Any:
-    """The sample's message, or None for a payload that does not decode: logged and counted (bad_payload), never
-    raised, since a malformed payload must not kill the process."""
+def decode_sample(sample: Any, typename: str, counters: Counter) -> Any:
+    """The message of a sample (or a query's reply), or None for a payload that does not decode: logged and counted
+    (bad_payload), never raised, since a malformed payload must not kill the process."""
     try:
         return msgs.decode(sample.payload.to_bytes(), typename)
     except Exception as exc:

@@ -361,19 +361,17 @@ class RSPath:
         samples; the last sample is the goal (and carries the last segment's inputs). theta is continuous.
         """
         _check_positive("dt", dt)
-        controls = self.controls(v_max, w_max)
-        samples = sum(max(1, math.ceil(dur / dt - 1e-9)) for _v, _w, dur in controls if dur > 0.0)
+        controls = [(v, w, dur, max(1, math.ceil(dur / dt - 1e-9))) for v, w, dur in self.controls(v_max, w_max)
+                    if dur > 0.0]  # each segment's sample count n
+        samples = sum(n for *_vwd, n in controls)
         if samples > MAX_SAMPLES:
-            raise ValueError(f"the path takes {sum(d for _v, _w, d in controls):.4g} s: {samples:.3g} samples at "
+            raise ValueError(f"the path takes {sum(d for _v, _w, d, _n in controls):.4g} s: {samples:.3g} samples at "
                              f"dt = {dt:g} s, more than {MAX_SAMPLES:,} (a goal too far, or bounds too small)")
         t_list, x_list, y_list, th_list = [0.0], [self.start.x], [self.start.y], [float(self.start.theta)]
         v_list: list[float] = []
         w_list: list[float] = []
         pose, theta, t0 = Pose2D(*self.start), float(self.start.theta), 0.0
-        for v, w, dur in controls:
-            if dur <= 0.0:
-                continue
-            n = max(1, math.ceil(dur / dt - 1e-9))
+        for v, w, dur, n in controls:
             for k in range(1, n + 1):
                 tau = dur * k / n
                 if not t0 + tau > t_list[-1]:  # a segment too short to advance the clock (e.g. a 1e-20 rad arc)
