@@ -50,6 +50,7 @@ from trundle.canbus.wire import WireFrame
 from trundle.canbus.zenoh_bus import ZenohBus
 from trundle.component import Component, LogBudget, add_can_args, run_main
 from trundle.config import Config
+from trundle.fast_cdr import JointStateCdr, WheelTicksCdr
 from trundle.odrive.protocol import AxisState
 
 log = logging.getLogger("bridge")
@@ -75,6 +76,9 @@ class Bridge:
         self.channel = cfg.can.channel or cfg.can.interface
         self.pub_state = comp.publisher(topics.WHEEL_STATE)
         self.pub_ticks = comp.publisher(topics.WHEEL_TICKS)
+        cpt = cfg.robot.counts_per_wheel_turn
+        self.ticks_cdr = WheelTicksCdr(topics.WHEEL_JOINTS, (cpt, cpt))
+        self.state_cdr = JointStateCdr(topics.WHEEL_JOINTS)
         self.pub_status = comp.publisher(topics.MOTOR_STATUS)
         self.pub_rx = comp.publisher(topics.CAN_RX)
         self.pub_tx = comp.publisher(topics.CAN_TX)
@@ -196,17 +200,13 @@ class Bridge:
         self.say(decoded.notes)
 
     def publish(self, d: Decoded, arrival: float) -> None:
-        joints = list(topics.WHEEL_JOINTS)
-        cpt = self.cfg.robot.counts_per_wheel_turn
         for t in d.ticks:  # first: odometry, and the whole loop, waits for these
-            self.pub_ticks.put(msgs.wheel_ticks(t.stamp, joints, list(t.shadow_count), list(t.count_in_cpr),
-                                                [cpt, cpt]))
+            self.pub_ticks.put_bytes(self.ticks_cdr.encode(t.stamp, t.shadow_count, t.count_in_cpr))
             now = time.time()
             self.frames_to_ticks.add(now - arrival, now)
             self.frame_age.add(arrival - t.stamp, now)
         for w in d.states:
-            self.pub_state.put(msgs.joint_state(w.stamp, joints, position=list(w.position),
-                                                velocity=list(w.velocity)))
+            self.pub_state.put_bytes(self.state_cdr.encode(w.stamp, w.position, w.velocity))
         if d.statuses:  # the heartbeats of one read (both axes, at the default rates) in one message
             statuses = []
             for st in d.statuses:

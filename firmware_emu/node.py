@@ -25,7 +25,6 @@ import argparse
 import logging
 import math
 import time
-from typing import Any
 
 import can
 
@@ -34,6 +33,7 @@ from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames
 from trundle.component import Component, LogBudget, add_can_args, run_main
 from trundle.config import Config
+from trundle.fast_cdr import OdometryCdr
 from trundle.odrive import protocol
 
 log = logging.getLogger("firmware_emu")
@@ -96,7 +96,8 @@ class Emulator:
         self.steps = 0
         self.wall0 = time.time()
         self.pending: list[can.Message] = []  # frames of outputs integrated, not sent yet
-        self.pending_truth: list[Any] = []
+        self.pending_truth: list[bytes] = []
+        self.truth_cdr = OdometryCdr("world", "base_link")
         self.due_at = 0.0  # sim time of the newest pending output
         self.output_lateness = comp.stage("output_lateness", cfg.odrive.encoder_period)
         self.command_age = comp.stage("command_age")
@@ -150,17 +151,18 @@ class Emulator:
         frames, self.pending = self.pending, []
         if frames:
             self.send(frames)
-        for msg in self.pending_truth:
-            self.gt_pub.put(msg)
+        for payload in self.pending_truth:
+            self.gt_pub.put_bytes(payload)
             self.counters["ground_truth_sent"] += 1
         self.pending_truth = []
         now = time.time()
         self.output_lateness.add(now - (self.wall0 + self.due_at), now)
         self.outputs += 1
 
-    def ground_truth(self, now: float) -> Any:
+    def ground_truth(self, now: float) -> bytes:
+        """sim/ground_truth (nav_msgs/Odometry, CDR) of the plant at sim time `now`."""
         pose, twist = self.fw.plant.pose, self.fw.plant.twist
-        return msgs.odometry(self.wall0 + now, "world", "base_link", pose.x, pose.y, pose.theta, twist.v, twist.omega)
+        return self.truth_cdr.encode(self.wall0 + now, pose.x, pose.y, pose.theta, twist.v, twist.omega)
 
     # ---- the bus ------------------------------------------------------------------------------------------------
     def send(self, frames: list[can.Message]) -> None:

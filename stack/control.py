@@ -40,9 +40,10 @@ from stack.core.reference import RefSample, TrajectoryReference, from_trajectory
 from stack.core.speed_limiter import SpeedLimits, limit
 from stack.core.tracking import NonPersistentReferenceError
 from stack.core.trajectory import Trajectory
-from trundle import msgs, topics
+from trundle import fast_cdr, msgs, topics
 from trundle.component import Component, Latest, run_main
 from trundle.config import Config, ControlConfig
+from trundle.fast_cdr import JointStateCdr, OdometryCdr, PlanarOdometry, TwistStampedCdr, planar_odometry
 from trundle.rate import PhaseLock
 
 log = logging.getLogger("control")
@@ -95,7 +96,7 @@ class Tick(NamedTuple):
     """What one control tick acts on: the newest messages and whether each is fresh (younger than the stale limit)."""
 
     stamp: float  # the odometry stamp when it is fresh, else the wall-clock time of the tick [s]
-    odom: Any  # nav_msgs/Odometry or None
+    odom: PlanarOdometry | None
     odom_fresh: bool
     trajectory: Planned | None  # the trajectory served on planning/trajectory
     goal: Any  # planning/goal (geometry_msgs/PoseStamped) or None
@@ -128,6 +129,9 @@ class ControlCore:
         self.counters = counters
         self.goal: Pose2D | None = None
         self.state = "idle"
+        self._cmd_vel = TwistStampedCdr("base_link")
+        self._wheel_cmd = JointStateCdr(topics.WHEEL_JOINTS, position=False)
+        self._reference = OdometryCdr("odom", "base_link")
 
     def _enter(self, new_state: str, level: int, message: str, *fmt: Any) -> None:
         if new_state != self.state:
@@ -144,9 +148,10 @@ class ControlCore:
             self._enter("stale_odometry", logging.WARNING, "odometry stale for more than %.3f s: commanding zero",
                         self.stale_after)
         else:
-            stamp = msgs.to_seconds(tick.odom.header.stamp)
-            used["odom_stamp"] = str(msgs.to_nanoseconds(tick.odom.header.stamp))
-            pose = Pose2D(*msgs.pose_xytheta(tick.odom.pose.pose))
+            odom = tick.odom
+            stamp = odom.stamp
+            used["odom_stamp"] = str(odom.stamp_ns)
+            pose = Pose2D(odom.x, odom.y, odom.theta)
             if self.spec.needs == "goal":
                 cmd = self._regulate(pose, tick.goal, used)
             else:
@@ -187,19 +192,19 @@ class ControlCore:
         self.state = "tracking"
         return cmd, sample
 
-    def messages(self, out: Output) -> tuple[Any, Any, Any, Any]:
-        """cmd_vel, wheels/cmd, control/status and control/reference (None unless the tick tracked a trajectory) of
-        one tick, all stamped with the odometry stamp used."""
-        status = msgs.diagnostic_array(out.stamp, [(
+    def messages(self, out: Output) -> tuple[bytes, bytes, bytes, bytes | None]:
+        """The CDR payloads of cmd_vel, wheels/cmd, control/status and control/reference (None unless the tick
+        tracked a trajectory) of one tick, all stamped with the odometry stamp used."""
+        status = fast_cdr.diagnostic_array(out.stamp, [(
             msgs.OK, "control", out.state, self.name,
             {"state": out.state, "error": f"{out.command.error:.6f}",
              "heading_error": f"{out.command.heading_error:.6f}", "scale": f"{out.scale:.4f}", **out.used},
         )])
         ref = out.reference
-        return (msgs.twist_stamped(out.stamp, "base_link", out.twist.v, out.twist.omega),
-                msgs.joint_state(out.stamp, list(topics.WHEEL_JOINTS), velocity=[out.wheels.left, out.wheels.right]),
+        return (self._cmd_vel.encode(out.stamp, out.twist.v, out.twist.omega),
+                self._wheel_cmd.encode(out.stamp, velocity=(out.wheels.left, out.wheels.right)),
                 status,
-                None if ref is None else msgs.odometry(out.stamp, "odom", "base_link", *ref.pose, ref.v, ref.w))
+                None if ref is None else self._reference.encode(out.stamp, *ref.pose, ref.v, ref.w))
 
 
 class ControlShell:
@@ -224,7 +229,7 @@ class ControlShell:
         self.reference_pub = comp.publisher(topics.REFERENCE)
         self.compute = comp.stage("odom_to_command", self.period)  # odometry in -> wheel command out
         self.age = comp.stage("command_age")  # the encoder sample instant -> wheel command out
-        self.odom: Any = None  # the newest odometry message
+        self.odom: PlanarOdometry | None = None  # the newest odometry
         self.last_odom = time.monotonic()  # when it arrived
         self.late = False  # odometry older than max_odometry_age: logged once per episode
         self.state = ""
@@ -245,26 +250,26 @@ class ControlShell:
         log.info("tracking a %s trajectory of %.2f s from t0 = %.3f", msg.planner, planned.trajectory.duration,
                  planned.t0)
 
-    def on_odom(self, odom: Any, arrival: float) -> None:
+    def on_odom(self, odom: PlanarOdometry, arrival: float) -> None:
         """An odometry message, on Zenoh's receive thread: the tick of its control period, if it opens one."""
         with self.lock:
             self.odom, self.last_odom = odom, time.monotonic()
-            if not self.phase.due(msgs.to_nanoseconds(odom.header.stamp)):
+            if not self.phase.due(odom.stamp_ns):
                 return
             fresh = not self.too_old(odom)
-            out = self.step(msgs.to_seconds(odom.header.stamp) if fresh else time.time(), fresh)
+            out = self.step(odom.stamp if fresh else time.time(), fresh)
         now = time.time()
         self.compute.add(now - arrival, now)
         if fresh:
             self.age.add(now - out.stamp, now)
 
-    def too_old(self, odom: Any) -> bool:
+    def too_old(self, odom: PlanarOdometry) -> bool:
         """Odometry stamped more than control.max_odometry_age ago: the measurement path is behind (the clock only
         judges whether to act, it never enters the computation)."""
         max_age = self.cfg.control.max_odometry_age
         if max_age <= 0:
             return False
-        age = time.time() - msgs.to_seconds(odom.header.stamp)
+        age = time.time() - odom.stamp
         old = age > max_age
         if old:
             self.comp.counters.inc("late_odometry_ticks")
@@ -278,11 +283,11 @@ class ControlShell:
         """One tick (call under the lock): the core on the inputs, its messages out, wheel command first."""
         out = self.core.step(Tick(stamp, self.odom, fresh, self.trajectory, self.goals.get()[0]))
         cmd_vel, wheels, status, reference = self.core.messages(out)
-        self.wheel_cmd.put(wheels)
-        self.cmd_vel.put(cmd_vel)
-        self.status_pub.put(status)
+        self.wheel_cmd.put_bytes(wheels)
+        self.cmd_vel.put_bytes(cmd_vel)
+        self.status_pub.put_bytes(status)
         if reference is not None:
-            self.reference_pub.put(reference)
+            self.reference_pub.put_bytes(reference)
         self.state = out.state
         return out
 
@@ -312,7 +317,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         return 2
     comp = Component("control", cfg)
     shell = ControlShell(cfg, comp)
-    comp.subscribe(topics.ODOM, shell.on_odom, timed=True)
+    comp.subscribe(topics.ODOM, shell.on_odom, timed=True, decode=planar_odometry)
     core = shell.core
     gains = {**core.spec.defaults, **cfg.control.params.get(core.name, {})}
     log.info("%s: %s, gains %s; computes on the first odometry of each %.1f ms", core.name, core.spec.description,

@@ -24,6 +24,7 @@ from stack.core.odometry import Calibration, TickOdometry
 from trundle import msgs, topics
 from trundle.component import Component, LogBudget, run_main
 from trundle.config import Config
+from trundle.fast_cdr import OdometryCdr
 from trundle.rate import PhaseLock
 
 log = logging.getLogger("localization")
@@ -56,10 +57,11 @@ class LocalizationCore:
             Calibration(loc.left_radius_scale, loc.right_radius_scale, loc.separation_scale),
         )
         self.phase = PhaseLock(loc.rate_hz)
+        self._odometry = OdometryCdr(ODOM_FRAME, BASE_FRAME)
 
-    def on_ticks(self, ticks: Any) -> Any:
-        """Integrate one ticks message; the odometry message to publish (None when the ticks are refused, or not the
-        first of their localization period)."""
+    def on_ticks(self, ticks: Any) -> bytes | None:
+        """Integrate one ticks message; the nav_msgs/Odometry payload (CDR) to publish (None when the ticks are
+        refused, or not the first of their localization period)."""
         if not self._integrate(ticks):
             return None
         return self.output() if self.phase.due(msgs.to_nanoseconds(ticks.header.stamp)) else None
@@ -86,13 +88,13 @@ class LocalizationCore:
             return False
         return True
 
-    def output(self) -> Any:
-        """nav_msgs/Odometry of the current state, stamped with the last ticks integrated; None before any."""
+    def output(self) -> bytes | None:
+        """nav_msgs/Odometry (CDR) of the current state, stamped with the last ticks integrated; None before any."""
         o = self.odometry
         if o.stamp is None:
             return None
         p, tw = o.pose, o.twist
-        return msgs.odometry(o.stamp, ODOM_FRAME, BASE_FRAME, p.x, p.y, p.theta, tw.v, tw.omega)
+        return self._odometry.encode(o.stamp, p.x, p.y, p.theta, tw.v, tw.omega)
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:
@@ -103,7 +105,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     period = 1.0 / cfg.localization.rate_hz
     compute = comp.stage("ticks_to_odom", period)  # ticks in -> odometry out
     age = comp.stage("odom_age")  # the encoder sample instant -> odometry out
-    newest: list[Any] = [None]  # the last odometry sent, for queries (encoded only when asked)
+    newest: list[bytes | None] = [None]  # the last odometry sent, for queries
     max_future = cfg.localization.max_future_stamp
     logs = LogBudget(log)
 
@@ -116,17 +118,18 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             return
         with lock:
             out = core.on_ticks(ticks)
+            stamp = core.odometry.stamp
         if out is None:
             return
-        pub.put(out)
+        pub.put_bytes(out)
         newest[0] = out
         now = time.time()
         compute.add(now - arrival, now)
-        age.add(now - msgs.to_seconds(out.header.stamp), now)
+        age.add(now - stamp, now)
         comp.counters.inc("published")
 
     comp.subscribe(topics.WHEEL_TICKS, on_ticks, timed=True)
-    comp.answer(topics.ODOM, lambda: None if newest[0] is None else msgs.encode(newest[0], msgs.ODOMETRY))
+    comp.answer(topics.ODOM, lambda: newest[0])
     comp.ready()
     log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn, published on the first ticks of "
              "each %.1f ms", cfg.localization.method, cfg.robot.wheel_radius, cfg.robot.wheel_separation,

@@ -132,7 +132,8 @@ def bridge() -> Iterator[Bridge]:
     b.published = {"rx": [], "ticks": []}  # type: ignore[attr-defined]
     b.pub_rx.put_bytes = lambda payload: b.published["rx"].append(  # type: ignore[attr-defined, method-assign]
         msgs.decode(payload, msgs.CAN_FRAME_ARRAY))
-    b.pub_ticks.put = b.published["ticks"].append  # type: ignore[attr-defined, method-assign]
+    b.pub_ticks.put_bytes = lambda payload: b.published["ticks"].append(  # type: ignore[attr-defined, method-assign]
+        msgs.decode(payload, msgs.WHEEL_TICKS))
     try:
         yield b
     finally:

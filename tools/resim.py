@@ -39,6 +39,7 @@ from tools.mcap_log import McapSink
 from trundle import msgs, topics
 from trundle.component import add_common_args, setup_logging
 from trundle.config import Config, ConfigError, load_config
+from trundle.fast_cdr import PlanarOdometry
 from trundle.transport import Counter
 
 log = logging.getLogger("resim")
@@ -104,10 +105,11 @@ def resim_localization(path: Path, cfg: Config, sink: McapSink | None) -> Result
         out = core.on_ticks(m)
         if out is None:
             continue  # ticks refused (out of order), or not the first of their localization period
-        stamp = msgs.to_nanoseconds(out.header.stamp)
-        produced[stamp] = out
+        new = msgs.decode(out, msgs.ODOMETRY)
+        stamp = msgs.to_nanoseconds(new.header.stamp)
+        produced[stamp] = new
         if sink is not None:
-            sink.write(odom_key, msgs.ODOMETRY, msgs.encode(out, msgs.ODOMETRY), stamp, stamp)
+            sink.write(odom_key, msgs.ODOMETRY, out, stamp, stamp)
     pairs, missing = [], 0
     for rec in log_msgs[odom_key]:
         new = produced.get(msgs.to_nanoseconds(rec.header.stamp))
@@ -128,7 +130,8 @@ def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
     def by_stamp(topic: topics.Topic) -> dict[str, Any]:
         return {str(msgs.to_nanoseconds(m.header.stamp)): m for m in log_msgs[keys[topic]]}
 
-    odom, goals = by_stamp(topics.ODOM), by_stamp(topics.PLANNED_GOAL)
+    odom = {stamp: PlanarOdometry.from_msg(m) for stamp, m in by_stamp(topics.ODOM).items()}
+    goals = by_stamp(topics.PLANNED_GOAL)
     trajectories: dict[str, Any] = {}
     for m in log_msgs[keys[topics.TRAJECTORY]]:
         with contextlib.suppress(ValueError):  # control refused it too: no tick names it
@@ -162,12 +165,13 @@ def resim_control(path: Path, cfg: Config, sink: McapSink | None) -> Result:
         tick = Tick(msgs.to_seconds(status.header.stamp), odom_msg, bool(values.get("odom_stamp")),
                     found["trajectory_stamp"], found["goal_stamp"])
         out = core.step(tick)
-        cmd, wheels, _status, _reference = core.messages(out)
+        cmd_cdr, wheels_cdr, _status, _reference = core.messages(out)
+        cmd, wheels = msgs.decode(cmd_cdr, msgs.TWIST_STAMPED), msgs.decode(wheels_cdr, msgs.JOINT_STATE)
         mismatched += out.state != state
         if sink is not None:
             stamp = msgs.to_nanoseconds(cmd.header.stamp)
-            sink.write(keys[topics.CMD_VEL], msgs.TWIST_STAMPED, msgs.encode(cmd, msgs.TWIST_STAMPED), stamp, stamp)
-            sink.write(keys[topics.WHEEL_CMD], msgs.JOINT_STATE, msgs.encode(wheels, msgs.JOINT_STATE), stamp, stamp)
+            sink.write(keys[topics.CMD_VEL], msgs.TWIST_STAMPED, cmd_cdr, stamp, stamp)
+            sink.write(keys[topics.WHEEL_CMD], msgs.JOINT_STATE, wheels_cdr, stamp, stamp)
         if i >= len(recorded):
             missing += 1
             continue

@@ -18,6 +18,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from trundle import msgs, realtime, topics
@@ -180,9 +181,12 @@ class Component:
         key = topics.sim_key(topic) if sim else self.key(topic)
         return Publisher(self.session, key, topic.type, block)
 
-    def subscribe(self, topic: topics.Topic, callback: Any, timed: bool = False) -> None:
-        """Call `callback(msg)` (`callback(msg, arrival)` when timed) on each message, on Zenoh's receive thread."""
-        self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters, timed))
+    def subscribe(self, topic: topics.Topic, callback: Any, timed: bool = False,
+                  decode: Callable[[bytes], Any] | None = None) -> None:
+        """Call `callback(msg)` (`callback(msg, arrival)` when timed) on each message, on Zenoh's receive thread;
+        `decode` replaces rosbags' decoder of the topic's type."""
+        self._subs.append(subscribe(self.session, self.key(topic), topic.type, callback, self.counters, timed,
+                                    decode))
 
     def latest(self, topic: topics.Topic) -> Latest:
         holder = Latest()

@@ -109,13 +109,19 @@ def msgdef(typename: str) -> str:
 # ---- builders for the messages the stack uses -------------------------------------------------------------------
 
 
-def stamp(t: float) -> Any:
-    """builtin_interfaces/Time from seconds since the epoch."""
+def stamp_parts(t: float) -> tuple[int, int]:
+    """(sec, nanosec) of builtin_interfaces/Time from seconds since the epoch."""
     sec = math.floor(t)
     nanosec = round((t - sec) * 1e9)
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
-    return msg_class("builtin_interfaces/msg/Time")(sec=int(sec), nanosec=nanosec)
+    return int(sec), nanosec
+
+
+def stamp(t: float) -> Any:
+    """builtin_interfaces/Time from seconds since the epoch."""
+    sec, nanosec = stamp_parts(t)
+    return msg_class("builtin_interfaces/msg/Time")(sec=sec, nanosec=nanosec)
 
 
 def to_seconds(time_msg: Any) -> float:
@@ -131,8 +137,14 @@ def header(t: float, frame_id: str = "") -> Any:
     return msg_class("std_msgs/msg/Header")(stamp=stamp(t), frame_id=frame_id)
 
 
+def yaw_quaternion(theta: float) -> tuple[float, float]:
+    """(z, w) of the unit quaternion of a rotation by theta [rad] about z (x = y = 0)."""
+    return math.sin(theta / 2), math.cos(theta / 2)
+
+
 def quaternion_from_yaw(theta: float) -> Any:
-    return msg_class("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
+    z, w = yaw_quaternion(theta)
+    return msg_class("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=z, w=w)
 
 
 def yaw_from_quaternion(q: Any) -> float:

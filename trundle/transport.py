@@ -160,17 +160,19 @@ def subscribe(
     callback: Callable[..., None],
     counters: Counter,
     timed: bool = False,
+    decode: Callable[[bytes], Any] | None = None,
 ) -> zenoh.Subscriber:
     """Subscribe and decode; a payload that does not decode is logged and counted, never raised.
 
     The handler runs on Zenoh's receive thread (see `direct`). With `timed` it is called as callback(msg, arrival),
     arrival being the wall-clock time [s] the sample came in, before decoding: a stage's latency starts there.
+    `decode` replaces rosbags' decoder of `typename` (`trundle.fast_cdr` reads what the loop needs of a message).
     """
     msgs.prepare(typename)
 
     def on_sample(sample: zenoh.Sample) -> None:
         arrival = time.time()
-        msg = decode_sample(sample, typename, counters)
+        msg = decode_sample(sample, typename, counters, decode)
         if msg is None:
             return
         try:
@@ -185,11 +187,13 @@ def subscribe(
     return session.declare_subscriber(key, direct(on_sample))
 
 
-def decode_sample(sample: Any, typename: str, counters: Counter) -> Any:
+def decode_sample(sample: Any, typename: str, counters: Counter,
+                  decode: Callable[[bytes], Any] | None = None) -> Any:
     """The message of a sample (or a query's reply), or None for a payload that does not decode: logged and counted
     (bad_payload), never raised, since a malformed payload must not kill the process."""
     try:
-        return msgs.decode(sample.payload.to_bytes(), typename)
+        payload = sample.payload.to_bytes()
+        return msgs.decode(payload, typename) if decode is None else decode(payload)
     except Exception as exc:
         counters.inc("bad_payload")
         log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
