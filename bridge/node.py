@@ -50,7 +50,7 @@ from trundle.canbus.wire import WireFrame
 from trundle.canbus.zenoh_bus import ZenohBus
 from trundle.component import Component, LogBudget, add_can_args, run_main
 from trundle.config import Config
-from trundle.fast_cdr import JointStateCdr, WheelTicksCdr
+from trundle.fast_cdr import JointCommand, JointStateCdr, WheelTicksCdr, joint_command
 from trundle.odrive.protocol import AxisState
 
 log = logging.getLogger("bridge")
@@ -129,11 +129,10 @@ class Bridge:
                 m.timestamp = wall
                 self.frame_log.write(m, rx=False)
 
-    def on_wheel_cmd(self, msg: Any, arrival: float) -> None:
+    def on_wheel_cmd(self, msg: JointCommand, arrival: float) -> None:
         """A wheel command, on Zenoh's receive thread: to the bus at once."""
         with self.lock:
-            frames, notes = self.core.on_command(list(msg.name), list(msg.velocity),
-                                                 msgs.to_seconds(msg.header.stamp), time.monotonic())
+            frames, notes = self.core.on_command(msg.name, list(msg.velocity), msg.stamp, time.monotonic())
         self.send(frames)
         if frames:
             self.command_forward.add(time.time() - arrival)
@@ -333,7 +332,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     log.info("CAN %s channel %s, axes: left node %d, right node %d; re-arming policy %s", cfg.can.interface,
              cfg.can.channel, cfg.robot.left.node_id, cfg.robot.right.node_id, cfg.bridge.rearm)
     bridge = Bridge(cfg, comp, bus, frame_log)
-    comp.subscribe(topics.WHEEL_CMD, bridge.on_wheel_cmd, timed=True)
+    comp.subscribe(topics.WHEEL_CMD, bridge.on_wheel_cmd, timed=True, decode=joint_command)
     code = 0
     try:
         comp.go_realtime()  # from arming on, the axes' watchdogs need the zeros on time

@@ -21,10 +21,10 @@ from typing import Any
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D
 from stack.core.odometry import Calibration, TickOdometry
-from trundle import msgs, topics
+from trundle import topics
 from trundle.component import Component, LogBudget, run_main
 from trundle.config import Config
-from trundle.fast_cdr import OdometryCdr
+from trundle.fast_cdr import OdometryCdr, Ticks, wheel_ticks
 from trundle.rate import PhaseLock
 
 log = logging.getLogger("localization")
@@ -59,29 +59,29 @@ class LocalizationCore:
         self.phase = PhaseLock(loc.rate_hz)
         self._odometry = OdometryCdr(ODOM_FRAME, BASE_FRAME)
 
-    def on_ticks(self, ticks: Any) -> bytes | None:
+    def on_ticks(self, ticks: Ticks) -> bytes | None:
         """Integrate one ticks message; the nav_msgs/Odometry payload (CDR) to publish (None when the ticks are
         refused, or not the first of their localization period)."""
         if not self._integrate(ticks):
             return None
-        return self.output() if self.phase.due(msgs.to_nanoseconds(ticks.header.stamp)) else None
+        return self.output() if self.phase.due(ticks.stamp_ns) else None
 
-    def _integrate(self, ticks: Any) -> bool:
-        idx = wheel_indices(list(ticks.name))
+    def _integrate(self, ticks: Ticks) -> bool:
+        idx = wheel_indices(ticks.name)
         if idx is None or len(ticks.shadow_count) != len(ticks.name):
             self.counters.inc("bad_ticks")
-            log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, list(ticks.name))
+            log.error("wheel ticks without %s/%s or with mismatched arrays: %s", *topics.WHEEL_JOINTS, ticks.name)
             return False
         robot = self.cfg.robot
-        cpt = [float(c) for c in ticks.counts_per_wheel_turn]
+        cpt = ticks.counts_per_wheel_turn
         if cpt and any(not math.isclose(c, robot.counts_per_wheel_turn) for c in cpt):
             self.counters.inc("cpr_mismatch")
             log.error("ticks report %s counts per wheel turn, config says %.0f: fix robot.encoder_cpr/gear_ratio",
                       cpt, robot.counts_per_wheel_turn)
-        stamp = msgs.to_seconds(ticks.header.stamp)
+        stamp = ticks.stamp
         # raw counts are motor-side; the mount direction makes them positive forward (modular arithmetic stays exact)
-        left = robot.left.direction * int(ticks.shadow_count[idx[0]])
-        right = robot.right.direction * int(ticks.shadow_count[idx[1]])
+        left = robot.left.direction * ticks.shadow_count[idx[0]]
+        right = robot.right.direction * ticks.shadow_count[idx[1]]
         if not self.odometry.update(left, right, stamp):
             self.counters.inc("out_of_order")
             log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, self.odometry.stamp)
@@ -109,8 +109,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     max_future = cfg.localization.max_future_stamp
     logs = LogBudget(log)
 
-    def on_ticks(ticks: Any, arrival: float) -> None:
-        ahead = msgs.to_seconds(ticks.header.stamp) - arrival
+    def on_ticks(ticks: Ticks, arrival: float) -> None:
+        ahead = ticks.stamp - arrival
         if max_future > 0 and ahead > max_future:  # the clock only judges; it never enters the integration
             comp.counters.inc("future_ticks")
             logs.log(logging.ERROR, "refusing wheel ticks stamped %.3f s in the future (localization.max_future_stamp "
@@ -128,7 +128,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         age.add(now - stamp, now)
         comp.counters.inc("published")
 
-    comp.subscribe(topics.WHEEL_TICKS, on_ticks, timed=True)
+    comp.subscribe(topics.WHEEL_TICKS, on_ticks, timed=True, decode=wheel_ticks)
     comp.answer(topics.ODOM, lambda: newest[0])
     comp.ready()
     log.info("odometry: %s integration, r=%.4f m, d=%.4f m, %.0f counts/wheel turn, published on the first ticks of "

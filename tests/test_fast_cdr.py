@@ -115,3 +115,46 @@ def test_a_truncated_or_padded_odometry_is_refused():
     for bad in (good[:-1], good + b"\x00" * 4, good[:20]):
         with pytest.raises((ValueError, struct.error)):
             fast_cdr.planar_odometry(bad)
+
+
+@given(stamps, names, st.data(), st.booleans())
+def test_wheel_ticks_reads_what_rosbags_reads(stamp, joints, data, big_endian):
+    n = len(joints)
+    shadow = data.draw(st.lists(int32, min_size=n, max_size=n))
+    cpt = data.draw(st.lists(st.floats(1.0, 1e9), max_size=3))  # another writer may send fewer or more
+    msg = msgs.wheel_ticks(stamp, joints, shadow, shadow[::-1], cpt)
+    payload = bytes(msgs.typestore().serialize_cdr(msg, msgs.WHEEL_TICKS, little_endian=not big_endian))
+    got = fast_cdr.wheel_ticks(payload)
+    assert got == fast_cdr.Ticks.from_msg(msgs.decode(payload, msgs.WHEEL_TICKS))
+    assert got.stamp == msgs.to_seconds(msg.header.stamp) and list(got.shadow_count) == shadow
+
+
+@given(stamps, names, st.data(), st.booleans(), st.booleans())
+def test_joint_command_reads_what_rosbags_reads(stamp, joints, data, with_position, big_endian):
+    n = len(joints)
+    velocity = data.draw(st.lists(finite, max_size=n + 1))  # a malformed command may have any number
+    position = data.draw(st.lists(finite, min_size=n, max_size=n)) if with_position else None
+    msg = msgs.joint_state(stamp, joints, position, velocity)
+    payload = bytes(msgs.typestore().serialize_cdr(msg, msgs.JOINT_STATE, little_endian=not big_endian))
+    got = fast_cdr.joint_command(payload)
+    assert (got.stamp_ns, got.name, got.velocity) == (msgs.to_nanoseconds(msg.header.stamp), joints, tuple(velocity))
+
+
+@given(st.sampled_from(["wheel_ticks", "joint_command", "planar_odometry"]), st.data())
+def test_a_damaged_payload_is_read_as_rosbags_reads_it_or_refused(reader, data):
+    """A valid payload with bytes flipped, cut or appended: the reader raises, or agrees with rosbags."""
+    good = {"wheel_ticks": fast_cdr.WheelTicksCdr(["l", "r"], [8.0, 8.0]).encode(1.5, [1, -2], [3, 4]),
+            "joint_command": fast_cdr.JointStateCdr(["l", "r"], position=False).encode(1.5, velocity=[0.5, -0.5]),
+            "planar_odometry": fast_cdr.OdometryCdr("odom", "base").encode(1.5, 1.0, 2.0, 0.3, 0.1, 0.2)}[reader]
+    bad = bytearray(good)
+    for at in data.draw(st.lists(st.integers(0, len(good) - 1), min_size=1, max_size=3)):
+        bad[at] = data.draw(st.integers(0, 255))
+    bad = bad[:data.draw(st.integers(0, len(bad)))] + data.draw(st.binary(max_size=8))
+    typename = {"wheel_ticks": msgs.WHEEL_TICKS, "joint_command": msgs.JOINT_STATE,
+                "planar_odometry": msgs.ODOMETRY}[reader]
+    try:
+        got = getattr(fast_cdr, reader)(bytes(bad))
+    except (ValueError, struct.error, SerdeError):
+        return
+    ref = msgs.decode(bytes(bad), typename)  # what the reader accepted, rosbags reads too
+    assert msgs.to_nanoseconds(ref.header.stamp) == got.stamp_ns

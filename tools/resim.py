@@ -39,7 +39,7 @@ from tools.mcap_log import McapSink
 from trundle import msgs, topics
 from trundle.component import add_common_args, setup_logging
 from trundle.config import Config, ConfigError, load_config
-from trundle.fast_cdr import PlanarOdometry
+from trundle.fast_cdr import PlanarOdometry, Ticks
 from trundle.transport import Counter
 
 log = logging.getLogger("resim")
@@ -102,7 +102,7 @@ def resim_localization(path: Path, cfg: Config, sink: McapSink | None) -> Result
     produced: dict[int, Any] = {}
     ticks = sorted(log_msgs[ticks_key], key=lambda m: msgs.to_nanoseconds(m.header.stamp))  # stable: ties keep order
     for m in ticks:
-        out = core.on_ticks(m)
+        out = core.on_ticks(Ticks.from_msg(m))
         if out is None:
             continue  # ticks refused (out of order), or not the first of their localization period
         new = msgs.decode(out, msgs.ODOMETRY)

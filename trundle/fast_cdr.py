@@ -4,9 +4,10 @@ Odometry, JointState, TwistStamped, WheelTicks and control's DiagnosticArray go 
 Building rosbags message objects and walking them costs a stage ~100 us per message in a process that sleeps between
 messages (five times what a warm micro-benchmark shows), a third of what the stage costs in all. Each encoder here
 packs one shape, fixed when it is made (frame ids, joint names, which arrays are filled), into a byte template with
-`struct`; only the stamp and the values change per message. `planar_odometry` reads the stamp and planar pose of any
-little-endian nav_msgs/Odometry without building it. The bytes are rosbags' bytes exactly, both ways (tests compare
-them over random values); every other message stays with rosbags (`trundle.msgs`).
+`struct`; only the stamp and the values change per message. The readers (`wheel_ticks` for localization,
+`planar_odometry` for control, `joint_command` for the bridge) take what their stage needs of any well-formed payload
+into a NamedTuple without building the message. Both ways agree with rosbags exactly (tests compare them over random
+and damaged payloads); every other message stays with rosbags (`trundle.msgs`).
 """
 
 from __future__ import annotations
@@ -205,8 +206,7 @@ class PlanarOdometry(NamedTuple):
     @property
     def stamp(self) -> float:
         """[s since the epoch], computed as `msgs.to_seconds` computes it from (sec, nanosec), to the last bit"""
-        sec, nanosec = divmod(self.stamp_ns, 1_000_000_000)
-        return sec + nanosec * 1e-9
+        return _seconds(self.stamp_ns)
 
     @classmethod
     def from_msg(cls, msg: Any) -> PlanarOdometry:
@@ -221,13 +221,120 @@ class PlanarOdometry(NamedTuple):
 _POSE_TWIST = struct.Struct("<3d4d288x6d288x")  # position, orientation, (pose covariance), linear, angular, (cov.)
 
 
-def _read_string(data: bytes, at: int) -> tuple[str, int]:
+def _read_string(data: Any, at: int) -> tuple[str, int]:
     at += -at % 4
     (size,) = _U32.unpack_from(data, at)
     end = at + 4 + size
     if size == 0 or end > len(data) or data[end - 1] != 0:
         raise ValueError(f"bad CDR string at {at}")
-    return data[at + 4:end - 1].decode(), end
+    return bytes(data[at + 4:end - 1]).decode(), end
+
+
+class _Reader:
+    """Walks a little-endian CDR body; every read checks its bounds (struct.error or ValueError past the end)."""
+
+    __slots__ = ("at", "body")
+
+    def __init__(self, payload: bytes) -> None:
+        if payload[:2] != b"\x00\x01":
+            raise ValueError(f"not little-endian plain CDR: encapsulation {payload[:4].hex()}")
+        self.body, self.at = memoryview(payload)[4:], 0
+
+    def stamp_ns(self) -> int:
+        sec, nanosec = _STAMP.unpack_from(self.body, self.at)
+        self.at += 8
+        return sec * 1_000_000_000 + nanosec
+
+    def string(self) -> str:
+        text, self.at = _read_string(self.body, self.at)
+        return text
+
+    def count(self) -> int:
+        self.at += -self.at % 4
+        (n,) = _U32.unpack_from(self.body, self.at)
+        self.at += 4
+        return n
+
+    def strings(self) -> list[str]:
+        return [self.string() for _ in range(self.count())]
+
+    def array(self, code: str, size: int) -> tuple[Any, ...]:
+        n = self.count()
+        if n:
+            self.at += -self.at % size
+        values = struct.unpack_from(f"<{n}{code}", self.body, self.at)
+        self.at += n * size
+        return values
+
+    def end(self) -> None:
+        if not self.at <= len(self.body) <= self.at + 3:  # rosbags' rule: at most 3 bytes of final alignment
+            raise ValueError(f"{len(self.body) - self.at} bytes after the message")
+
+
+class Ticks(NamedTuple):
+    """A trundle_msgs/WheelTicks, as localization reads it."""
+
+    stamp_ns: int  # header.stamp [ns since the epoch], exact
+    name: list[str]
+    shadow_count: tuple[int, ...]
+    count_in_cpr: tuple[int, ...]
+    counts_per_wheel_turn: tuple[float, ...]
+
+    @property
+    def stamp(self) -> float:
+        """[s since the epoch], as `msgs.to_seconds` computes it"""
+        return _seconds(self.stamp_ns)
+
+    @classmethod
+    def from_msg(cls, msg: Any) -> Ticks:
+        return cls(msgs.to_nanoseconds(msg.header.stamp), list(msg.name), tuple(int(c) for c in msg.shadow_count),
+                   tuple(int(c) for c in msg.count_in_cpr), tuple(float(c) for c in msg.counts_per_wheel_turn))
+
+
+def wheel_ticks(payload: bytes) -> Ticks:
+    """The Ticks of a trundle_msgs/WheelTicks payload (CDR; big-endian goes through rosbags)."""
+    if payload[:2] == b"\x00\x00":
+        return Ticks.from_msg(msgs.decode(payload, msgs.WHEEL_TICKS))
+    r = _Reader(payload)
+    stamp_ns = r.stamp_ns()
+    r.string()  # frame_id
+    out = Ticks(stamp_ns, r.strings(), r.array("i", 4), r.array("i", 4), r.array("d", 8))
+    r.end()
+    return out
+
+
+class JointCommand(NamedTuple):
+    """What the bridge reads of a sensor_msgs/JointState wheel command."""
+
+    stamp_ns: int  # header.stamp [ns since the epoch], exact
+    name: list[str]
+    velocity: tuple[float, ...]  # [rad/s]
+
+    @property
+    def stamp(self) -> float:
+        """[s since the epoch], as `msgs.to_seconds` computes it"""
+        return _seconds(self.stamp_ns)
+
+
+def joint_command(payload: bytes) -> JointCommand:
+    """The JointCommand of a sensor_msgs/JointState payload (CDR; big-endian goes through rosbags)."""
+    if payload[:2] == b"\x00\x00":
+        m = msgs.decode(payload, msgs.JOINT_STATE)
+        return JointCommand(msgs.to_nanoseconds(m.header.stamp), list(m.name), tuple(float(v) for v in m.velocity))
+    r = _Reader(payload)
+    stamp_ns = r.stamp_ns()
+    r.string()  # frame_id
+    name = r.strings()
+    r.array("d", 8)  # position
+    out = JointCommand(stamp_ns, name, r.array("d", 8))
+    r.array("d", 8)  # effort
+    r.end()
+    return out
+
+
+def _seconds(stamp_ns: int) -> float:
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    return sec + nanosec * 1e-9
 
 
 def planar_odometry(payload: bytes) -> PlanarOdometry:
@@ -235,16 +342,12 @@ def planar_odometry(payload: bytes) -> PlanarOdometry:
     is not one. Big-endian CDR goes through rosbags."""
     if payload[:2] == b"\x00\x00":
         return PlanarOdometry.from_msg(msgs.decode(payload, msgs.ODOMETRY))
-    if payload[:2] != b"\x00\x01":
-        raise ValueError(f"not plain CDR: encapsulation {payload[:4].hex()}")
-    body = payload[4:]
-    sec, nanosec = _STAMP.unpack_from(body, 0)
-    frame_id, at = _read_string(body, 8)
-    child_frame_id, at = _read_string(body, at)
-    at += -at % 8
-    end = at + _POSE_TWIST.size
-    if not end <= len(body) <= end + 3:  # rosbags' rule: at most the 3 bytes of final alignment after the message
-        raise ValueError(f"an Odometry of these frame ids is {end + 4} bytes, not {len(payload)}")
-    px, py, _pz, qx, qy, qz, qw, vx, _vy, _vz, _wx, _wy, wz = _POSE_TWIST.unpack_from(body, at)
-    return PlanarOdometry(sec * 1_000_000_000 + nanosec, px, py, float(msgs.yaw_from_xyzw(qx, qy, qz, qw)), vx, wz,
-                          frame_id, child_frame_id)
+    r = _Reader(payload)
+    stamp_ns = r.stamp_ns()
+    frame_id, child_frame_id = r.string(), r.string()
+    r.at += -r.at % 8
+    px, py, _pz, qx, qy, qz, qw, vx, _vy, _vz, _wx, _wy, wz = _POSE_TWIST.unpack_from(r.body, r.at)
+    r.at += _POSE_TWIST.size
+    r.end()
+    return PlanarOdometry(stamp_ns, px, py, float(msgs.yaw_from_xyzw(qx, qy, qz, qw)), vx, wz, frame_id,
+                          child_frame_id)
