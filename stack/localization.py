@@ -21,6 +21,7 @@ from typing import Any
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D
 from stack.core.odometry import Calibration, TickOdometry
+from stack.odometry_store import OdometryStore
 from trundle import topics
 from trundle.component import Component, LogBudget, run_main
 from trundle.config import Config
@@ -108,6 +109,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     newest: list[bytes | None] = [None]  # the last odometry sent, for queries
     max_future = cfg.localization.max_future_stamp
     logs = LogBudget(log)
+    store = resume(core, cfg, comp)
 
     def on_ticks(ticks: Ticks, arrival: float) -> None:
         ahead = ticks.stamp - arrival
@@ -119,6 +121,8 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         with lock:
             out = core.on_ticks(ticks)
             stamp = core.odometry.stamp
+            if store is not None and (state := core.odometry.snapshot()) is not None:
+                store.write(state)
         if out is None:
             return
         pub.put_bytes(out)
@@ -139,7 +143,32 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
             comp.diagnostics()
     finally:
         comp.close()
+        if store is not None:
+            store.close()
     return 0
+
+
+def resume(core: LocalizationCore, cfg: Config, comp: Component) -> OdometryStore | None:
+    """Open localization.state_file; go on from the state in it when it is recent (a restart), else start a new
+    frame. None when no file is configured."""
+    loc = cfg.localization
+    if not loc.state_file:
+        return None
+    store = OdometryStore(loc.state_file)
+    state = store.load()
+    if state is None:
+        return store
+    age = time.time() - state.stamp
+    if 0 <= age <= loc.resume_within:
+        core.odometry.resume(state)
+        comp.counters.inc("resumed")
+        log.warning("resuming the odom frame from %s: pose (%.3f m, %.3f m, %.3f rad) of %.2f s ago; the wheels' "
+                    "rotation since then comes with the next ticks", loc.state_file, state.x, state.y, state.theta,
+                    age)
+    else:
+        log.info("not resuming from %s: its state is %.1f s old (localization.resume_within = %g s); a new odom "
+                 "frame starts at %s", loc.state_file, age, loc.resume_within, loc.initial_pose)
+    return store
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -44,6 +44,9 @@ def test_tables_merge_key_by_key():
     ("control.stale_periods=2.5", "must be an integer"),
     ('zenoh.endpoint="tcp/0.0.0.0:7447"', "not on loopback"),
     ('zenoh.endpoint="tcp/192.168.1.20:7447"', "zenoh.allow_remote = true"),
+    ('launcher.respawn=["control", "firmware"]', "launcher.respawn names ['firmware']"),
+    ("launcher.max_respawns=-1", "launcher.max_respawns must be >= 0"),
+    ("launcher.respawn_delay=0", "'launcher.respawn_delay' must be > 0"),
 ])
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):

@@ -182,18 +182,22 @@ class Watch:
                     h.undeclare()
 
 
-def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Path) -> list[str]:
-    """`trundle <name>` with the run's config; name may be a command and its subcommand ("can check")."""
+def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Path, attempt: int = 0) -> list[str]:
+    """`trundle <name>` with the run's config; name may be a command and its subcommand ("can check"). A restarted
+    recorder or viewer (`attempt` > 0) writes a file of its own, so that nothing the first one wrote is lost."""
     argv = [sys.executable, "-m", "trundle", *name.split(), "--zenoh", cfg.zenoh.endpoint, "--log-level",
             args.log_level]
     if args.config:
         argv += ["--config", args.config]
+    if name == "localization":  # a restarted localization goes on in the same odom frame (your --set still wins)
+        argv += ["--set", f"localization.state_file={json.dumps(str(run_dir / 'odometry.state'))}"]
     for o in args.overrides:
         argv += ["--set", o]
+    suffix = f".{attempt}" if attempt else ""
     if name == "record":
-        argv += ["--out", str(run_dir / "run.mcap")]
+        argv += ["--out", str(run_dir / f"run{suffix}.mcap")]
     elif name == "view":
-        argv += ["--out", str(run_dir / "run.rrd"), "--viewer", args.viewer]
+        argv += ["--out", str(run_dir / f"run{suffix}.rrd"), "--viewer", args.viewer]
     return argv
 
 
@@ -233,6 +237,8 @@ class Launcher:
         self.alive_name = {"record": "recorder", "view": "viewer", "emu": "firmware_emu"}
         self.session: Any = None
         self._handles: list[Any] = []
+        self.restarts: dict[str, int] = {}  # per component, this run
+        self._restart_at: dict[str, float] = {}  # monotonic time a dead component is due to be started again
 
     # ---- zenoh -----------------------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -273,10 +279,30 @@ class Launcher:
             time.sleep(0.05)  # polling the readiness set; nothing here depends on this being exact
         return False
 
-    def dead_child(self) -> str | None:
+    def tend(self) -> str | None:
+        """Restart the components that died and may be (launcher.respawn), after a backoff that doubles with each
+        restart; the name of one that died and may not be (the run then fails), else None."""
+        policy, now = self.cfg.launcher, time.monotonic()
         for n, child in self.children.items():
-            if child.proc is not None and not child.running():
-                return n
+            if child.proc is None or child.running():
+                continue
+            done = self.restarts.get(n, 0)
+            due = self._restart_at.get(n)
+            if due is None:
+                if n not in policy.respawn or done >= policy.max_respawns:
+                    return n
+                delay = min(policy.respawn_max_delay, policy.respawn_delay * 2.0**done)
+                self._restart_at[n] = now + delay
+                self.counters.inc("deaths")
+                log.error("%s died (exit %s): restarting it in %.1f s (restart %d of at most %d); its log ends:\n%s",
+                          n, child.proc.returncode, delay, done + 1, policy.max_respawns, child.tail())
+            elif now >= due:
+                del self._restart_at[n]
+                self.restarts[n] = done + 1
+                self.children[n] = Child(n, component_argv(n, self.args, self.cfg, self.run_dir, done + 1),
+                                         self.run_dir / "logs" / f"{n}.{done + 1}.log")
+                self.children[n].start()
+                log.warning("%s restarted (restart %d)", n, done + 1)
         return None
 
     def stop_all(self) -> None:
@@ -357,9 +383,11 @@ class Launcher:
             elapsed = time.monotonic() - start
             if step(elapsed):
                 return True
-            dead = self.dead_child()
+            dead = self.tend()
             if dead is not None:
-                log.error("%s died during the run; its log ends:\n%s", dead, self.children[dead].tail())
+                log.error("%s died during the run%s; its log ends:\n%s", dead,
+                          "" if dead not in self.cfg.launcher.respawn else
+                          f" after {self.restarts.get(dead, 0)} restarts", self.children[dead].tail())
                 return False
             if elapsed > timeout:
                 log.error("%s", timed_out())
@@ -447,7 +475,9 @@ class Launcher:
         """The run's summary from the log (call after the recorder has stopped) and the processes' last diagnostics."""
         diags = self.watch.diagnostics() if self.watch is not None else {}
         result: dict[str, Any] = {"run_dir": str(self.run_dir), "goal": list(goal), "reached": reached}
-        truth, odom = final_poses(self.run_dir / "run.mcap", self.ns)
+        files = recordings(self.run_dir)
+        last = files[-1] if files else self.run_dir / "run.mcap"  # where the run ends: a restarted recorder's file
+        truth, odom = final_poses(last, self.ns)
         if truth is not None:
             final = truth.pose(-1)
             result["final_ground_truth"] = list(final)
@@ -467,7 +497,9 @@ class Launcher:
         result["stalls"] = stalls
         control = diags.get("control", {})
         result["late_inputs"] = {k: int(control.get(k, 0)) for k in LATE_INPUTS if int(control.get(k, 0))}
-        result["message_counts"] = mcap_counts(self.run_dir / "run.mcap")
+        result["message_counts"] = mcap_counts(last)
+        result["restarts"] = dict(self.restarts)
+        result["recordings"] = [p.name for p in files]
         (self.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         return result
 
@@ -503,6 +535,15 @@ def final_poses(path: Path, namespace: str) -> tuple[Poses | None, Poses | None]
         yaw = msgs.yaw_from_xyzw(*(c[f"pose.pose.orientation.{q}"] for q in "xyzw"))
         out.append(Poses(ch.stamp(), np.column_stack([c["pose.pose.position.x"], c["pose.pose.position.y"], yaw])))
     return out[0], out[1]
+
+
+def recordings(run_dir: Path) -> list[Path]:
+    """The run's MCAP files in the order they were written: run.mcap, then run.1.mcap, ... of restarted recorders."""
+    def attempt(p: Path) -> int:
+        middle = p.name[len("run."):-len(".mcap")]
+        return int(middle) if middle.isdigit() else 0
+    return sorted((p for p in run_dir.glob("run*.mcap") if p.name == "run.mcap" or
+                   p.name[len("run."):-len(".mcap")].isdigit()), key=attempt)
 
 
 def mcap_counts(path: Path) -> dict[str, int]:
@@ -544,7 +585,8 @@ def print_summary(result: dict[str, Any]) -> None:
               f"{math.degrees(case['final_vs_pure_heading_rad']):.2f} deg from the pure simulation")
     elif case:
         print(f"scenario {case['name']}: {case['error']}")
-    print("messages per topic (in run.mcap):")
+    files = result.get("recordings", ["run.mcap"])
+    print(f"messages per topic (in {files[-1] if files else 'run.mcap'}):")
     for topic, n in result["message_counts"].items():
         print(f"  {topic:<28} {n:>7}")
     print("loop overruns per process:")
@@ -554,6 +596,11 @@ def print_summary(result: dict[str, Any]) -> None:
         print("latency per stage, p99 over the last second [ms]:")
         for name, stages in result["latency_ms"].items():
             print(f"  {name:<16} " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in stages.items()))
+    for name, n in result.get("restarts", {}).items():
+        print(f"RESTARTED: {name} died and was restarted {n} time(s) (see logs/{name}.*.log)")
+    if len(files) > 1:
+        print(f"the recorder was restarted: the run is in {', '.join(files)}, the summary from {files[-1]}; a file "
+              "whose recorder was killed is read back with `trundle log recover FILE`")
     for name, stall in result.get("stalls", {}).items():
         print(f"STALL: {name} held both wheels at zero {stall['stalls']} time(s), last: {stall['last']}")
     if result.get("late_inputs"):

@@ -174,6 +174,11 @@ class LocalizationConfig:
     # tick from the future (a bad clock, a corrupt frame) would make every later one out of order and freeze the pose
     # while control kept acting on it. 0 turns the check off (ticks with synthetic stamps).
     max_future_stamp: float = 0.5
+    # File holding the newest odometry state (`stack.odometry_store`), so that a restarted localization goes on in
+    # the same odom frame; "" keeps none. `trundle run` puts one in the run directory. A state older than
+    # resume_within [s] is not resumed from (a new frame starts at initial_pose, and says so).
+    state_file: str = ""
+    resume_within: float = 30.0
 
 
 @dataclass
@@ -220,6 +225,22 @@ class ScenarioConfig:
     settle_time: float = 0.5  # stay reached this long before stopping [s]
 
 
+LAUNCHED = ("record", "view", "emu", "bridge", "localization", "planning", "control")  # `trundle run`'s components
+
+
+@dataclass
+class LauncherConfig:
+    # The components `trundle run` restarts when one dies mid-run (ROS 2 launch's respawn), by command name. The
+    # emulator stands for the motor controllers, so it is not restarted by default: a board that dies is a fault to
+    # see. A restarted recorder or viewer writes a new file beside the first (run.1.mcap, run.1.rrd): what the first
+    # wrote stays.
+    respawn: list[str] = field(default_factory=lambda: ["record", "view", "bridge", "localization", "planning",
+                                                        "control"])
+    respawn_delay: float = 0.5  # [s] before the first restart of a component; doubles with each further restart
+    respawn_max_delay: float = 8.0  # [s] bound of that backoff
+    max_respawns: int = 5  # restarts per component and run; a death after that ends the run as a failure
+
+
 @dataclass
 class RealtimeConfig:
     # SCHED_FIFO priority (1-99) of the processes on the real-time path: the emulator (which stands for hardware), the
@@ -244,6 +265,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    launcher: LauncherConfig = field(default_factory=LauncherConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -374,6 +396,9 @@ def validate(cfg: Config) -> None:
         "control.rate_hz": cfg.control.rate_hz,
         "control.goal_tolerance": cfg.control.goal_tolerance,
         "control.heading_tolerance": cfg.control.heading_tolerance,
+        "localization.resume_within": cfg.localization.resume_within,
+        "launcher.respawn_delay": cfg.launcher.respawn_delay,
+        "launcher.respawn_max_delay": cfg.launcher.respawn_max_delay,
     }
     for name, value in positive.items():
         if not value > 0:
@@ -391,6 +416,11 @@ def validate(cfg: Config) -> None:
     if not cfg.bridge.pair_window < cfg.odrive.encoder_period:
         raise ConfigError(f"bridge.pair_window ({cfg.bridge.pair_window} s) must be below odrive.encoder_period "
                           f"({cfg.odrive.encoder_period} s): frames of two samples would pair as one")
+    unknown = [n for n in cfg.launcher.respawn if n not in LAUNCHED]
+    if unknown:
+        raise ConfigError(f"launcher.respawn names {unknown}: the components are {', '.join(LAUNCHED)}")
+    if cfg.launcher.max_respawns < 0:
+        raise ConfigError(f"launcher.max_respawns must be >= 0 (0: never restart), got {cfg.launcher.max_respawns}")
     if cfg.robot.left.node_id == cfg.robot.right.node_id:
         raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
     for side in (cfg.robot.left, cfg.robot.right):

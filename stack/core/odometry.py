@@ -105,3 +105,27 @@ class TickOdometry:
         self._last = (left_count, right_count)
         self.stamp = stamp
         return True
+
+    def snapshot(self) -> OdometryState | None:
+        """What a restarted integrator needs to go on in the same odom frame (None before the first counts)."""
+        if self._last is None or self.stamp is None:
+            return None
+        return OdometryState(self.stamp, self.pose.x, self.pose.y, self.pose.theta, *self._last)
+
+    def resume(self, state: OdometryState) -> None:
+        """Go on from `state`: the next counts integrate the wheel rotation since it (counts are absolute)."""
+        self.pose = Pose2D(state.x, state.y, state.theta)
+        self._last = (state.left_count, state.right_count)
+        self.stamp = state.stamp
+        self.twist = Twist2D(0.0, 0.0)
+
+
+class OdometryState(NamedTuple):
+    """The integrator's state after some counts: their stamp [s], the pose in frame odom, the counts themselves."""
+
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    left_count: int
+    right_count: int
