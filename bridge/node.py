@@ -48,9 +48,10 @@ from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames, wire
 from trundle.canbus.wire import WireFrame
 from trundle.canbus.zenoh_bus import ZenohBus
-from trundle.component import Component, LogBudget, add_can_args, run_main
+from trundle.component import Component, add_can_args, run_main
 from trundle.config import Config
 from trundle.fast_cdr import JointCommand, JointStateCdr, WheelTicksCdr, joint_command
+from trundle.log_budget import LogBudget
 from trundle.odrive.protocol import AxisState
 
 log = logging.getLogger("bridge")

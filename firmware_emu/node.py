@@ -31,9 +31,10 @@ import can
 from firmware_emu.firmware import Firmware, GridSchedule
 from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames
-from trundle.component import Component, LogBudget, add_can_args, run_main
+from trundle.component import Component, add_can_args, run_main
 from trundle.config import Config
 from trundle.fast_cdr import OdometryCdr
+from trundle.log_budget import LogBudget
 from trundle.odrive import protocol
 
 log = logging.getLogger("firmware_emu")

@@ -23,9 +23,10 @@ from stack.core.geometry import Pose2D
 from stack.core.odometry import Calibration, TickOdometry
 from stack.odometry_store import OdometryStore
 from trundle import topics
-from trundle.component import Component, LogBudget, run_main
+from trundle.component import Component, run_main
 from trundle.config import Config
 from trundle.fast_cdr import OdometryCdr, Ticks, wheel_ticks
+from trundle.log_budget import LogBudget
 from trundle.rate import PhaseLock
 
 log = logging.getLogger("localization")

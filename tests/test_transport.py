@@ -66,6 +66,31 @@ def test_typed_round_trip_and_malformed_payload(endpoint):
         b.close()
 
 
+def test_a_flood_of_malformed_payloads_is_counted_whole_and_logged_within_a_budget(endpoint, caplog):
+    a = open_session(ZenohConfig(endpoint=endpoint))
+    b = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        counters, seen = Counter(), threading.Event()
+        sub = subscribe(b, "t/flood", msgs.ODOMETRY, lambda _m: seen.set(), counters)
+        pub = Publisher(a, "t/flood", msgs.ODOMETRY, block=True)  # none of the flood dropped on the way
+        good = msgs.odometry(1.0, "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0)
+        assert until(seen, lambda: pub.put(good))
+        caplog.clear()
+        started = time.monotonic()
+        for i in range(2000):
+            pub.put_bytes(b"\x00\x01" + bytes([i % 256]) * (i % 50))  # truncated, wrong, oversized
+        seen.clear()
+        assert until(seen, lambda: pub.put(good))  # delivered in order: every bad one came before
+        elapsed = time.monotonic() - started
+        assert counters.get("bad_payload") == 2000
+        lines = [r for r in caplog.records if "dropping malformed" in r.getMessage()]
+        assert len(lines) <= 20 * (int(elapsed) + 2)  # LogBudget: 20 lines a second, the rest summarised
+        sub.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
 def test_launcher_refuses_a_taken_endpoint(endpoint):
     first = open_session(ZenohConfig(endpoint=endpoint))
     try:

@@ -100,30 +100,6 @@ def stop_on_signals(stop: threading.Event, name: str) -> None:
         signal.signal(sig, handler)
 
 
-class LogBudget:
-    """At most `budget` lines per wall-clock second through `logger`; the rest are counted and summarised once a
-    second, so a flood of bad input cannot fill the disk."""
-
-    def __init__(self, logger: logging.Logger, budget: int = 20) -> None:
-        self.logger = logger
-        self.budget = budget
-        self._window = time.monotonic()
-        self._used = 0
-        self.suppressed = 0
-
-    def log(self, level: int, message: str, *args: Any) -> None:
-        now = time.monotonic()
-        if now - self._window >= 1.0:
-            if self.suppressed:
-                self.logger.warning("%d further log messages suppressed in the last second", self.suppressed)
-            self._window, self._used, self.suppressed = now, 0, 0
-        if self._used < self.budget:
-            self._used += 1
-            self.logger.log(level, message, *args)
-        else:
-            self.suppressed += 1
-
-
 class Latest:
     """The newest message of one subscription and its monotonic receive time; written by a callback thread."""
 

@@ -27,8 +27,10 @@ import zenoh
 
 from trundle import msgs
 from trundle.config import ZenohConfig, endpoint_host
+from trundle.log_budget import LogBudget
 
 log = logging.getLogger(__name__)
+_bad_payloads = LogBudget(log)  # one line per malformed payload, up to a budget: a flood must not fill the disk
 
 ALIVE_PREFIX = "_alive"
 CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answering the component's config as JSON
@@ -196,7 +198,7 @@ def decode_sample(sample: Any, typename: str, counters: Counter,
         return msgs.decode(payload, typename) if decode is None else decode(payload)
     except Exception as exc:
         counters.inc("bad_payload")
-        log.error("dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
+        _bad_payloads.log(logging.ERROR, "dropping malformed %s payload on %s: %s", typename, sample.key_expr, exc)
         return None
 
 

@@ -40,6 +40,7 @@ import zenoh
 from trundle import msgs
 from trundle.canbus import wire
 from trundle.config import ZenohConfig
+from trundle.log_budget import LogBudget
 from trundle.transport import direct, encoding_for, open_session
 
 log = logging.getLogger(__name__)
@@ -103,6 +104,7 @@ class ZenohBus(can.BusABC):
         )
         # Not our own frames: a subscriber hears its own session's puts too, and each one would cost a callback and
         # the GIL on the sending thread just to be dropped (100 a second from the emulator's encoder stream).
+        self._logs = LogBudget(log)  # one line per malformed payload, up to a budget
         origin = zenoh.Locality.ANY if receive_own_messages else zenoh.Locality.REMOTE
         self._sub = self._session.declare_subscriber(f"{KEY_PREFIX}/{self.channel}/*", direct(self._on_sample),
                                                      allowed_origin=origin)
@@ -118,7 +120,7 @@ class ZenohBus(can.BusABC):
                                     dlc=f.dlc, data=f.data, channel=self.channel) for f in frames]
         except Exception as exc:
             self.malformed += 1
-            log.error("dropping malformed frames on %s: %s", sample.key_expr, exc)
+            self._logs.log(logging.ERROR, "dropping malformed frames on %s: %s", sample.key_expr, exc)
             return
         if received:
             with self._handler_lock:
