@@ -189,8 +189,6 @@ def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Pa
             args.log_level]
     if args.config:
         argv += ["--config", args.config]
-    if name == "localization":  # a restarted localization goes on in the same odom frame (your --set still wins)
-        argv += ["--set", f"localization.state_file={json.dumps(str(run_dir / 'odometry.state'))}"]
     for o in args.overrides:
         argv += ["--set", o]
     suffix = f".{attempt}" if attempt else ""
@@ -225,6 +223,9 @@ class Launcher:
         if args.can_log:
             cfg.bridge.can_log = str(self.run_dir / f"can{CAN_LOG_SUFFIX[args.can_log]}")
             args.overrides.append(f"bridge.can_log={json.dumps(cfg.bridge.can_log)}")
+        if not cfg.localization.state_file:  # a restarted localization goes on in the same odom frame
+            cfg.localization.state_file = str(self.run_dir / "odometry.state")
+            args.overrides.append(f"localization.state_file={json.dumps(cfg.localization.state_file)}")
         (self.run_dir / "config.json").write_text(cfg.to_json())
         names = ["record", "view", "emu", "bridge", "localization", "planning", "control"]
         if args.no_emulator:
