@@ -5,7 +5,9 @@ component announces readiness with a Zenoh liveliness token; the launcher waits 
 live (stamped within an encoder and a localization period plus 30 ms of now, 50 ms at the default rates: start-up
 backlogs cleared), sends the goal, waits until control reports the goal reached (or the scenario times out), then
 stops the components in reverse data-flow order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and
-SIGTERM take the same path. Children get PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind.
+SIGTERM take the same path. Children get PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind. A
+component that dies mid-run is restarted (`launcher.respawn`, with a doubling backoff and a bound on restarts), each
+restart logged, given its own log file and counted in the summary.
 
 Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
 emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
@@ -540,11 +542,9 @@ def final_poses(path: Path, namespace: str) -> tuple[Poses | None, Poses | None]
 
 def recordings(run_dir: Path) -> list[Path]:
     """The run's MCAP files in the order they were written: run.mcap, then run.1.mcap, ... of restarted recorders."""
-    def attempt(p: Path) -> int:
-        middle = p.name[len("run."):-len(".mcap")]
-        return int(middle) if middle.isdigit() else 0
-    return sorted((p for p in run_dir.glob("run*.mcap") if p.name == "run.mcap" or
-                   p.name[len("run."):-len(".mcap")].isdigit()), key=attempt)
+    found = {0 if p.name == "run.mcap" else int(p.suffixes[0][1:]): p for p in run_dir.glob("run*.mcap")
+             if p.name == "run.mcap" or (len(p.suffixes) == 2 and p.suffixes[0][1:].isdigit())}
+    return [found[k] for k in sorted(found)]
 
 
 def mcap_counts(path: Path) -> dict[str, int]:

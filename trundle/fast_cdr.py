@@ -129,8 +129,11 @@ class JointStateCdr(_Encoder):
             lay.string(name)
         n = len(names)
         values = struct.Struct(f"<{n}d")
-        self._position = (4 + lay.sequence(n, 8), values) if position else (lay.sequence(0, 8) and None)
-        self._velocity = (4 + lay.sequence(n, 8), values) if velocity else (lay.sequence(0, 8) and None)
+        fields = []
+        for filled in (position, velocity):  # an array left out is empty, as msgs.joint_state leaves it
+            at = lay.sequence(n if filled else 0, 8)
+            fields.append((4 + at, values) if filled else None)
+        self._position, self._velocity = fields
         lay.sequence(0, 8)  # effort
         self._template, self._stamp_at = lay.template(), stamp_at
 
