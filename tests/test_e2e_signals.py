@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -58,6 +59,9 @@ def test_signal_stops_everything(tmp_path, sig):
     assert wait_gone(endpoint, 5.0) == []
     run_dir = next(tmp_path.iterdir())
     assert (run_dir / "run.mcap").stat().st_size > 0  # the recorder closed its file on the way out
+    shutdown = json.loads((run_dir / "summary.json").read_text())["shutdown_s"]
+    assert set(shutdown) >= {"control", "planning", "localization", "bridge", "emu", "record", "view"}
+    assert max(shutdown.values()) <= 2.0, shutdown  # each process, once asked, stopped within 2 s
 
 
 def test_killed_launcher_leaves_no_orphans(tmp_path):

@@ -241,6 +241,7 @@ class Launcher:
         self.session: Any = None
         self._handles: list[Any] = []
         self.restarts: dict[str, int] = {}  # per component, this run
+        self.shutdown_s: dict[str, float] = {}  # how long each took to stop once asked [s]
         self._restart_at: dict[str, float] = {}  # monotonic time a dead component is due to be started again
 
     # ---- zenoh -----------------------------------------------------------------------------------------------------
@@ -315,9 +316,11 @@ class Launcher:
             if child is None or not child.running():
                 continue
             assert child.proc is not None
+            asked = time.monotonic()
             child.proc.send_signal(signal.SIGINT)
             try:
                 child.proc.wait(timeout=STOP_GRACE)
+                self.shutdown_s[n] = round(time.monotonic() - asked, 3)
             except subprocess.TimeoutExpired:
                 log.error("%s did not stop within %.0f s after SIGINT: killing it", n, STOP_GRACE)
                 child.proc.kill()
@@ -502,6 +505,7 @@ class Launcher:
         result["late_inputs"] = {k: int(control.get(k, 0)) for k in LATE_INPUTS if int(control.get(k, 0))}
         result["message_counts"] = mcap_counts(last)
         result["restarts"] = dict(self.restarts)
+        result["shutdown_s"] = dict(self.shutdown_s)
         result["recordings"] = [p.name for p in files]
         (self.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         return result
