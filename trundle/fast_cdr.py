@@ -41,6 +41,12 @@ class _Layout:
         self.u32(len(data))
         self.body.extend(data)
 
+    def strings(self, texts: Sequence[str]) -> None:
+        """string[]: the count, then each string."""
+        self.u32(len(texts))
+        for text in texts:
+            self.string(text)
+
     def header(self, frame_id: str) -> int:
         """std_msgs/Header with a zero stamp; returns the stamp's offset."""
         at = len(self.body)
@@ -124,9 +130,7 @@ class JointStateCdr(_Encoder):
     def __init__(self, names: Sequence[str], position: bool = True, velocity: bool = True) -> None:
         lay = _Layout()
         stamp_at = 4 + lay.header("")
-        lay.u32(len(names))
-        for name in names:
-            lay.string(name)
+        lay.strings(names)
         n = len(names)
         values = struct.Struct(f"<{n}d")
         fields = []
@@ -154,9 +158,7 @@ class WheelTicksCdr(_Encoder):
     def __init__(self, names: Sequence[str], counts_per_wheel_turn: Sequence[float]) -> None:
         lay = _Layout()
         stamp_at = 4 + lay.header("")
-        lay.u32(len(names))
-        for name in names:
-            lay.string(name)
+        lay.strings(names)
         n = len(names)
         shadow_at = lay.sequence(n, 4)
         in_cpr_at = lay.sequence(n, 4)
