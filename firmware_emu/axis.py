@@ -21,7 +21,8 @@ Behaviour (spec notes, ODrive CAN Simple 0.5.x subset), with the choices this em
   always IDLE, so it stays IDLE until re-armed). Set_Limits sets vel_limit [turns/s] and current_limit [A] (both must be
   finite and > 0).
 - In CLOSED_LOOP_CONTROL, when the watchdog expires (no feed for more than watchdog_timeout of sim time), the axis adds
-  WATCHDOG_TIMER_EXPIRED and goes IDLE.
+  WATCHDOG_TIMER_EXPIRED and goes IDLE. With emulator.enable_watchdog = false (an ODrive whose
+  axis.config.enable_watchdog is off) it never expires: the axis holds its last command for as long as nobody sends.
 - Going IDLE for any reason zeroes input_vel and the setpoint, so a re-armed axis never resumes a stale command.
 - Velocity setpoint per step: PASSTHROUGH sp = input_vel; VEL_RAMP sp moves towards input_vel by at most
   vel_ramp_rate dt; then clamp to +-vel_limit. Current I = PI(2 pi (sp - vel_estimate)) + torque_ff / Kt, clamped to
@@ -60,9 +61,12 @@ class Axis:
         self.node_id = node_id
         self.cfg = cfg
         self.pi = VelocityPI(cfg.vel_gain, cfg.vel_integrator_gain)
-        self.watchdog = Watchdog(watchdog_timeout)
+        self.watchdog = Watchdog(watchdog_timeout, enabled=cfg.enable_watchdog)
         self.events: list[Event] = []
         self.power_on()
+        if not cfg.enable_watchdog:
+            self._event("warning", "watchdog_disabled", "watchdog disabled (emulator.enable_watchdog = false): "
+                        "the axis never idles by itself when commands stop")
 
     def power_on(self) -> None:
         """The state after power-up or Reboot."""

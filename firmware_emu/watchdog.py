@@ -1,6 +1,8 @@
 """The axis watchdog timer (pure): armed by a feed, expired once more than `timeout` of sim time passes without one.
 
-Owns only the time of the last feed. expired(now) <=> fed at least once and now - last_feed > timeout.
+Owns only the time of the last feed and whether the watchdog is enabled at all.
+expired(now) <=> enabled, fed at least once and now - last_feed > timeout. A disabled watchdog (as an ODrive with
+axis.config.enable_watchdog = False; emulator.enable_watchdog) never expires, however long it goes unfed.
 Time is always passed in (sim time); nothing here reads a clock.
 """
 
@@ -10,12 +12,13 @@ from trundle.config import OdriveConfig
 
 
 class Watchdog:
-    __slots__ = ("_last_feed", "timeout")
+    __slots__ = ("_last_feed", "enabled", "timeout")
 
-    def __init__(self, timeout: float = OdriveConfig.watchdog_timeout) -> None:
+    def __init__(self, timeout: float = OdriveConfig.watchdog_timeout, enabled: bool = True) -> None:
         if not timeout > 0:
             raise ValueError(f"watchdog timeout must be > 0 s, got {timeout}")
         self.timeout = timeout  # [s]
+        self.enabled = enabled
         self._last_feed: float | None = None
 
     @property
@@ -29,4 +32,4 @@ class Watchdog:
         self._last_feed = None
 
     def expired(self, now: float) -> bool:
-        return self._last_feed is not None and now - self._last_feed > self.timeout
+        return self.enabled and self._last_feed is not None and now - self._last_feed > self.timeout

@@ -1,8 +1,10 @@
-"""`trundle run --no-emulator`: the stack against motor controllers it did not start, after the CAN preflight.
+"""`trundle run --no-emulator`: the stack against motor controllers it did not start, after the CAN preflight and the
+watchdog proof.
 
 On this machine the "real" controllers are an emulator started on its own (as a robot's ODrives are powered on their
-own), on a private virtual bus; the launcher must find them through the preflight, arm them, reach the goal, and
-write the raw frames as a candump log. With nothing on the bus it must refuse to arm and start nothing that would.
+own), on a private virtual bus; the launcher must find them through the preflight, prove their watchdogs, arm them,
+reach the goal, and write the raw frames as a candump log. With nothing on the bus, or with controllers whose
+watchdog is off, it must refuse to arm and start nothing that would.
 The emulator meets the stack on the CAN bus only: the virtual bus is a Zenoh endpoint of its own (the wire), the
 emulator's session another (a robot's controllers have none), where the test reads its ground truth; the test holds
 both open, so no process races another for them.
@@ -16,6 +18,7 @@ import math
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -23,6 +26,8 @@ import can
 import pytest
 
 from tests.test_e2e import free_port, processes_mentioning
+from tests.test_firmware_node import Lines
+from tests.test_watchdog_proof import HeartbeatLog, idle_after
 from tools.mcap_log import read_decoded
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
@@ -98,7 +103,9 @@ def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     assert emu_alive
     assert "preflight: ready to arm" in proc.stderr
+    assert "watchdog proof: watchdog proven in" in proc.stderr and "watchdog proof passed" in proc.stderr
     run_dir = next(tmp_path.iterdir())
+    assert "WATCHDOG_TIMER_EXPIRED" in (run_dir / "logs" / "watchdog-proof.log").read_text()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["reached"] and "goal_position_error_m" not in summary  # no ground truth on the stack's side
     assert_at(final, goal)
@@ -108,3 +115,37 @@ def test_external_controllers_are_checked_armed_and_driven_to_the_goal(tmp_path)
     assert (0, int(Cmd.HEARTBEAT)) in sent and (1, int(Cmd.GET_ENCODER_ESTIMATES)) in sent  # and heard
     mirrored = read_decoded(run_dir / "run.mcap", ["robot/can/rx", "robot/can/tx"])
     assert sum(len(m.frames) for batch in mirrored.values() for m in batch) == len(frames)
+
+
+def test_controllers_without_a_watchdog_pass_the_preflight_but_fail_the_proof_and_no_bridge_starts(tmp_path):
+    endpoint, wire = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    on_the_wire = ["--set", f'can.options.endpoint="{wire}"']
+    with open_session(ZenohConfig(endpoint=wire)) as _wire:
+        emu = subprocess.Popen([*TRUNDLE, "emu", "--zenoh", f"tcp/127.0.0.1:{free_port()}", *on_the_wire, "--set",
+                                "emulator.enable_watchdog=false"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
+        heard: HeartbeatLog | None = None
+        try:
+            Lines(emu).wait_for("firmware_emu ready", 60)
+            heard = HeartbeatLog(wire)
+            heard.wait_for("heartbeat of both nodes", lambda h: {x.node_id for x in h} >= {0, 1}, 30)
+            proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--viewer", "off", "--zenoh", endpoint,
+                                   *on_the_wire, "--out-dir", str(tmp_path)], capture_output=True, text=True,
+                                  timeout=180)
+            after = heard.wait_for("both axes IDLE, no error, after the run", idle_after(time.time()))
+        finally:
+            if heard is not None:
+                heard.close()
+            emu.terminate()
+            emu.wait(timeout=10)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "preflight: ready to arm" in proc.stderr  # listening cannot tell that the watchdog is off
+    assert "watchdog proof failed (exit 1): not starting the bridge" in proc.stderr
+    for who in ("left wheel (node 0, robot.left.node_id)", "right wheel (node 1, robot.right.node_id)"):
+        assert f"{who}: still in CLOSED_LOOP_CONTROL" in proc.stderr, proc.stderr[-3000:]
+    assert "axis.config.enable_watchdog = True" in proc.stderr
+    logs = sorted(p.name for p in next(tmp_path.iterdir()).joinpath("logs").iterdir())
+    assert logs == ["can-check.log", "record.log", "watchdog-proof.log"]  # no bridge, nothing else was started
+    assert processes_mentioning(endpoint) == []
+    assert any(h.state == protocol.AxisState.CLOSED_LOOP_CONTROL for h in after)  # the proof armed them ...
+    assert all(h.error == 0 for h in after)  # ... no watchdog ever idled them, and the proof put them IDLE

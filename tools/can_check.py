@@ -1,6 +1,7 @@
 """`trundle can check`: preflight of the motor controllers on the configured CAN bus, before anything arms them.
 
     trundle can check [--duration S] [--json] [--can-interface I --can-channel C --bitrate B] [--set ...]
+    trundle can prove-watchdog [--json] [...]   (arms the motors briefly at zero velocity: tools/watchdog_proof.py)
 
 Listens (never sends) for --duration seconds (default 2 s, at least 10 heartbeat periods) and lists every CAN
 Simple node heard: its axis state and axis error from the last Heartbeat, the motor/encoder/controller error flags,
@@ -15,6 +16,9 @@ and the rates of Heartbeat and Get_Encoder_Estimates. Then it checks what the st
 Exit 0 when all hold ("ready to arm"), 1 with the list of what is off ("refusing to arm"), 2 when the bus cannot be
 opened or the config is bad. `trundle run --no-emulator` runs this first and starts nothing that arms the motors
 unless it passes. Other nodes on the bus are listed, not judged. The judging is `judge()`, pure.
+
+Listening cannot tell whether a controller's watchdog is on; `trundle can prove-watchdog` (run next by
+`trundle run --no-emulator`) finds out by arming each axis at zero velocity and waiting for the watchdog to idle it.
 """
 
 from __future__ import annotations
@@ -176,6 +180,8 @@ def print_report(report: Report, cfg: Config) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from tools import watchdog_proof  # here, not at the top: it builds on this module's helpers
+
     parser = argparse.ArgumentParser(prog="trundle can", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -185,6 +191,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_can_args(chk)
     chk.add_argument("--duration", type=float, default=2.0, help="listening window [s] (default 2)")
     chk.add_argument("--json", action="store_true", help="print the report as JSON")
+    chk.set_defaults(run=run_check)
+    prove = sub.add_parser("prove-watchdog", help="arm both axes briefly at zero velocity and prove that each "
+                           "controller's watchdog idles it when commands stop; exit 1 (axes put IDLE) if not",
+                           description=watchdog_proof.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(prove)
+    add_can_args(prove)
+    watchdog_proof.add_arguments(prove)
+    prove.set_defaults(run=watchdog_proof.run)
     return parser
 
 
@@ -192,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     args, cfg = parse_config(build_parser(), argv, "can-check")
     if cfg is None:
         return 2
+    return int(args.run(args, cfg))
+
+
+def run_check(args: argparse.Namespace, cfg: Config) -> int:
     if not args.duration >= 10 * cfg.odrive.heartbeat_period:
         log.error("--duration %g s is too short to measure rates: give at least 10 heartbeat periods (%g s)",
                   args.duration, 10 * cfg.odrive.heartbeat_period)

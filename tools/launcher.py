@@ -11,9 +11,11 @@ restart logged, given its own log file and counted in the summary.
 
 Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
 emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
-with no error); if anything is off it says what and starts nothing that would arm the motors (exit 1). An axis that
-drops out is not re-armed by itself then (bridge.rearm = never unless you --set it). There is no ground truth then:
-the summary reports odometry and control's own verdict. --can-log FORMAT also writes the raw frames
+with no error), then the watchdog proof (`trundle can prove-watchdog`: each axis armed at zero velocity must be
+idled by its own watchdog once commands stop; --skip-watchdog-proof leaves it out, unsafe); if anything is off it
+says what and starts nothing that would arm the motors (exit 1). An axis that drops out is not re-armed by itself
+then (bridge.rearm = never unless you --set it). There is no ground truth then: the summary reports odometry and
+control's own verdict. --can-log FORMAT also writes the raw frames
 as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
 --ready-timeout gives slow machines longer to start.
 
@@ -329,23 +331,44 @@ class Launcher:
                 log.warning("%s exited with code %s; its log ends:\n%s", n, child.proc.returncode, child.tail())
 
     def preflight(self) -> bool:
-        """`trundle can check` on the configured bus; False (and why) if the motors must not be armed."""
-        argv = component_argv("can check", self.args, self.cfg, self.run_dir)
+        """`trundle can check` on the configured bus, then `trundle can prove-watchdog` (unless
+        --skip-watchdog-proof); False (and why) if the motors must not be armed."""
         log.info("CAN preflight on %s/%s before arming the motors", self.cfg.can.interface, self.cfg.can.channel)
+        done = self._can_tool("can check", "preflight", "can-check.log")
+        if done is None or done.returncode != 0:
+            if done is not None:
+                log.error("CAN preflight failed (exit %d): not starting the bridge, nothing is armed%s",
+                          done.returncode, f"\n{done.stderr.strip()}" if done.stderr.strip() else "")
+            return False
+        if self.args.skip_watchdog_proof:
+            log.warning("watchdog proof SKIPPED (--skip-watchdog-proof): nothing shows that the motor controllers' "
+                        "watchdogs are on; if one is off, a dead host leaves its wheel driving")
+            return True
+        log.info("watchdog proof: arming both axes at zero velocity until their watchdogs idle them")
+        done = self._can_tool("can prove-watchdog", "watchdog proof", "watchdog-proof.log")
+        if done is None or done.returncode != 0:
+            if done is not None:
+                log.error("watchdog proof failed (exit %d): not starting the bridge; the axes it armed were put IDLE"
+                          "%s", done.returncode, f"\n{done.stderr.strip()}" if done.stderr.strip() else "")
+            return False
+        log.info("watchdog proof passed: both axes idle by themselves %g s after commands stop",
+                 self.cfg.odrive.watchdog_timeout)
+        return True
+
+    def _can_tool(self, command: str, label: str, log_name: str) -> subprocess.CompletedProcess[str] | None:
+        """Run `trundle <command>` on the run's config, its output to logs/<log_name> and, line by line, to this
+        log; None (logged) if it did not finish within 60 s."""
+        argv = component_argv(command, self.args, self.cfg, self.run_dir)
         try:
             done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
         except subprocess.TimeoutExpired:
-            log.error("the CAN preflight did not finish within 60 s: not arming")
-            return False
+            log.error("the %s did not finish within 60 s: not arming", label)
+            return None
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "logs" / "can-check.log").write_text(done.stdout + done.stderr)
+        (self.run_dir / "logs" / log_name).write_text(done.stdout + done.stderr)
         for line in done.stdout.splitlines():
-            log.info("preflight: %s", line)
-        if done.returncode != 0:
-            log.error("CAN preflight failed (exit %d): not starting the bridge, nothing is armed%s", done.returncode,
-                      f"\n{done.stderr.strip()}" if done.stderr.strip() else "")
-            return False
-        return True
+            log.info("%s: %s", label, line)
+        return done
 
     # ---- scenario --------------------------------------------------------------------------------------------------
     def wait_until_live(self) -> bool:
@@ -671,7 +694,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="none: write run.rrd only; web: also serve the Rerun web viewer on 127.0.0.1; off: no "
                         "viewer process, no run.rrd")
     parser.add_argument("--no-emulator", action="store_true",
-                        help="real motor controllers: start no emulator, run the CAN preflight first (see above)")
+                        help="real motor controllers: start no emulator, run the CAN preflight and the watchdog proof "
+                        "first (see above)")
+    parser.add_argument("--skip-watchdog-proof", action="store_true",
+                        help="UNSAFE: with --no-emulator, do not prove before arming that each controller's watchdog "
+                        "idles its axis when commands stop (`trundle can prove-watchdog`); a controller whose watchdog "
+                        "is off keeps driving its wheel if this host dies")
     parser.add_argument("--can-log", choices=sorted(CAN_LOG_SUFFIX), help="also write the raw frames to can.log "
                         "(candump), can.asc or can.blf in the run directory")
     parser.add_argument("--ready-timeout", type=float, default=READY_TIMEOUT, metavar="S",

@@ -127,6 +127,9 @@ class EmulatorConfig:
     bus_voltage: float = 24.0  # [V]
     # Initial ground-truth pose [x m, y m, theta rad].
     initial_pose: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # The axes' watchdog (odrive.watchdog_timeout), as axis.config.enable_watchdog on an ODrive. false: an axis never
+    # idles by itself when commands stop, a misconfigured controller, to test `trundle can prove-watchdog` against.
+    enable_watchdog: bool = True
 
 
 @dataclass
