@@ -16,7 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 from tests.test_e2e import free_port
 from trundle import msgs
 from trundle.config import ZenohConfig
-from trundle.transport import Counter, Publisher, alive_key, open_session, subscribe
+from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, subscribe
 
 pytestmark = pytest.mark.e2e
 N = 500
@@ -76,3 +76,63 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
     # publish time is the publisher's Zenoh timestamp, log time the recorder's receive time: both real, ordered
     assert all(sent_at - 5 < pub / 1e9 < log / 1e9 + 0.001 for pub, log in times)
     assert json.loads(metadata["config/recorder"]["config"])["zenoh"]["endpoint"] == endpoint
+
+
+def test_a_component_slow_to_answer_for_its_config_does_not_hold_up_the_writing(tmp_path):
+    """The recorder asks each component that announces itself for its config (metadata `config/<name>`). A component
+    that takes its time to answer must not stall the writing: while the test holds the recorder's query open, the
+    recorder's main loop keeps counting messages (its diagnostics) and keeps flushing chunks to the file. The answer
+    that finally comes, within the query timeout, is still recorded."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "run.mcap"
+    session = open_session(ZenohConfig(endpoint=endpoint))
+    ready = threading.Event()
+    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "recorder"), lambda _s: ready.set(),
+                                                        history=True)
+    counts: list[tuple[float, int]] = []  # (arrival, the recorder's message count)
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == "recorder":
+                counts.append((time.monotonic(), int(msgs.diagnostic_values(st).get("messages", 0))))
+
+    diag_sub = subscribe(session, "robot/diagnostics", msgs.DIAGNOSTIC_ARRAY, on_diag, Counter())
+    proc = subprocess.Popen([sys.executable, "-m", "trundle", "record", "--zenoh", endpoint, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    queryable = session.declare_queryable(config_key("robot", "ghost"))  # answered by hand, below
+    token = None
+    try:
+        assert ready.wait(60), "the recorder did not announce itself"
+        odom = Publisher(session, "robot/odom", msgs.ODOMETRY, block=True)
+        token = session.liveliness().declare_token(alive_key("robot", "ghost"))
+        deadline = time.monotonic() + 10.0
+        query = None
+        while query is None:
+            assert time.monotonic() < deadline, "the recorder never asked the new component for its config"
+            odom.put(msgs.odometry(time.time(), "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
+            query = queryable.try_recv()
+            time.sleep(0.01)  # a 100 Hz stream
+        held_at, size_at = time.monotonic(), out.stat().st_size
+        count_at = max((n for _t, n in counts), default=0)
+        # hold the query open (the recorder waits for it up to 2 s) until the recorder shows it wrote on meanwhile
+        while not (any(t > held_at and n > count_at for t, n in counts) and out.stat().st_size > size_at):
+            assert time.monotonic() - held_at < 1.8, (
+                f"the recorder stopped writing while a config query was pending: counts {counts[-3:]} after "
+                f"{count_at}, file {out.stat().st_size} bytes after {size_at}")
+            odom.put(msgs.odometry(time.time(), "odom", "base_link", 0.0, 0.0, 0.0, 0.0, 0.0))
+            time.sleep(0.01)
+        query.reply(query.key_expr, json.dumps({"ghost": "slow but there"}))
+        query.drop()
+    finally:
+        if token is not None:
+            token.undeclare()
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30)
+        queryable.undeclare()
+        token_sub.undeclare()
+        diag_sub.undeclare()
+        session.close()
+    assert code == 0, proc.stdout.read() if proc.stdout else ""
+    with open(out, "rb") as f:
+        metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    assert json.loads(metadata["config/ghost"]["config"]) == {"ghost": "slow but there"}
