@@ -9,6 +9,9 @@ shaft angle; encoder.update -> counts and PLL estimates. Then the plant integrat
 through (11.14), and the cyclic frames due at this sim time are emitted:
 - Heartbeat every heartbeat_period, Get_Encoder_Estimates and Get_Encoder_Count every encoder_period, per axis.
   Schedules sit on a fixed grid k * period of sim time (no drift); `now` is the sim time reached by the step.
+  `integrate` runs the steps between output instants without looking at the schedules (the process integrates ten
+  steps per wake-up at the default rates); the cyclic frames are packed by the DBC's compiled layouts, and each
+  distinct heartbeat is encoded once.
 RTR requests for Heartbeat, Get_Encoder_Estimates, Get_Encoder_Count and Get_Bus_Voltage_Current are answered at once.
 Bus current is the motors' electrical power over the bus voltage, I_bus = sum(Kt I omega) / V_bus (no copper losses).
 Reboot is a board command (as on a real ODrive): both axes return to the power-on state and both encoders restart at 0.
@@ -32,6 +35,7 @@ from trundle.odrive.protocol import Cmd
 TAU = 2.0 * math.pi
 GRID_EPS = 1e-9  # [s] tolerance of the sim-time grid comparison (float rounding of k * dt)
 MAX_PENDING_EVENTS = 1000
+MAX_CACHED_HEARTBEATS = 256  # distinct (node, error, state) heartbeats kept encoded
 RTR_ANSWERABLE = frozenset({Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_ENCODER_COUNT,
                             Cmd.GET_BUS_VOLTAGE_CURRENT})
 CONTROLLER_TO_HOST = frozenset({Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_ENCODER_COUNT,
@@ -81,13 +85,6 @@ class Drive:
         self.motor = Motor(params)
         self.encoder = Encoder(cfg.robot.encoder_cpr, cfg.emulator.encoder_bandwidth)
 
-    def step(self, dt: float, now: float) -> float:
-        """Advance one step; returns the shaft angle increment [rad]."""
-        current = self.axis.update(now, dt, self.encoder.vel_estimate, self.motor.params.torque_constant)
-        dtheta = self.motor.step(current, dt)
-        self.encoder.update(self.motor.angle, dt)
-        return dtheta
-
 
 class Firmware:
     def __init__(self, cfg: Config) -> None:
@@ -104,6 +101,14 @@ class Firmware:
         self.now = 0.0  # sim time of the last step [s]
         self.steps = 0
         self._events: list[Event] = []
+        self._heartbeats: dict[tuple[int, int, int], tuple[int, bytes]] = {}
+        estimates, counts = protocol.layout(Cmd.GET_ENCODER_ESTIMATES), protocol.layout(Cmd.GET_ENCODER_COUNT)
+        if estimates is None or counts is None or estimates.names != ("Pos_Estimate", "Vel_Estimate") or \
+                counts.names != ("Shadow_Count", "Count_In_CPR"):
+            raise RuntimeError("the DBC's encoder messages are not the ones this emulator packs: fix the DBC")
+        self._estimates, self._counts = estimates.codec, counts.codec
+        self._counts_fit = counts.int_ranges[0] == (-(1 << 31), (1 << 31) - 1) and \
+            counts.int_ranges[1][0] <= 0 and counts.int_ranges[1][1] >= cfg.robot.encoder_cpr - 1
 
     # ---- input ------------------------------------------------------------------------------------------------------
 
@@ -166,25 +171,40 @@ class Firmware:
 
     def step(self, dt: float, now: float) -> list[Frame]:
         """Advance physics by dt to sim time `now` and return the cyclic frames due at `now`."""
-        self.now = now
-        self.steps += 1
-        dl = self.left.step(dt, now)
-        dr = self.right.step(dt, now)
-        self.plant.advance(dl, dr, self.left.motor.omega, self.right.motor.omega)
-        if self.left.axis.events or self.right.axis.events:  # rare: state changes, a watchdog expiry
-            self._collect(self.left)
-            self._collect(self.right)
+        self._physics(dt, now)
         heartbeat, encoder = self._heartbeat.due(now), self._encoder.due(now)
         if not (heartbeat or encoder):
             return []
         out: list[tuple[int, bytes] | None] = []
         for drive in self.drives.values():
             if heartbeat:
-                out.append(self._encode_get(drive, Cmd.HEARTBEAT))
+                out.append(self._heartbeat_frame(drive))
             if encoder:
-                out.append(self._encode_get(drive, Cmd.GET_ENCODER_ESTIMATES))
-                out.append(self._encode_get(drive, Cmd.GET_ENCODER_COUNT))
+                out.extend(self._encoder_frames(drive))
         return self._frames(out)
+
+    def integrate(self, dt: float, first: int, n: int) -> None:
+        """Advance the physics n steps, to sim times k dt for k = first + 1 .. first + n, with no cyclic output due
+        in them (the caller stops short of `next_output_time`): `step` without its schedules."""
+        physics = self._physics
+        for k in range(first + 1, first + n + 1):
+            physics(dt, k * dt)
+
+    def _physics(self, dt: float, now: float) -> None:
+        """One step of both drives (axis -> current, motor -> shaft angle, encoder) and the plant; 1,000 a second."""
+        self.now = now
+        self.steps += 1
+        left, right = self.left, self.right
+        la, lm, le = left.axis, left.motor, left.encoder
+        ra, rm, re = right.axis, right.motor, right.encoder
+        dl = lm.step(la.update(now, dt, le.vel_estimate, lm.params.torque_constant), dt)
+        le.update(lm.angle, dt)
+        dr = rm.step(ra.update(now, dt, re.vel_estimate, rm.params.torque_constant), dt)
+        re.update(rm.angle, dt)
+        self.plant.advance(dl, dr, lm.omega, rm.omega)
+        if la.events or ra.events:  # rare: state changes, a watchdog expiry
+            self._collect(left)
+            self._collect(right)
 
     def next_output_time(self) -> float:
         """Sim time [s] of the next cyclic frame (heartbeat or encoder), the instant the shell must be awake for."""
@@ -216,6 +236,33 @@ class Firmware:
         except Exception as exc:  # e.g. a float beyond f32 range: report, never crash the firmware
             self._report("encode_errors", node, f"cannot encode {cmd.name}: {exc}")
             return None
+
+    def _heartbeat_frame(self, drive: Drive) -> tuple[int, bytes] | None:
+        """The cyclic Heartbeat; it changes only with the axis state and error, so each distinct one is encoded once
+        (cantools packs its bit fields at ~10 us a frame)."""
+        key = (drive.node_id, int(drive.axis.error), int(drive.axis.state))
+        frame = self._heartbeats.get(key)
+        if frame is None:
+            frame = self._encode_get(drive, Cmd.HEARTBEAT)
+            if frame is not None and len(self._heartbeats) < MAX_CACHED_HEARTBEATS:
+                self._heartbeats[key] = frame
+        return frame
+
+    def _encoder_frames(self, drive: Drive) -> tuple[tuple[int, bytes] | None, tuple[int, bytes] | None]:
+        """Get_Encoder_Estimates and Get_Encoder_Count, 200 frames a second each: packed with the DBC's compiled
+        layouts (protocol.layout) when every value is one the layout holds, else through protocol.encode."""
+        enc, node = drive.encoder, drive.node_id
+        pos, vel = enc.pos_estimate, enc.vel_estimate
+        if abs(pos) <= protocol.F32_PACKABLE and abs(vel) <= protocol.F32_PACKABLE:  # False for NaN and inf
+            estimates: tuple[int, bytes] | None = (protocol.arbitration_id(node, Cmd.GET_ENCODER_ESTIMATES),
+                                                   self._estimates.pack(pos, vel))
+        else:
+            estimates = self._encode_get(drive, Cmd.GET_ENCODER_ESTIMATES)
+        # Shadow_Count is an int32 (wrapped) and Count_In_CPR is in [0, CPR): the layout holds them when CPR does
+        count = (protocol.arbitration_id(node, Cmd.GET_ENCODER_COUNT),
+                 self._counts.pack(enc.shadow_count, enc.count_in_cpr)) if self._counts_fit else \
+            self._encode_get(drive, Cmd.GET_ENCODER_COUNT)
+        return estimates, count
 
     def _frames(self, encoded: list[tuple[int, bytes] | None]) -> list[Frame]:
         frames = [Frame(arb, data) for arb, data in (e for e in encoded if e is not None)]

@@ -63,13 +63,14 @@ def step_shaft(omega: float, angle: float, current: float, dt: float, p: MotorPa
 class Motor:
     """Shaft state of one motor; `step` integrates it under a current command."""
 
-    __slots__ = ("angle", "current", "omega", "params")
+    __slots__ = ("_coeffs", "angle", "current", "omega", "params")
 
     def __init__(self, params: MotorParams, omega: float = 0.0, angle: float = 0.0) -> None:
         self.params = params
         self.omega = omega  # [rad/s]
         self.angle = angle  # [rad], unbounded
         self.current = 0.0  # last applied current [A]
+        self._coeffs: tuple[float, float, float, float, float] | None = None  # (dt, dt Kt, 1 + dt b / J, impulse, J)
 
     @property
     def torque(self) -> float:
@@ -77,10 +78,22 @@ class Motor:
         return self.params.torque_constant * self.current
 
     def step(self, current: float, dt: float) -> float:
-        """Advance by dt under `current` [A]; returns the angle increment of the step [rad]."""
+        """Advance by dt under `current` [A]; returns the angle increment of the step [rad].
+
+        `step_shaft` with its per-dt terms computed once (the emulator's dt is fixed): the same operations in the same
+        order, so the same bits, at a third of the cost."""
+        c = self._coeffs
+        if c is None or c[0] != dt:
+            p = self.params
+            c = self._coeffs = (dt, dt * p.torque_constant, 1.0 + dt * p.viscous_friction / p.inertia,
+                                dt * p.coulomb_friction / p.inertia, p.inertia)
+        _, dt_kt, damping, impulse, j = c
         self.current = current
+        omega_free = (self.omega + dt_kt * current / j) / damping
+        omega = 0.0 if abs(omega_free) <= impulse else omega_free - math.copysign(impulse, omega_free)
+        self.omega = omega
         before = self.angle
-        self.omega, self.angle = step_shaft(self.omega, self.angle, current, dt, self.params)
+        self.angle = before + dt * omega
         return self.angle - before
 
 

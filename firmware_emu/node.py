@@ -133,6 +133,10 @@ class Emulator:
                           dropped * self.dt)
         fw, dt = self.fw, self.dt
         while self.steps < step:
+            quiet = min(step, self.next_output_step()) - self.steps - 1  # steps before the next output instant
+            if quiet > 0:
+                fw.integrate(dt, self.steps, quiet)
+                self.steps += quiet
             self.steps += 1
             now = self.steps * dt
             frames = fw.step(dt, now)

@@ -1,33 +1,43 @@
 """The vehicle plant (pure): ground-truth pose and twist of the unicycle driven by the two wheels.
 
 Owns the ground-truth pose (x, y, theta) in frame world and the last body twist (v, omega). Equations:
-- Wheel speed from motor speed through the mount direction and gear ratio N: omega_wheel = direction omega_motor / N,
-  and likewise the wheel rotation over a step dphi = direction dtheta_motor / N.
-- Differential drive (11.14): v = r (omega_R + omega_L) / 2, omega = r (omega_R - omega_L) / d (stack.core.diff_drive).
-- Pose per step: the exact integration of the unicycle (11.13) over the step with the increments
-  ds = r (dphi_R + dphi_L) / 2, dtheta = r (dphi_R - dphi_L) / d (stack.core.odometry.step_exact), which is exact for
-  wheel speeds constant over the step.
-The wheels roll without slip; the robot's mass is in each motor's effective inertia (motor.effective_inertia).
+- Wheel rotation from the motor through the mount direction and gear ratio N: dphi = direction dtheta_motor / N.
+- Differential drive (11.14): v = r (omega_R + omega_L) / 2, omega = r (omega_R - omega_L) / d.
+- Pose per step: the unicycle (11.13) integrated in closed form for wheel speeds constant over the step (the motor
+  model's semi-implicit step holds each shaft speed constant across it), from ds = r (dphi_R + dphi_L) / 2 and
+  dtheta = r (dphi_R - dphi_L) / d: x += (ds / dtheta)(sin(theta + dtheta) - sin(theta)),
+  y -= (ds / dtheta)(cos(theta + dtheta) - cos(theta)); a straight step (|dtheta| < 1e-6) moves along the mid heading.
+The integrator is written here on purpose, not taken from the stack's odometry: a sign or scale error shared by both
+would cancel out in every odometry-against-ground-truth check. The wheels roll without slip; the robot's mass is in
+each motor's effective inertia (motor.effective_inertia).
 """
 
 from __future__ import annotations
 
+import math
+
 from stack.core.diff_drive import DiffDrive, WheelSpeeds
-from stack.core.geometry import Pose2D, Twist2D
-from stack.core.odometry import step_exact
+from stack.core.geometry import Pose2D, Twist2D, wrap_angle
 from trundle.config import Config
 
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
+STRAIGHT = 1e-6  # [rad] below this heading change per step, the arc's chord is its length (error ~ dtheta^2 / 24)
 
 
 class Plant:
+    __slots__ = ("_left", "_motor_omega", "_right", "_th", "_x", "_y", "drive", "gear_ratio", "left_direction",
+                 "right_direction")
+
     def __init__(self, drive: DiffDrive, gear_ratio: float, left_direction: int = 1, right_direction: int = 1,
                  pose: Pose2D = ORIGIN) -> None:
         self.drive = drive
         self.gear_ratio = gear_ratio
         self.left_direction = left_direction
         self.right_direction = right_direction
-        self.pose = pose
+        self._x, self._y, self._th = float(pose.x), float(pose.y), wrap_angle(float(pose.theta))
+        # motor shaft rotation [rad] -> wheel arc length [m], per side: r direction / N
+        self._left = drive.wheel_radius * left_direction / gear_ratio
+        self._right = drive.wheel_radius * right_direction / gear_ratio
         self._motor_omega = (0.0, 0.0)  # end-of-step motor speeds, left and right [rad/s]
 
     @classmethod
@@ -40,13 +50,27 @@ class Plant:
         """Motor angle/speed -> wheel angle/speed: direction * value / N."""
         return direction * motor_value / self.gear_ratio
 
-    def advance(self, dtheta_left: float, dtheta_right: float, omega_left: float, omega_right: float) -> Pose2D:
+    def advance(self, dtheta_left: float, dtheta_right: float, omega_left: float, omega_right: float) -> None:
         """Integrate one step from the motor shaft increments [rad] and the end-of-step motor speeds [rad/s]."""
-        ds, dth = self.drive.increments(self.wheel_rotation(dtheta_left, self.left_direction),
-                                        self.wheel_rotation(dtheta_right, self.right_direction))
-        self.pose = step_exact(self.pose, ds, dth)
+        arc_l, arc_r = self._left * dtheta_left, self._right * dtheta_right  # [m] rolled by each wheel
+        ds = 0.5 * (arc_r + arc_l)
+        dth = (arc_r - arc_l) / self.drive.wheel_separation
+        th = self._th
+        if abs(dth) < STRAIGHT:
+            mid = th + 0.5 * dth
+            self._x += ds * math.cos(mid)
+            self._y += ds * math.sin(mid)
+        else:
+            radius, end = ds / dth, th + dth
+            self._x += radius * (math.sin(end) - math.sin(th))
+            self._y -= radius * (math.cos(end) - math.cos(th))
+        self._th = wrap_angle(th + dth)
         self._motor_omega = (omega_left, omega_right)  # wheels and twist follow when read: 1 step in 10 reads them
-        return self.pose
+
+    @property
+    def pose(self) -> Pose2D:
+        """Ground-truth pose at the end of the last step [m, m, rad in (-pi, pi]]."""
+        return Pose2D(self._x, self._y, self._th)
 
     @property
     def wheels(self) -> WheelSpeeds:

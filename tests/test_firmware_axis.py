@@ -11,6 +11,8 @@ import struct
 from typing import NamedTuple
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware_emu.axis import Axis
 from firmware_emu.firmware import Firmware, Frame, GridSchedule
@@ -442,3 +444,55 @@ def test_axis_works_without_firmware() -> None:
     assert axis.set_input_vel(1.0, 0.0, 0.1)
     assert axis.update(0.101, 1e-3, 0.0, 0.04) > 0.0
     assert not axis.set_input_vel(float("nan"), 0.0, 0.2)
+
+
+def test_integrating_quiet_steps_at_once_is_stepping_them_one_by_one() -> None:
+    """Firmware.integrate (what the process runs between output instants) is Firmware.step without its schedules:
+    the same state, bit for bit, and the same frames at the output instants."""
+    a, b = Rig(), Rig()
+    for rig in (a, b):
+        rig.arm(LEFT)
+        rig.arm(RIGHT)
+    every = round(a.cfg.odrive.encoder_period / a.dt)
+    for _ in range(30):  # 30 encoder periods, a command at the start of each (the watchdog stays fed)
+        for rig in (a, b):
+            rig.vel(LEFT, 4.0)
+            rig.vel(RIGHT, -2.5)
+        a.run(every * a.dt)
+        b.fw.integrate(b.dt, b.k, every - 1)
+        b.k += every
+        b.log.extend((b.now, f) for f in b.fw.step(b.dt, b.now))
+    assert a.log == b.log and len(a.log) > 100
+    assert a.fw.plant.pose == b.fw.plant.pose and a.fw.steps == b.fw.steps
+    for da, db in zip(a.fw.drives.values(), b.fw.drives.values(), strict=True):
+        assert (da.motor.omega, da.motor.angle, da.encoder.counts, da.axis.pi.integrator) == \
+            (db.motor.omega, db.motor.angle, db.encoder.counts, db.axis.pi.integrator)
+
+
+@settings(max_examples=300, deadline=None)
+@given(pos=st.floats(allow_nan=True, allow_infinity=True), vel=st.floats(allow_nan=True, allow_infinity=True),
+       counts=st.integers(min_value=-(1 << 40), max_value=1 << 40),
+       error=st.sampled_from([0, 0x800, 0x4000, 0x4801]), state=st.sampled_from([1, 8]))
+def test_cyclic_frames_are_the_dbc_bytes(pos: float, vel: float, counts: int, error: int, state: int) -> None:
+    """The emulator's fast cyclic frames (compiled layouts, heartbeats encoded once per state) are what
+    protocol.encode gives for the same values; values it refuses are reported as encode errors, never sent."""
+    fw = Firmware(Config())
+    drive = fw.left
+    drive.encoder._pos, drive.encoder._vel, drive.encoder.counts = pos * drive.encoder.cpr, vel * drive.encoder.cpr, \
+        counts
+    drive.axis.error, drive.axis.state = protocol.AxisError(error), protocol.AxisState(state)
+    frames = [fw._heartbeat_frame(drive), fw._heartbeat_frame(drive), *fw._encoder_frames(drive)]
+    expected: list[tuple[int, bytes] | None] = []
+    for cmd, signals in ((Cmd.HEARTBEAT, {"Axis_Error": error, "Axis_State": state, "Motor_Error_Flag": 0,
+                                          "Encoder_Error_Flag": 0, "Controller_Error_Flag": 0,
+                                          "Trajectory_Done_Flag": 1}),) * 2 + (
+            (Cmd.GET_ENCODER_ESTIMATES, {"Pos_Estimate": drive.encoder.pos_estimate,
+                                         "Vel_Estimate": drive.encoder.vel_estimate}),
+            (Cmd.GET_ENCODER_COUNT, {"Shadow_Count": drive.encoder.shadow_count,
+                                     "Count_In_CPR": drive.encoder.count_in_cpr})):
+        try:
+            expected.append(protocol.encode(drive.node_id, cmd, **signals))
+        except Exception:
+            expected.append(None)
+    assert frames == expected
+    assert fw.counters["encode_errors"] == expected.count(None)

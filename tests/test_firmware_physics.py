@@ -140,6 +140,17 @@ def test_step_shaft_is_deterministic_and_pure(params: MotorParams) -> None:
     assert step_shaft(3.0, 1.0, 2.0, DT, params) == step_shaft(3.0, 1.0, 2.0, DT, params)
 
 
+def test_motor_step_is_step_shaft_bit_for_bit(params: MotorParams) -> None:
+    """Motor.step computes its per-dt terms once; the result must still be step_shaft's, to the last bit."""
+    motor, omega, angle = Motor(params), 0.0, 0.0
+    for k in range(3000):
+        current = 8.0 * math.sin(k / 97.0) + (0.3 if k % 7 else -0.2)  # through breakaway and sticking, both ways
+        dt = DT if k < 2000 else 2 * DT  # a new dt is taken up at once
+        motor.step(current, dt)
+        omega, angle = step_shaft(omega, angle, current, dt, params)
+        assert (motor.omega, motor.angle) == (omega, angle)
+
+
 # ---- encoder -------------------------------------------------------------------------------------------------------
 
 
@@ -286,6 +297,26 @@ def test_unequal_wheel_speeds_follow_the_exact_circle(cfg: Config) -> None:
     y = -2.0 - v / w * (math.cos(th) - math.cos(0.3))
     assert plant.pose.x == pytest.approx(x, abs=1e-9)
     assert plant.pose.y == pytest.approx(y, abs=1e-9)
+    assert plant.pose.theta == pytest.approx(wrap_angle(th), abs=1e-9)
+
+
+@pytest.mark.parametrize("dtheta_per_step", [3e-7, 9.9e-7, 1.01e-6, 4e-6, 1e-3])
+def test_turns_on_either_side_of_the_straight_step_threshold_follow_the_circle(dtheta_per_step: float,
+                                                                               cfg: Config) -> None:
+    """The plant integrates a step as a chord below 1e-6 rad of heading change and as an arc above: on both sides it
+    must stay on the closed-form circle of (11.13), x = x0 + (v / w)(sin th - sin th0), y = y0 - (v / w)(cos th - cos
+    th0), to far better than the 0.1 mm the odometry checks resolve."""
+    r, d, n = cfg.robot.wheel_radius, cfg.robot.wheel_separation, cfg.robot.gear_ratio
+    plant = Plant(DiffDrive(r, d), n, pose=Pose2D(-0.4, 0.7, -2.0))
+    ml = 50.0
+    # w DT = r (mr - ml) / (N d) DT = dtheta_per_step
+    mr = ml + dtheta_per_step * n * d / (r * DT)
+    t = 20.0
+    _drive_plant(plant, ml, mr, t)
+    v, w = r * (mr + ml) / (2 * n), r * (mr - ml) / (n * d)
+    th = -2.0 + w * t
+    assert plant.pose.x == pytest.approx(-0.4 + v / w * (math.sin(th) - math.sin(-2.0)), abs=1e-9)
+    assert plant.pose.y == pytest.approx(0.7 - v / w * (math.cos(th) - math.cos(-2.0)), abs=1e-9)
     assert plant.pose.theta == pytest.approx(wrap_angle(th), abs=1e-9)
 
 

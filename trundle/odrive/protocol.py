@@ -27,6 +27,7 @@ import cantools
 NODE_SHIFT = 5
 CMD_MASK = 0x1F
 MAX_NODE_ID = 0x3F
+F32_PACKABLE = 3.4e38  # the compiled form packs a float signal up to this magnitude; beyond, cantools judges
 
 
 class Cmd(enum.IntEnum):
@@ -145,7 +146,7 @@ def _pack(lay: Layout, signals: dict[str, Any]) -> bytes | None:
     for name, bounds in zip(lay.names, lay.int_ranges, strict=True):
         v = signals.get(name)
         if bounds is None:
-            if type(v) is not float or not math.isfinite(v) or abs(v) > 3.4e38:  # inf, NaN, beyond f32: cantools
+            if type(v) is not float or not math.isfinite(v) or abs(v) > F32_PACKABLE:  # inf, NaN, beyond f32: cantools
                 return None
         elif type(v) is not int or not bounds[0] <= v <= bounds[1]:
             return None
