@@ -4,8 +4,10 @@ Frames, commands and time go in; the messages to publish, the frames to send and
 (`bridge.node`) owns the bus, Zenoh and the threads, and calls this under one lock.
 
 - Frames: Get_Encoder_Count pairs (left, right) become `Ticks`, Get_Encoder_Estimates pairs `WheelState` (units by
-  `bridge.wheel_state`), each Heartbeat an `AxisStatus`. A batch whose first frame is older than bridge.max_frame_lag
-  (a bridge behind the bus) is shed to the newest frame of each id (`bridge.backlog`).
+  `bridge.wheel_state`), each Heartbeat an `AxisStatus`. A count faster than the wheel can turn (a controller reboot
+  restarts its counts at 0) is re-based (`bridge.count_guard`), so odometry never integrates it as motion. A batch
+  whose first frame is older than bridge.max_frame_lag (a bridge behind the bus) is shed to the newest frame of
+  each id (`bridge.backlog`).
 - Commands: a wheel command (left, right [rad/s]) is validated, clamped to robot.max_wheel_speed and sent at once as
   one Set_Input_Vel per axis, stamped with the command's stamp (the encoder sample it was computed from). Once it is
   older than bridge.command_timeout, zeros go out at bridge.command_rate_hz instead (`due`).
@@ -14,7 +16,8 @@ Frames, commands and time go in; the messages to publish, the frames to send and
   counted and reported until both are back.
 - Re-arming (bridge.rearm): "watchdog" re-arms an axis whose only error is the watchdog expiry, once fresh commands
   flow again and the bus is healthy, for up to bridge.startup_timeout; "never" leaves it disarmed (a real robot:
-  someone looks first, then restarts the bridge). A bus fault (`bridge.bus_health`) is one cause of such trips.
+  someone looks first, then restarts the bridge). An axis with any other error (an estop) is never cleared by the
+  bridge: it stays down until someone sends Clear_Errors, and is then re-armed as after a watchdog trip. A bus fault (`bridge.bus_health`) is one cause of such trips.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import Any, NamedTuple
 
 from bridge.backlog import lag, newest_per_id
 from bridge.bus_health import BusHealth, Change
+from bridge.count_guard import CountGuard
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle.config import Config
 from trundle.odrive import protocol
@@ -33,6 +37,7 @@ JOINTS = ("left_wheel_joint", "right_wheel_joint")  # = trundle.topics.WHEEL_JOI
 CAUGHT_UP_AFTER = 5.0  # [s] of frames in time before falling behind again counts as a new episode
 REARM_EVERY = 0.5  # [s] between re-arming attempts
 REARM_POLICIES = ("watchdog", "never")
+COUNT_JUMP_SPEED = 4.0  # x robot.max_wheel_speed: faster than this between two count frames, the count is not motion
 
 
 class Out(NamedTuple):
@@ -109,6 +114,10 @@ class BridgeCore:
                       AxisUnits(robot.gear_ratio, robot.right.direction))
         self.estimates: WheelPairer[tuple[float, float]] = WheelPairer(b.pair_window)
         self.counts: WheelPairer[tuple[int, int]] = WheelPairer(b.pair_window)
+        max_counts_per_s = COUNT_JUMP_SPEED * robot.max_wheel_speed * robot.gear_ratio / (2 * math.pi) * \
+            robot.encoder_cpr
+        self.count_guards = (CountGuard(max_counts_per_s, robot.encoder_cpr),
+                             CountGuard(max_counts_per_s, robot.encoder_cpr))  # slack: one motor turn
         self.axis_state = [int(AxisState.UNDEFINED)] * 2
         self.axis_error = [0, 0]
         self.heartbeat_seen = False
@@ -252,16 +261,19 @@ class BridgeCore:
             self.rearm_since = now
         out: list[Out] = []
         notes: list[Note] = []
+        waiting = False
         for side in (LEFT, RIGHT):
             if self.closed_loop(side) or side in self.gave_up:
                 continue
             node, error = self.nodes[side], self.axis_error[side]
             if error & ~int(AxisError.WATCHDOG_TIMER_EXPIRED):
+                waiting = True
                 if side not in self.refused:
                     self.refused.add(side)
                     notes.append(self._note("error", "", f"not re-arming {JOINTS[side]} (node {node}): "
                                                    f"{describe_errors(error)} needs a look (only a watchdog expiry "
-                                                   "is re-armed)"))
+                                                   "is re-armed); once someone clears it (Clear_Errors) the bridge "
+                                                   "re-arms"))
                 continue
             if now - self.rearm_since > self.cfg.bridge.startup_timeout:
                 self.gave_up.add(side)
@@ -272,6 +284,8 @@ class BridgeCore:
             notes.append(self._note("info", "rearms", f"re-arming {JOINTS[side]} (node {node}): "
                                                 f"{axis_state_name(self.axis_state[side])}, {describe_errors(error)}"))
             out += self.arm_frames(side)
+        if waiting and not out:  # an estop waits for a person: bridge.startup_timeout runs from when it is cleared
+            self.rearm_since = None
         return out, notes
 
     # ---- link health ---------------------------------------------------------------------------------------------
@@ -371,7 +385,16 @@ class BridgeCore:
                                              (u[LEFT].wheel_rad(pair.left[0]), u[RIGHT].wheel_rad(pair.right[0])),
                                              (u[LEFT].wheel_rad(pair.left[1]), u[RIGHT].wheel_rad(pair.right[1]))))
         elif decoded.cmd == Cmd.GET_ENCODER_COUNT:
-            pair = self.counts.add(side, stamp, (int(s["Shadow_Count"]), int(s["Count_In_CPR"])))
+            raw, in_cpr = int(s["Shadow_Count"]), int(s["Count_In_CPR"])
+            count, jump = self.count_guards[side].update(stamp, raw)
+            if jump is not None:
+                out.notes.append(self._note("error", "count_jumps", f"{JOINTS[side]} (node {decoded.node_id}) encoder "
+                                            f"count jumped by {jump} counts in one frame, faster than the wheel can "
+                                            "turn (a controller reboot restarts it at 0): re-based, so odometry "
+                                            "does not jump"))
+            if count != raw:  # re-based once: Count_In_CPR follows the published count
+                in_cpr = count % self.cfg.robot.encoder_cpr
+            pair = self.counts.add(side, stamp, (count, in_cpr))
             if pair is not None:
                 out.ticks.append(Ticks(pair.stamp, (pair.left[0], pair.right[0]), (pair.left[1], pair.right[1])))
 

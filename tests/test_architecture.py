@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PURE = sorted(
     [p for p in (ROOT / "stack" / "core").glob("*.py")]
     + [ROOT / "firmware_emu" / f"{n}.py" for n in ("motor", "encoder", "watchdog", "axis", "plant", "firmware")]
-    + [ROOT / "bridge" / "wheel_state.py", ROOT / "trundle" / "odrive" / "protocol.py"]
+    + [ROOT / "bridge" / f"{n}.py" for n in ("wheel_state", "count_guard", "core", "backlog", "bus_health")]
+    + [ROOT / "trundle" / "odrive" / "protocol.py"]
 )
 FORBIDDEN = ("zenoh", "can", "mcap", "mcap_ros2", "rerun", "time", "threading", "socket", "logging", "subprocess",
              "trundle.transport", "trundle.component", "trundle.canbus", "trundle.msgs")

@@ -1,6 +1,7 @@
 """Bridge pure pieces: wheel/motor unit conversions, left/right pairing of encoder frames, and BridgeCore: commands
 forwarded at once, both wheels or neither, re-arming by policy, zeros once commands are stale."""
 
+import itertools
 import math
 from typing import Any
 
@@ -8,6 +9,7 @@ import can
 import pytest
 
 from bridge.core import JOINTS, REARM_EVERY, BridgeCore
+from bridge.count_guard import CountGuard
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle import topics
 from trundle.config import load_config
@@ -169,6 +171,19 @@ def test_an_axis_with_another_error_is_not_re_armed_and_a_failing_one_is_given_u
     assert attempts == 3 and len(gave_up) == 1  # 0, 0.5 and 1.0 s into the episode, then it says so once
 
 
+def test_an_estop_waits_for_someone_to_clear_it_however_long_and_is_then_re_armed():
+    c = core("bridge.startup_timeout=1.0")
+    tick(c, 0.0, UP, UP)
+    estop = (IDLE, int(AxisError.ESTOP_REQUESTED))
+    for k in range(50):  # 5 s, far beyond bridge.startup_timeout: the bridge neither clears it nor gives up
+        frames, notes = tick(c, 1.0 + 0.1 * k, estop, UP)
+        assert (0, Cmd.CLEAR_ERRORS) not in sent(frames) and (0, Cmd.SET_AXIS_STATE) not in sent(frames)
+        assert not any("giving up" in n.message for n in notes)
+    frames, _notes = tick(c, 6.0, (IDLE, 0), UP)  # someone sent Clear_Errors: IDLE, no error
+    assert (0, Cmd.SET_AXIS_STATE) in sent(frames)
+    assert (1, Cmd.SET_AXIS_STATE) not in sent(frames)  # the right axis never went down
+
+
 def test_stale_commands_turn_into_zeros_at_the_command_rate():
     c = core()  # command_timeout 0.1 s, command_rate_hz 100
     hear(c, 0.0, UP, UP)
@@ -209,3 +224,68 @@ def test_error_rtr_and_foreign_frames_are_counted_and_never_decoded():
     assert d.statuses == [] and d.ticks == [] and d.states == []  # nothing of them acted on
     assert (c.counters.get("error_frames"), c.counters.get("rtr_frames"), c.counters.get("other_frames")) == (1, 1, 2)
     assert len(c.on_frames([hb], 1.1, 10.1).statuses) == 1  # the robot's own heartbeat still is
+
+
+# ---- encoder count continuity (bridge.count_guard) ----------------------------------------------------------------
+
+
+def counts_frame(node: int, shadow: int, cpr: int, stamp: float) -> can.Message:
+    arb, data = protocol.encode(node, Cmd.GET_ENCODER_COUNT, Shadow_Count=shadow, Count_In_CPR=shadow % cpr)
+    return can.Message(timestamp=stamp, arbitration_id=arb, data=data, is_extended_id=False)
+
+
+def test_a_controller_reboot_restarting_the_counts_at_zero_does_not_reach_odometry_as_motion():
+    """Counts restart at 0 on a reboot. The published ticks must go on from where they were, by the wheel's last step
+    (held over the interval of the reboot), then follow the new counts; the jump is counted and logged."""
+    c = core()
+    cpr = c.cfg.robot.encoder_cpr
+    step = (900, -400)  # counts per 10 ms per wheel: about 0.7 and 0.3 of robot.max_wheel_speed
+    raw = [5_000_000, -2_000_000]  # far from 0: a long run
+    published: list[tuple[int, int]] = []
+    notes: list[Any] = []
+    for k in range(40):
+        t = 1.0 + 0.01 * k
+        if k == 20:  # the controller reboots between frames 19 and 20: counts since power-on, 0.004 s of motion
+            raw = [round(0.4 * step[0]), round(0.4 * step[1])]
+        else:
+            raw = [raw[0] + step[0], raw[1] + step[1]] if k else raw
+        out = c.on_frames([counts_frame(0, raw[0], cpr, t), counts_frame(1, raw[1], cpr, t)], t, t)
+        notes += out.notes
+        published += [tk.shadow_count for tk in out.ticks]
+        for tk in out.ticks:
+            assert all(0 <= n < cpr and n == s % cpr for n, s in zip(tk.count_in_cpr, tk.shadow_count, strict=True))
+    steps = [(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(published)]
+    assert steps == [step] * 39  # not a single tick of the 5e6-count jump, and every step after it is the wheel's
+    assert c.counters["count_jumps"] == 2  # one per wheel
+    assert sum("jumped by" in n.message and n.level == "error" for n in notes) == 2
+
+
+def test_counts_wrapping_around_int32_and_a_fast_wheel_are_not_jumps():
+    c = core()
+    cpr, robot = c.cfg.robot.encoder_cpr, c.cfg.robot
+    fast = int(robot.max_wheel_speed * robot.gear_ratio / (2 * math.pi) * cpr * 0.01 * 1.5)  # 1.5x the bound
+    raw = 2**31 - 3 * fast  # wraps to -2^31 within 3 frames
+    shadows = []
+    for k in range(8):
+        t = 0.01 * k
+        shadow = protocol_int32(raw + k * fast)
+        out = c.on_frames([counts_frame(0, shadow, cpr, t), counts_frame(1, shadow, cpr, t)], t, t)
+        shadows += [tk.shadow_count[0] for tk in out.ticks]
+    assert shadows == [protocol_int32(raw + k * fast) for k in range(8)]  # forwarded untouched, across the wrap
+    assert "count_jumps" not in c.counters
+
+
+def protocol_int32(value: int) -> int:
+    return (value + 2**31) % 2**32 - 2**31
+
+
+def test_one_corrupted_count_is_re_based_both_ways_and_costs_no_motion():
+    g = CountGuard(max_counts_per_s=100_000, slack=100)
+    out = [g.update(0.01 * k, 1000 * k)[0] for k in range(5)]
+    bad, jump = g.update(0.05, 123_456_789)
+    assert jump == 123_456_789 - 4000 and bad == 5000  # held at the wheel's step
+    back = [g.update(0.01 * k, 1000 * k) for k in range(6, 9)]
+    assert back[0][1] is not None  # the way back is a jump too
+    assert out + [bad] + [b[0] for b in back] == [1000 * k for k in range(9)]
+    with pytest.raises(ValueError):
+        CountGuard(0.0, 1)
