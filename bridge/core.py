@@ -17,7 +17,8 @@ Frames, commands and time go in; the messages to publish, the frames to send and
 - Re-arming (bridge.rearm): "watchdog" re-arms an axis whose only error is the watchdog expiry, once fresh commands
   flow again and the bus is healthy, for up to bridge.startup_timeout; "never" leaves it disarmed (a real robot:
   someone looks first, then restarts the bridge). An axis with any other error (an estop) is never cleared by the
-  bridge: it stays down until someone sends Clear_Errors, and is then re-armed as after a watchdog trip. A bus fault (`bridge.bus_health`) is one cause of such trips.
+  bridge: it stays down until someone sends Clear_Errors, and is then re-armed as after a watchdog trip.
+  A bus fault (`bridge.bus_health`) is one cause of such trips.
 """
 
 from __future__ import annotations
