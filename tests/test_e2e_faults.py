@@ -6,6 +6,7 @@
 - Planning killed: a regulator keeps driving to the goal it has (the goal is a point, not a stream: it does not go
   stale), so the robot does not stop; the launcher restarts planning.
 - The recorder killed: restarted into run.1.mcap; run.mcap keeps what was written before the kill.
+- The viewer killed: restarted into run.1.rrd; the robot drives on (nothing on the real-time path waits for it).
 - The bridge killed: both axes' watchdogs expire (WATCHDOG_TIMER_EXPIRED, IDLE in their heartbeats, read on the bus)
   within odrive.watchdog_timeout and a heartbeat, the wheels coast, the restarted bridge re-arms them, and odometry
   has no jump across the gap (it still agrees with ground truth at the end).
@@ -24,8 +25,10 @@ from typing import Any
 import can
 import pytest
 from mcap.reader import make_reader
+from rerun.chunk import RrdReader
 
 from tests.test_e2e_stall import Run, running, speeds
+from tools import viewer
 from tools.log_cli import recover
 from trundle import topics
 from trundle.canbus import wire
@@ -236,3 +239,24 @@ def test_the_bridge_and_localization_killed_stop_the_robot_and_their_restarts_re
           f"{min(coast):.2f}-{max(coast):.2f} m/s; odometry vs ground truth at the end "
           f"{1000 * summary['odom_vs_truth_position_m']:.1f} mm; localization kill: control at zero "
           f"{1000 * zero_after:.0f} ms after the last odometry")
+
+
+def test_the_viewer_killed_is_restarted_into_a_file_of_its_own_and_the_robot_drives_on(tmp_path):
+    with running(tmp_path, goal=FAR, viewer="none") as run:
+        time.sleep(1.0)  # the viewer has written part of run.rrd
+        killed = time.monotonic()
+        os.kill(run.pid("view"), signal.SIGKILL)
+        time.sleep(1.0)  # the window in which the robot must keep driving
+        driving_on = speeds(run, killed, killed + 1.0)
+        code, output, summary = run.finish()
+    assert code == 0, output[-4000:]
+    assert driving_on and min(driving_on) > 0.1, "the robot slowed down when the viewer died"
+    assert summary["reached"] and summary["goal_position_error_m"] < 0.05
+    assert summary["restarts"] == {"view": 1}
+    assert "RESTARTED: view died and was restarted 1 time(s)" in output
+    run_dir = next(tmp_path.iterdir())
+    first, second = run_dir / "run.rrd", run_dir / "run.1.rrd"
+    assert first.stat().st_size > 0, "the killed viewer's file is kept"
+    # the restarted viewer's file is complete (it stopped cleanly) and holds the run from its start on
+    assert "/" + viewer.ODOM_TRACE in set(RrdReader(second).store().schema().entity_paths())
+    assert (run_dir / "logs" / "view.1.log").exists()

@@ -48,11 +48,12 @@ GOAL = (2.5, 0.0, 0.0)  # [m, m, rad]: about 8 s of driving at the default speed
 class Run:
     """`trundle run` to GOAL on a private endpoint, with a session on it that watches ground truth and diagnostics."""
 
-    def __init__(self, out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL) -> None:
+    def __init__(self, out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL,
+                 viewer: str = "off") -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.out = out
         argv = [sys.executable, "-m", "trundle", "run", "--zenoh", self.endpoint, "--out-dir", str(out),
-                "--viewer", "off", "--goal", ",".join(map(str, goal))]
+                "--viewer", viewer, "--goal", ",".join(map(str, goal))]
         for o in overrides:
             argv += ["--set", o]
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -119,8 +120,9 @@ class Run:
 
 
 @contextlib.contextmanager
-def running(out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL) -> Iterator[Run]:
-    run = Run(out, *overrides, goal=goal)
+def running(out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL,
+            viewer: str = "off") -> Iterator[Run]:
+    run = Run(out, *overrides, goal=goal, viewer=viewer)
     try:
         run.connect()
         run.wait_truth(lambda s: s[2] > 0.2, 90)  # driving
