@@ -18,6 +18,7 @@ from rosbags.interfaces import Nodetype
 
 from tools.log_columns import LayoutError, decode_columns, read_columns
 from tools.mcap_log import McapSink
+from tools.scenarios import read_run
 from trundle import msgs, topics
 
 
@@ -156,3 +157,27 @@ def test_read_columns_reads_each_channel_with_times_and_keeps_going_past_bad_rec
     assert d.messages is not None and [m.status[0].values[0].value for m in d.messages] == [str(i) for i in range(5)]
     c = channels[cmd]  # big-endian CDR has no layout here, but decodes message by message
     assert c.messages is not None and c.messages[0].twist.angular.z == 0.5
+
+
+def test_a_run_recorded_by_a_killed_and_a_restarted_recorder_reads_as_one(tmp_path):
+    """scenarios.read_run: run.mcap of a recorder killed mid-write (no summary: flushed chunks only) and run.1.mcap
+    of its restart read as one channel per key, in the order written, as the launcher's case judge reads them."""
+    odom = "robot/odom"
+
+    def payload(i: int) -> bytes:
+        return msgs.encode(msgs.odometry(10.0 + i, "odom", "base_link", float(i), 0, 0, 0, 0), msgs.ODOMETRY)
+
+    killed = McapSink(tmp_path / "run.mcap", {"trundle": {"test": "killed"}})
+    for i in range(6):
+        killed.write(odom, msgs.ODOMETRY, payload(i), 1_000 + i, 500 + i)
+    killed.flush()  # the chunks written before the kill ...
+    killed.write(odom, msgs.ODOMETRY, payload(99), 2_000, 2_000)  # ... and one still in memory when it died
+    (tmp_path / "killed.mcap").write_bytes((tmp_path / "run.mcap").read_bytes())  # the file as the kill left it
+    write_log(tmp_path / "run.1.mcap", [(odom, msgs.ODOMETRY, payload(i)) for i in range(8, 11)])
+    with pytest.raises(Exception):  # noqa: B017 - what the judge met before: a killed file does not open
+        read_columns(tmp_path / "killed.mcap", [odom])
+    channels = read_run([tmp_path / "killed.mcap", tmp_path / "run.1.mcap"], [odom, "robot/not_recorded"])
+    assert set(channels) == {odom}
+    assert list(channels[odom].columns["pose.pose.position.x"]) == [0, 1, 2, 3, 4, 5, 8, 9, 10]
+    assert channels[odom].log_time.tolist() == [1000, 1001, 1002, 1003, 1004, 1005, 1000, 1001, 1002]
+    killed.close()

@@ -493,7 +493,7 @@ class Launcher:
     def judge(self, case: Case) -> dict[str, Any]:
         """The recorded run of `case` against its pure simulation (call after the recorder has stopped)."""
         drive = DiffDrive(self.cfg.robot.wheel_radius, self.cfg.robot.wheel_separation)
-        closed = scenarios.load_run(self.run_dir / "run.mcap", case, drive, self.ns)
+        closed = scenarios.load_run(recordings(self.run_dir) or [self.run_dir / "run.mcap"], case, drive, self.ns)
         if closed is None:
             return {"name": case.name, "error": "the log holds no start of the case or no ground truth after it"}
         pure = simulate_case(case, drive)

@@ -334,6 +334,22 @@ def read_columns(path: Path, keys: Iterable[str]) -> dict[str, Channel]:
     return out
 
 
+def join_channels(parts: list[Channel]) -> Channel:
+    """One key's channels from several logs (a run's recordings, in the order they were written) as one."""
+    first = parts[0]
+    if len(parts) == 1:
+        return first
+    if any(p.typename != first.typename for p in parts):
+        raise ValueError(f"{first.key} changes type across the logs: {sorted({p.typename for p in parts})}")
+    joined = Channel(first.key, first.typename, np.concatenate([p.log_time for p in parts]),
+                     np.concatenate([p.publish_time for p in parts]))
+    if all(p.messages is None for p in parts) and all(p.columns.keys() == first.columns.keys() for p in parts):
+        joined.columns = {name: np.concatenate([p.columns[name] for p in parts]) for name in first.columns}
+    else:  # laid out in one log, message by message in another: the messages are what both have
+        raise ValueError(f"{first.key}: the logs decoded it differently (columns in one, messages in another)")
+    return joined
+
+
 def _one_by_one(decode: MessageDecoder, schema: Any, channel: Any, payloads: list[bytes],
                 indices: Iterable[int]) -> tuple[list[Any], list[int]]:
     """(messages at `indices` that decode, indices of those that do not)."""

@@ -11,6 +11,8 @@ case), so a recorded closed loop is judged by the same code as the pure simulati
 from __future__ import annotations
 
 import math
+import tempfile
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +20,8 @@ import numpy as np
 
 from stack.core.cases import PLAN_HEADROOM, REGULATION_TOLERANCE, Case, CaseRun, evaluate
 from stack.core.diff_drive import DiffDrive
-from tools.log_columns import read_columns
+from tools.log_cli import recover
+from tools.log_columns import Channel, join_channels, read_columns
 from trundle import msgs, topics
 from trundle.config import Config
 
@@ -77,11 +80,32 @@ def case_start_stamp(case: Case, path_stamp: float | None, goal_stamp: float | N
     return goal_stamp if case.kind == "regulate" else path_stamp
 
 
-def load_run(mcap_path: Path, case: Case, drive: DiffDrive, namespace: str = "robot") -> CaseRun | None:
-    """The recorded closed loop of `case` (None if the log holds no start or no ground truth after it)."""
+def read_run(paths: Sequence[Path], keys: Iterable[str]) -> dict[str, Channel]:
+    """`read_columns` over a run's recordings in the order they were written (a restarted recorder starts
+    run.1.mcap), joined per key. A file whose recorder was killed has no summary: it is read up to its last complete
+    record, as `trundle log recover` would (into a temporary file)."""
+    keys = list(keys)
+    parts: dict[str, list[Channel]] = {}
+    for path in paths:
+        try:
+            read = read_columns(path, keys)
+        except Exception:  # unfinished (killed mid-write): what it holds up to its last complete record
+            with tempfile.TemporaryDirectory() as tmp:
+                recover(path, Path(tmp) / "recovered.mcap")
+                read = read_columns(Path(tmp) / "recovered.mcap", keys)
+        for key, channel in read.items():
+            parts.setdefault(key, []).append(channel)
+    return {key: join_channels(channels) for key, channels in parts.items()}
+
+
+def load_run(mcap_paths: Path | Sequence[Path], case: Case, drive: DiffDrive,
+             namespace: str = "robot") -> CaseRun | None:
+    """The recorded closed loop of `case` from a log or a run's recordings in order (None if they hold no start or
+    no ground truth after it)."""
     keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "cmd": topics.robot_key(namespace, topics.CMD_VEL),
             "path": topics.robot_key(namespace, topics.PLAN), "goal": topics.robot_key(namespace, topics.PLANNED_GOAL)}
-    log = {name: read.get(key) for read in [read_columns(mcap_path, keys.values())] for name, key in keys.items()}
+    paths = [mcap_paths] if isinstance(mcap_paths, Path) else list(mcap_paths)
+    log = {name: read.get(key) for read in [read_run(paths, keys.values())] for name, key in keys.items()}
     path_stamp = float(log["path"].stamp()[0]) if log["path"] is not None else None
     goal_stamp = float(log["goal"].stamp()[0]) if log["goal"] is not None else None
     t0 = case_start_stamp(case, path_stamp, goal_stamp)
