@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
+from array import array
 from typing import Any
 
 DEFAULT_CAPACITY = 30_000  # samples kept per stage: 5 min at 100 Hz
@@ -34,29 +34,47 @@ def summary(values: list[float]) -> dict[str, float]:
 
 
 class LatencyStats:
-    """Latency samples [s] of one stage; thread-safe (stages record from Zenoh's receive threads)."""
+    """Latency samples [s] of one stage; thread-safe (stages record from Zenoh's receive threads).
+
+    The ring is two float arrays allocated whole at the start (16 bytes a sample, 480 kB at the default capacity):
+    a process's memory does not grow while the ring fills, as it did by 7-11 MB over the first 5 minutes with a
+    deque of tuples (found by the soak)."""
 
     def __init__(self, name: str, budget: float = math.inf, capacity: int = DEFAULT_CAPACITY) -> None:
+        if capacity < 1:
+            raise ValueError(f"a latency ring needs capacity >= 1, got {capacity}")
         self.name = name
         self.budget = budget  # [s] above this a sample counts as an overrun
+        self.capacity = capacity
         self._lock = threading.Lock()
-        self._samples: deque[tuple[float, float]] = deque(maxlen=capacity)  # (wall time, latency)
-        self.count = 0
+        self._at = array("d", bytes(8 * capacity))  # wall time of each sample [s]
+        self._latency = array("d", bytes(8 * capacity))  # [s]
+        self.count = 0  # samples taken; the newest `capacity` are kept
         self.overruns = 0
 
     def add(self, latency: float, at: float | None = None) -> None:
         at = time.time() if at is None else at
         with self._lock:
-            self._samples.append((at, latency))
+            i = self.count % self.capacity
+            self._at[i] = at
+            self._latency[i] = latency
             self.count += 1
             if latency > self.budget:
                 self.overruns += 1
 
+    @property
+    def evicted(self) -> int:
+        """Samples taken but no longer kept (the ring wrapped)."""
+        return max(0, self.count - self.capacity)
+
     def samples(self, since: float = -math.inf) -> list[tuple[float, float]]:
         """(wall time, latency) of the samples taken after `since` that are still kept, oldest first."""
         with self._lock:
-            kept = list(self._samples)
-        return [s for s in kept if s[0] > since]
+            n, cap = min(self.count, self.capacity), self.capacity
+            start = (self.count - n) % cap
+            at = self._at[start:] + self._at[:start] if n == cap else self._at[:n]
+            latency = self._latency[start:] + self._latency[:start] if n == cap else self._latency[:n]
+        return [(t, lat) for t, lat in zip(at, latency, strict=True) if t > since]
 
     def recent(self, seconds: float = 1.0) -> dict[str, float]:
         """summary() of the last `seconds` of samples."""

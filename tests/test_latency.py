@@ -1,0 +1,47 @@
+"""trundle.latency: the per-stage ring of latency samples, its percentiles and overruns."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import pytest
+
+from trundle.latency import LatencyStats, percentile, summary
+
+
+def test_the_ring_keeps_the_newest_samples_in_order_and_counts_what_it_dropped():
+    stats = LatencyStats("stage", budget=0.5, capacity=4)
+    assert stats.samples() == [] and stats.evicted == 0
+    for k in range(3):
+        stats.add(0.1 * k, at=100.0 + k)
+    assert stats.samples() == [(100.0, 0.0), (101.0, 0.1), (102.0, 0.2)]
+    for k in range(3, 10):
+        stats.add(0.1 * k, at=100.0 + k)
+    assert [at for at, _lat in stats.samples()] == [106.0, 107.0, 108.0, 109.0]  # wrapped: the newest 4, oldest first
+    assert stats.samples(since=107.5) == [(108.0, pytest.approx(0.8)), (109.0, pytest.approx(0.9))]
+    assert (stats.count, stats.evicted, stats.overruns) == (10, 6, 4)  # 0.6 .. 0.9 are over the 0.5 s budget
+    with pytest.raises(ValueError):
+        LatencyStats("stage", capacity=0)
+
+
+def test_the_ring_takes_its_memory_at_the_start_not_as_it_fills():
+    """A long run must not grow the process: 30,000 samples per stage once cost 3.4 MB, taken over 5 minutes."""
+    tracemalloc.start()
+    try:
+        stats = LatencyStats("stage")
+        before = tracemalloc.get_traced_memory()[0]
+        for k in range(2 * stats.capacity):
+            stats.add(1e-3, at=float(k))
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert grown < 10_000, f"{grown} bytes allocated while filling the ring twice"
+
+
+def test_percentiles_are_nearest_rank_values_that_occurred():
+    values = sorted([0.004, 0.001, 0.003, 0.002])
+    assert percentile(values, 0.5) == 0.002 and percentile(values, 0.99) == 0.004
+    assert math.isnan(percentile([], 0.5))
+    s = summary([0.003, 0.001, 0.002])
+    assert (s["n"], s["p50"], s["max"]) == (3, 0.002, 0.003)
