@@ -45,3 +45,16 @@ def test_percentiles_are_nearest_rank_values_that_occurred():
     assert math.isnan(percentile([], 0.5))
     s = summary([0.003, 0.001, 0.002])
     assert (s["n"], s["p50"], s["max"]) == (3, 0.002, 0.003)
+
+
+def test_asking_for_the_last_second_does_not_walk_the_whole_ring_and_misses_nothing_out_of_order():
+    stats = LatencyStats("stage", capacity=1000)
+    for k in range(2500):  # wrapped twice; a pair added out of order every 100 samples, as two threads may
+        at = 10.0 + 0.01 * k + (0.015 if k % 100 == 0 else 0.0)
+        stats.add(0.001 * (k % 7), at=at)
+    kept = stats.samples()
+    assert len(kept) == 1000 and kept[1][0] == pytest.approx(10.0 + 0.01 * 1501)
+    since = 10.0 + 0.01 * 2400.5
+    tail = stats.samples(since)
+    assert tail == [s for s in kept if s[0] > since] and len(tail) == 100  # 2401..2499, and 2400 added late
+    assert stats.samples(1e12) == [] and stats.samples(-1e12) == kept

@@ -9,6 +9,7 @@ stage's budget (its period, by default) is an overrun: the stage finished after 
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 import time
@@ -16,6 +17,7 @@ from array import array
 from typing import Any
 
 DEFAULT_CAPACITY = 30_000  # samples kept per stage: 5 min at 100 Hz
+REORDER_SLACK = 64  # samples before the bisection point still looked at (added out of time order by threads)
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -68,13 +70,19 @@ class LatencyStats:
         return max(0, self.count - self.capacity)
 
     def samples(self, since: float = -math.inf) -> list[tuple[float, float]]:
-        """(wall time, latency) of the samples taken after `since` that are still kept, oldest first."""
+        """(wall time, latency) of the samples taken after `since` that are still kept, oldest first.
+
+        Found by bisection (the ring is in the order the samples were taken, which is their time order up to the few
+        that threads add at once), so asking for the last second costs that second, not the whole ring: a stats
+        query is answered on the Zenoh thread that also carries the process's loop."""
         with self._lock:
             n, cap = min(self.count, self.capacity), self.capacity
-            start = (self.count - n) % cap
-            at = self._at[start:] + self._at[:start] if n == cap else self._at[:n]
-            latency = self._latency[start:] + self._latency[:start] if n == cap else self._latency[:n]
-        return [(t, lat) for t, lat in zip(at, latency, strict=True) if t > since]
+            first = (self.count - n) % cap  # the oldest kept
+            at, latency = self._at, self._latency
+            j = bisect.bisect_right(range(n), since, key=lambda k: at[(first + k) % cap])
+            j = max(0, j - REORDER_SLACK)  # samples added by two threads at once may be out of order by a few
+            out = [(at[i], latency[i]) for i in ((first + k) % cap for k in range(j, n))]
+        return [sample for sample in out if sample[0] > since]
 
     def recent(self, seconds: float = 1.0) -> dict[str, float]:
         """summary() of the last `seconds` of samples."""
