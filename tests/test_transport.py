@@ -10,12 +10,22 @@ from types import SimpleNamespace
 
 import can
 import pytest
+import zenoh
 
 from tests.test_e2e import free_port
 from trundle import msgs
 from trundle.canbus import wire
 from trundle.config import ZenohConfig
-from trundle.transport import Counter, EndpointInUseError, Publisher, open_session, subscribe, typename_of
+from trundle.transport import (
+    Counter,
+    EndpointInUseError,
+    Inbox,
+    Publisher,
+    direct,
+    open_session,
+    subscribe,
+    typename_of,
+)
 
 
 def until(event: threading.Event, action, attempts: int = 100) -> bool:
@@ -210,3 +220,38 @@ def test_a_frames_handler_takes_what_recv_has_not_yet_then_every_batch_in_order(
         assert got is not None and got.arbitration_id == 5 and len(handed) == 2
     finally:
         bus.shutdown()
+
+
+def test_an_inbox_nobody_drains_keeps_its_newest_samples_and_never_holds_up_the_session(endpoint):
+    """A tool's Inbox that is not drained (a stalled loop) must not block the session's receive thread: the same
+    session keeps receiving on its other subscriptions, and the inbox holds the newest `capacity` samples."""
+    a = open_session(ZenohConfig(endpoint=endpoint))
+    b = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        inbox = Inbox(b, "t/inbox", capacity=10)
+        got: list[bytes] = []
+        done = threading.Event()
+
+        def on_other(sample) -> None:
+            got.append(sample.payload.to_bytes())
+            if len(got) == 50:
+                done.set()
+
+        other = b.declare_subscriber("t/other", direct(on_other))
+        pub_inbox = a.declare_publisher("t/inbox", congestion_control=zenoh.CongestionControl.BLOCK)
+        pub_other = a.declare_publisher("t/other", congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 10
+        while not pub_inbox.matching_status.matching or not pub_other.matching_status.matching:
+            assert time.monotonic() < deadline, "the subscriptions never matched"
+            time.sleep(0.01)  # waiting for the subscriptions to reach the publisher's session
+        for k in range(500):
+            pub_inbox.put(f"{k}".encode())
+        for k in range(50):
+            pub_other.put(f"{k}".encode())
+        assert done.wait(10), f"the session stopped receiving: {len(got)} of 50 on its other subscription"
+        assert [s.payload.to_bytes() for s in inbox.drain()] == [f"{k}".encode() for k in range(490, 500)]
+        other.undeclare()
+        inbox.undeclare()
+    finally:
+        a.close()
+        b.close()

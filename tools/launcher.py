@@ -412,6 +412,8 @@ class Launcher:
             elapsed = time.monotonic() - start
             if step(elapsed):
                 return True
+            if self.watch is not None:
+                self.watch.diagnostics()  # drained every poll: the summary's figures are the newest, the ring small
             dead = self.tend()
             if dead is not None:
                 log.error("%s died during the run%s; its log ends:\n%s", dead,

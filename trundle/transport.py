@@ -209,16 +209,19 @@ def direct(callback: Callable[[Any], None]) -> Any:
 
 
 class Inbox:
-    """The samples of one key expression, queued by Zenoh (FIFO, `capacity` samples) until the owner drains them.
+    """The newest samples of one key expression, kept by Zenoh (a ring of `capacity`) until the owner drains them.
 
     Nothing runs in Python per received sample, so a tool that looks at a stream a few times a second pays only the
-    delivery. A full queue makes Zenoh wait (the publisher's DROP congestion control then drops for this link only):
-    size it for the longest pause of the draining loop.
+    delivery. A full ring drops its oldest sample: a tool that stalls, or forgets to drain, loses samples and never
+    holds up Zenoh. (A full FIFO channel blocks the session's receive thread, and with it every link of the
+    process: the soak found the launcher's diagnostics queue full after 2.5 minutes, every real-time process then
+    stalling 40-70 ms every 14 s on its link to the launcher, and no new session able to join.) Size it for the
+    longest pause of the draining loop.
     """
 
     def __init__(self, session: zenoh.Session, key: str, capacity: int = 10_000) -> None:
         self.key = key
-        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
 
     def drain(self, limit: int = 100_000) -> list[zenoh.Sample]:
         """The samples received since the last call, oldest first (at most `limit`)."""
