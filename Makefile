@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-vcan lint bench clean
+.PHONY: run test test-vcan lint bench soak clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,12 @@ test-vcan: $(STAMP)
 # Speed targets: figures printed as ratios against a baseline measured in the same run (not timed unit tests).
 bench: $(STAMP)
 	$(PY) -m bench $(BENCH)
+
+# Not part of `make test`: one stack driven back and forth between goals for SOAK_S seconds, judged on RSS growth,
+# file descriptors, deadline misses and message loss (bench/soak.py); the table is printed, runs/soak/soak.json kept.
+SOAK_S ?= 600
+soak: $(STAMP)
+	$(PY) -m bench soak --duration $(SOAK_S) $(SOAK_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -1,4 +1,5 @@
-"""Run every `bench/bench_*.py` module's `main()` (or only those named on the command line)."""
+"""Run every `bench/bench_*.py` module's `main()` (or only those named on the command line); `soak` runs the soak
+(`bench.soak`, its own options after it: `python -m bench soak --duration 600`)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,10 @@ import bench
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["soak"]:
+        from bench import soak
+
+        return soak.main(argv[1:])
     names = sorted(m.name for m in pkgutil.iter_modules(bench.__path__) if m.name.startswith("bench_"))
     wanted = [n for n in names if not argv or any(a in n for a in argv)]
     failed = 0

@@ -1,0 +1,200 @@
+"""The soak (`bench.soak`, `make soak`): its judge on made-up figures that must pass and must fail, the helpers it
+measures with, and a 60 s soak of the whole stack held to the same targets as the 10-minute one."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from bench import soak
+from bench.soak import Figures, GoalResult, Loss, ProcessFigures, StageFigures, StageTally, judge
+from tests.test_e2e import processes_mentioning
+
+MB = 2**20
+
+
+def healthy() -> Figures:
+    """Figures every target is met by: the judge must say nothing."""
+    def proc(name: str, pid: int, rss: float, stages: tuple[str, ...] = ()) -> ProcessFigures:
+        return ProcessFigures(name, pid, pid, int(rss * MB), int(rss * 1.02 * MB), fds_start=38, fds_end=39,
+                              cpu_pct=5.0, stages={s: StageFigures(6000, 0, 0, 0, 0.3, 0.6, 4.0) for s in stages})
+
+    procs = {
+        "firmware_emu": proc("firmware_emu", 100, 63.0, ("output_lateness", "command_age")),
+        "bridge": proc("bridge", 101, 63.0, ("frames_to_ticks", "frame_age", "command_forward")),
+        "localization": proc("localization", 102, 52.0, ("ticks_to_odom", "odom_age")),
+        "planning": proc("planning", 103, 79.0),
+        "control": proc("control", 104, 52.0, ("odom_to_command", "command_age")),
+        "recorder": proc("recorder", 105, 77.0),
+        "launcher": proc("launcher", 106, 80.0),
+    }
+    procs["recorder"].loop_missed = 3  # shown, not judged: a 20 Hz loop's skipped deadlines
+    loss = [Loss("robot/wheels/cmd control -> recorder", "stamps", 3000, 3000, True),
+            Loss("robot/wheels/cmd control -> bridge -> CAN -> firmware_emu", "stamps", 3000, 3000, True),
+            Loss("robot/wheels/cmd control periods", "periods", 3000, 3000, True),
+            Loss("CAN bridge -> firmware_emu, whole run", "counters", 11268, 11256, False)]  # info: bring-up frames
+    goals = [GoalResult((1.0, 0.5, math.pi / 2), True, 6.5, 0.0098, 0.001),
+             GoalResult((0.0, 0.0, 0.0), True, 9.3, 0.0078, 0.002)]
+    return Figures(60.0, 47.0, procs, loss, goals, list(goals), {}, [], [])
+
+
+def test_healthy_figures_pass():
+    assert judge(healthy()) == []
+
+
+def failing(change) -> list[str]:
+    f = copy.deepcopy(healthy())
+    change(f)
+    return judge(f)
+
+
+def test_rss_growth_above_five_percent_fails_and_at_five_passes():
+    def grow(by: float):
+        def change(f: Figures) -> None:
+            p = f.processes["launcher"]
+            p.rss_end = round(p.rss_start * (1 + by))
+        return change
+
+    assert failing(grow(0.05)) == []
+    (line,) = failing(grow(0.06))
+    assert line.startswith("launcher: RSS grew 6.0 %")
+
+
+def test_a_single_sample_above_10_ms_fails():
+    def change(f: Figures) -> None:
+        f.processes["control"].stages["command_age"] = StageFigures(3000, 1, 0, 0, 2.0, 3.0, 12.9)
+
+    (line,) = failing(change)
+    assert line == "control: 1 of 3000 command_age samples above 10 ms (max 12.9 ms)"
+
+
+def test_samples_never_seen_and_a_stage_with_no_samples_fail():
+    def change(f: Figures) -> None:
+        f.processes["bridge"].stages["frame_age"].evicted = 12
+        f.processes["localization"].stages["odom_age"].n = 0
+
+    lines = failing(change)
+    assert len(lines) == 2
+    assert "12 frame_age samples never seen" in lines[0]
+    assert lines[1] == "localization: no odom_age samples in the window"
+
+
+def test_file_descriptors_may_grow_by_the_slack_not_more():
+    def more(n: int):
+        def change(f: Figures) -> None:
+            p = f.processes["recorder"]
+            p.fds_end = p.fds_start + n
+        return change
+
+    assert failing(more(soak.FD_SLACK)) == []
+    (line,) = failing(more(soak.FD_SLACK + 1))
+    assert line.startswith(f"recorder: {soak.FD_SLACK + 1} more open file descriptors")
+
+
+def test_one_lost_command_fails_but_a_loss_shown_for_information_does_not():
+    def lose(i: int):
+        def change(f: Figures) -> None:
+            f.loss[i].received -= 1
+        return change
+
+    (line,) = failing(lose(1))
+    assert line.startswith("robot/wheels/cmd control -> bridge -> CAN -> firmware_emu: 1 of 3000 lost")
+    assert failing(lose(3)) == []
+
+
+def test_a_goal_not_reached_or_reached_away_from_ground_truth_fails():
+    def change(f: Figures) -> None:
+        f.goals[0] = GoalResult((1.0, 0.5, math.pi / 2), False, 60.0, state="regulating")
+        f.warmup_goals[1] = GoalResult((0.0, 0.0, 0.0), True, 9.0, 0.08, 0.0)
+
+    lines = failing(change)
+    assert len(lines) == 2
+    assert "not reached within 60 s (control 'regulating')" in lines[0]
+    assert "ground truth is 8.0 cm" in lines[1]
+    assert failing(lambda f: f.goals.clear()) == ["no goal was driven to in the window"]
+
+
+def test_a_restart_a_missing_process_and_an_orphan_fail():
+    def change(f: Figures) -> None:
+        f.processes["control"].pid_end = 999  # a new control process by the end
+        f.processes["planning"].pid_end = None  # gone
+        f.restarts = {"control": 1}
+        f.missing = ["viewer"]
+        f.orphans = [4242]
+
+    lines = failing(change)
+    assert len(lines) == 5, lines
+    assert any("control: a new process at the end (pid 104 -> 999)" in x for x in lines)
+    assert "planning: gone before the end of the window" in lines
+    assert "control: restarted 1 time(s) by the launcher" in lines
+    assert "viewer: not running at the start of the window" in lines
+    assert "processes left after the stack stopped: [4242]" in lines
+
+
+def test_a_stage_tally_counts_its_window_and_the_samples_its_ring_dropped():
+    t = StageTally(since=100.0, keep_stamps=True)
+    # first answer: two samples before the window, two in it; the component counted 10 so far
+    t.take({"count": 10, "overruns": 1, "samples": [[99.0, 0.001], [99.5, 0.001], [100.5, 0.002], [101.0, 0.012]]})
+    # next answer overlaps the first (asked from a second before the newest taken) and 6 more were counted, of which
+    # only 4 are still kept: 2 never seen
+    t.take({"count": 16, "overruns": 2, "samples": [[101.0, 0.012], [103.0, 0.001], [103.5, 0.001], [104.0, 0.001],
+                                                    [104.5, 0.02]]})
+    f = t.figures()
+    assert (f.n, f.over, f.overruns, f.evicted) == (6, 2, 1, 2)
+    assert f.max_ms == pytest.approx(20.0)
+    assert list(t.stamps) == pytest.approx([100.498, 100.988, 102.999, 103.499, 103.999, 104.48])
+
+
+def test_stamps_are_matched_within_a_tenth_of_a_millisecond_and_counted_per_receiver():
+    sent = np.array([1.00, 1.02, 1.04])
+    assert soak.matched(sent, np.array([1.00, 1.00003, 1.04])) == 2
+    assert soak.matched(sent, np.array([1.00, 1.00003, 1.02, 1.02, 1.04]), times=2) == 2  # 1.04 reached once
+    assert soak.matched(sent, np.array([1.0003, 1.0197])) == 0
+
+
+def test_grid_gaps_count_the_empty_slots_of_the_window_a_stream_that_stops_early_too():
+    t = 1_700_000_000.0
+    stamps = t + 0.003 + 0.01 * np.array([0, 1, 2, 4, 5, 9])
+    assert soak.grid_gaps(stamps, 0.01, t, t + 0.099) == (10, 6)
+    assert soak.grid_gaps(stamps, 0.01, t, t + 0.199) == (20, 6)  # silent for the last 0.1 s
+    assert soak.grid_gaps(stamps[3:], 0.01, t, t + 0.099) == (10, 3)  # started late
+    assert soak.grid_gaps(np.array([]), 0.01, t, t + 0.1) == (10, 0)
+
+
+def test_control_periods_are_counted_over_the_whole_window():
+    t = 1_700_000_000.0
+    stamps = t + 0.0001 + 0.02 * np.arange(50)  # one command in each 20 ms period of the first second
+    assert soak.periods_held(stamps, 20_000_000, t, t + 1.0) == (50, 50)
+    assert soak.periods_held(stamps, 20_000_000, t, t + 2.0) == (100, 50)  # control silent for the second second
+    assert soak.periods_held(np.delete(stamps, 7), 20_000_000, t, t + 1.0) == (50, 49)
+
+
+def test_bursts_group_misses_close_in_time():
+    misses = [("bridge", "frame_age", 10.00, 14.0), ("control", "command_age", 10.02, 12.0),
+              ("firmware_emu", "command_age", 10.05, 20.0), ("firmware_emu", "output_lateness", 30.0, 11.0)]
+    first, second = soak.bursts(misses)
+    assert first["components"] == ["bridge", "control", "firmware_emu"] and first["samples"] == 3
+    assert first["worst_ms"] == 20.0
+    assert second["where"] == ["firmware_emu.output_lateness"]
+
+
+SOAK_S = 60.0
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(900)
+def test_a_60_s_soak_meets_every_target(capsys):
+    """The same soak as `make soak`, for 60 s after the warm-up (each goal once: the one-time allocations of start-up
+    and of the first plans stay out of the window, see bench.soak), held to the same targets, with no viewer: the
+    viewer's memory grows with what it has logged to Rerun (0.1-0.25 MB/s, in the SDK's recording, not in
+    tools/viewer.py's own buffers; not found yet), which `make soak` still reports as a failure."""
+    figures = soak.soak(SOAK_S, viewer="off")
+    failures = judge(figures)
+    with capsys.disabled():
+        print("\nFIGURES " + soak.table(figures, failures))
+    assert processes_mentioning(figures.info["endpoint"]) == []  # nothing of the stack left behind
+    assert figures.duration_s >= SOAK_S and len(figures.goals) >= 4
+    assert failures == [], "\n".join(failures)
