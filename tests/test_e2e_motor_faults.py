@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -64,12 +65,22 @@ class Bus:
                 with self.lock:
                     self.heartbeats.append((time.monotonic(), node, int(s["Axis_State"]), int(s["Axis_Error"])))
 
-    def send(self, node: int, cmd: Cmd, **signals: Any) -> float:
-        """Send one frame once the emulator listens (a frame before its subscription would be lost); when it went."""
-        wait_for(lambda: self.bus.has_receivers, 5, "nobody listens on the virtual bus")
-        arb, data = protocol.encode(node, cmd, **signals)
-        self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-        return time.monotonic()
+    def send(self, node: int, cmd: Cmd, until: Callable[[float], bool], what: str) -> float:
+        """Send a frame until `until(sent)` holds of what the heartbeats show (a frame sent before the emulator's
+        subscription reached this session is lost: the bridge's may match first), a heartbeat period and more
+        between tries; when the frame that took effect went."""
+        arb, data = protocol.encode(node, cmd)
+        deadline = time.monotonic() + 10
+        while True:
+            wait_for(lambda: self.bus.has_receivers, 5, "nobody listens on the virtual bus")
+            sent = time.monotonic()
+            self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+            retry = sent + 3 * CFG.odrive.heartbeat_period
+            while time.monotonic() < retry:
+                if until(sent):
+                    return sent
+                time.sleep(0.01)  # polling what the listener fills
+            assert time.monotonic() < deadline, what
 
     def seen(self, after: float, node: int, state: int, error_mask: int | None = None) -> float | None:
         """When a heartbeat of `node` after `after` first showed `state` (and, if given, `error_mask` set or, for 0,
@@ -96,9 +107,8 @@ def test_an_estop_stops_both_wheels_and_nothing_re_arms_until_someone_clears_it(
     with running(tmp_path, goal=FAR) as run:
         bus, commands = Bus(run), Commands(run)
         try:
-            stopped_at = bus.send(0, Cmd.ESTOP)
-            wait_for(lambda: bus.seen(stopped_at, 0, AxisState.IDLE, AxisError.ESTOP_REQUESTED) is not None, 5,
-                     "the left heartbeat never showed the estop")
+            stopped_at = bus.send(0, Cmd.ESTOP, lambda t: bus.seen(t, 0, AxisState.IDLE, AxisError.ESTOP_REQUESTED)
+                                  is not None, "the left heartbeat never showed the estop")
             seen = bus.seen(stopped_at, 0, AxisState.IDLE, AxisError.ESTOP_REQUESTED)
             wait_for(lambda: commands.zeroed_after(time.time() - (time.monotonic() - stopped_at)) is not None, 5,
                      "the bridge did not command zero on both axes")
@@ -107,7 +117,10 @@ def test_an_estop_stops_both_wheels_and_nothing_re_arms_until_someone_clears_it(
             wait_for(lambda: time.monotonic() > at_rest + 2.0, 5, "")
             meddled = bus.sent_by_bridge(stopped_at, 0)
             still = speeds(run, at_rest, at_rest + 2.0)
-            cleared_at = bus.send(0, Cmd.CLEAR_ERRORS)  # the operator looked, and clears it
+            # the operator looked, and clears it
+            cleared_at = bus.send(0, Cmd.CLEAR_ERRORS, lambda t: bus.seen(t, 0, AxisState.IDLE, 0) is not None or
+                                  bus.seen(t, 0, AxisState.CLOSED_LOOP_CONTROL, 0) is not None,
+                                  "the left axis never showed the estop cleared")
             wait_for(lambda: bus.seen(cleared_at, 0, AxisState.CLOSED_LOOP_CONTROL, 0) is not None, 10,
                      "the bridge did not re-arm the left axis once the estop was cleared")
             rearmed = bus.seen(cleared_at, 0, AxisState.CLOSED_LOOP_CONTROL, 0)
@@ -139,9 +152,9 @@ def test_a_controller_reboot_mid_run_is_reported_re_armed_and_not_integrated_as_
         bus = Bus(run)
         try:
             time.sleep(1.5)  # drive on for a while: counts far from 0, so a restart at 0 is a jump of metres
-            rebooted_at = bus.send(0, Cmd.REBOOT)
-            wait_for(lambda: all(bus.seen(rebooted_at, n, AxisState.IDLE, 0) is not None for n in (0, 1)), 5,
-                     "the heartbeats never showed both axes back at power-on (IDLE, no error)")
+            rebooted_at = bus.send(0, Cmd.REBOOT, lambda t: all(bus.seen(t, n, AxisState.IDLE, 0) is not None
+                                                                for n in (0, 1)),
+                                   "the heartbeats never showed both axes back at power-on (IDLE, no error)")
             wait_for(lambda: all(bus.seen(rebooted_at, n, AxisState.CLOSED_LOOP_CONTROL, 0) is not None
                                  for n in (0, 1)), 20, "the bridge did not re-arm both axes after the reboot")
             rearmed = max(bus.seen(rebooted_at, n, AxisState.CLOSED_LOOP_CONTROL, 0) or 0.0 for n in (0, 1))
