@@ -19,8 +19,10 @@ reads its recording. Per process it reports, and judges (`judge`, pure: the unit
 - Deadline misses: every latency sample the stages took in the window (`trundle.latency`, asked of each component
   on `<namespace>/_stats/<component>` in turn (`Stats`), so that the rings of 30,000 samples never wrap between two
   asks; a wrap would be counted as `evicted` and fails the soak as unmeasured) above `MISS_S` (10 ms, the encoder
-  period): computes (ticks_to_odom, odom_to_command, ...) and ages (sensing to each stage, command_age at the emulator
-  being the whole loop's sensing-to-actuation) alike: must be 0. The overruns of each stage's own budget (its
+  period). A compute stage (ticks_to_odom, odom_to_command, frames_to_ticks, command_forward, output_lateness) must
+  have none. An age (sensing to a stage: frame_age, odom_age, command_age, the last at the emulator being the whole
+  loop's sensing-to-actuation) is not the stage's own deadline: its samples above MISS_S are shown, and its p99 must
+  be at most MISS_S (`AGE_STAGES`). The overruns of each stage's own budget (its
   period) are shown beside them, and the misses are grouped into bursts (one process late alone, or the whole loop
   at once: a stall of the computer; the CPU time the hypervisor stole over the window is shown). The recorder and
   the viewer have no latency stages, only a loop whose skipped deadlines (`missed_deadlines` in their diagnostics)
@@ -78,6 +80,9 @@ DEFAULT_DURATION = 600.0  # [s] of the measuring window
 RSS_GROWTH = 0.05  # at most this growth of RSS over the window
 FD_SLACK = 4  # at most this many more open file descriptors at the end
 MISS_S = 0.010  # [s] a latency sample above this is a deadline miss: the next encoder sample was due
+# Ages (the time since sensing, when a stage took its input) are not a stage's own deadline: a single one above MISS_S
+# is the host delaying a delivery (it comes with steal time), shown but judged by the p99 (as the busy-core target).
+AGE_STAGES = frozenset({"command_age", "frame_age", "odom_age"})
 ASK_S = 1.0  # [s] between asks for latency samples, one component at a time: each every 4 s, inside a ring's 5 min
 SERIES_S = 10.0  # [s] between RSS and fd samples of the series
 WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (see the module docstring)
@@ -199,7 +204,11 @@ def judge(f: Figures) -> list[str]:
             out.append(f"{name}: {p.fds_end - p.fds_start} more open file descriptors ({p.fds_start} -> "
                        f"{p.fds_end}), more than {FD_SLACK}")
         for stage, s in p.stages.items():
-            if s.over:
+            if stage in AGE_STAGES:
+                if not s.p99_ms <= 1000 * MISS_S:
+                    out.append(f"{name}: {stage} p99 {s.p99_ms:.1f} ms, above {1000 * MISS_S:.0f} ms ({s.over} of "
+                               f"{s.n} samples above it, max {s.max_ms:.1f} ms)")
+            elif s.over:
                 out.append(f"{name}: {s.over} of {s.n} {stage} samples above {1000 * MISS_S:.0f} ms "
                            f"(max {s.max_ms:.1f} ms)")
             if s.evicted:

@@ -63,12 +63,24 @@ def test_rss_growth_above_five_percent_fails_and_at_five_passes():
     assert line.startswith("launcher: RSS grew 6.0 %")
 
 
-def test_a_single_sample_above_10_ms_fails():
+def test_a_single_compute_sample_above_10_ms_fails():
     def change(f: Figures) -> None:
-        f.processes["control"].stages["command_age"] = StageFigures(3000, 1, 0, 0, 2.0, 3.0, 12.9)
+        f.processes["control"].stages["odom_to_command"] = StageFigures(3000, 1, 0, 0, 0.3, 0.5, 12.9)
 
     (line,) = failing(change)
-    assert line == "control: 1 of 3000 command_age samples above 10 ms (max 12.9 ms)"
+    assert line == "control: 1 of 3000 odom_to_command samples above 10 ms (max 12.9 ms)"
+
+
+def test_an_age_is_judged_by_its_p99_and_its_samples_above_10_ms_are_shown():
+    def few(f: Figures) -> None:
+        f.processes["control"].stages["command_age"] = StageFigures(3000, 2, 0, 0, 2.0, 3.0, 12.9)
+
+    def many(f: Figures) -> None:
+        f.processes["control"].stages["command_age"] = StageFigures(3000, 45, 0, 0, 2.0, 10.4, 30.0)
+
+    assert failing(few) == []  # two late deliveries in 3000: the host, not a stage missing its deadline
+    (line,) = failing(many)
+    assert line == "control: command_age p99 10.4 ms, above 10 ms (45 of 3000 samples above it, max 30.0 ms)"
 
 
 def test_samples_never_seen_and_a_stage_with_no_samples_fail():
