@@ -20,6 +20,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from tools import viewer
 from trundle import topics
 
 pytestmark = pytest.mark.e2e
@@ -75,6 +76,10 @@ def test_run_succeeds_and_leaves_files(run_result):
     summary = json.loads((run_dirs[0] / "summary.json").read_text())
     assert summary["stalls"] == {}, summary["stalls"]
     assert "watchdog expired" not in (run_dirs[0] / "logs" / "emu.log").read_text()
+    # the viewer stopped cleanly, having paired odometry with ground truth all along
+    closed = viewer.closed_stats(run_dirs[0] / "run.rrd")
+    assert closed is not None and closed["pose_pairs"] > 100, closed
+    assert "write_footer" not in (run_dirs[0] / "logs" / "view.log").read_text()  # the expected warning silenced
 
 
 def read_mcap(path: Path):

@@ -20,6 +20,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 from typing import Any
 
 import can
@@ -257,6 +258,10 @@ def test_the_viewer_killed_is_restarted_into_a_file_of_its_own_and_the_robot_dri
     run_dir = next(tmp_path.iterdir())
     first, second = run_dir / "run.rrd", run_dir / "run.1.rrd"
     assert first.stat().st_size > 0, "the killed viewer's file is kept"
+    assert viewer.closed_stats(first) is None, "a killed viewer's file must not look cleanly closed"
     # the restarted viewer's file is complete (it stopped cleanly) and holds the run from its start on
-    assert "/" + viewer.ODOM_TRACE in set(RrdReader(second).store().schema().entity_paths())
+    assert viewer.closed_stats(second) is not None
+    with warnings.catch_warnings():  # a live file has no chunk index: read it whole
+        warnings.simplefilter("ignore")
+        assert "/" + viewer.ODOM_TRACE in set(RrdReader(second).stream().collect().schema().entity_paths())
     assert (run_dir / "logs" / "view.1.log").exists()

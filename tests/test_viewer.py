@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+import rerun as rr
 from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D
@@ -270,6 +271,34 @@ def test_logging_path_writes_a_complete_rrd(tmp_path: Path):
     _, right_meas = _scalars(store, "/" + viewer.WHEEL_SERIES["right", "measured"])
     np.testing.assert_allclose(right_meas, 21.0)
     assert len(right_meas) == n
+
+
+def test_a_live_recording_has_no_index_yet_reads_whole_and_is_marked_closed(tmp_path: Path):
+    """Live mode writes no chunk index (its memory would grow a row per chunk, rerun-io/rerun#12623): the file is
+    read whole, and only a clean close marks it; the mark carries the logging stats."""
+    out, cut = tmp_path / "run.rrd", tmp_path / "cut.rrd"
+    rec, _ = viewer.open_recording(out, index=False)
+    vlog = viewer.ViewerLog(rec, Counter(), refresh_every=2)
+    for k in range(20):
+        vlog.push(viewer.GROUND_TRUTH, msgs.odometry(T0 + 0.01 * k, "world", "base_link", 0.01 * k, 0, 0, 1, 0))
+        vlog.push(viewer.ODOM, msgs.odometry(T0 + 0.01 * k, "odom", "base_link", 0.01 * k, 0, 0, 1, 0))
+    vlog.step(final=True)
+    viewer.close_recording(rec, out, vlog.stats())
+    with pytest.warns(Warning, match="no footer"):
+        reader = RrdReader(out)
+    with pytest.raises(RuntimeError, match="no footer"):
+        reader.store()  # no index: the lazy store refuses
+    store = reader.stream().collect()
+    _, pos_err = _scalars(store, "/" + viewer.POS_ERROR)
+    assert len(pos_err) == 20
+    assert viewer.closed_stats(out) == vlog.stats() and vlog.stats()["pose_pairs"] == 20
+
+    rec, _ = viewer.open_recording(cut, index=False)  # flushed but never closed: a killed viewer's file
+    rec.log(viewer.GT_POSE, rr.Points2D([[0.0, 0.0]]))
+    rec.flush(timeout_sec=10.0)
+    assert "/" + viewer.GT_POSE in set(RrdReader(cut).stream().collect().schema().entity_paths())
+    assert viewer.closed_stats(cut) is None
+    rec.disconnect()
 
 
 # ---- file mode ------------------------------------------------------------------------------------------------------

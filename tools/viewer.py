@@ -21,13 +21,15 @@ What is logged (entity paths):
   (``plots/overruns/<process>``, cumulative, from diagnostics).
 * ``log`` (text): control state changes, and every diagnostics or motor status entry at WARN or ERROR.
 
-Live mode subscribes to the running stack; file mode (``trundle view FILE.mcap``) feeds a recorded log through the
-same `ViewerLog`, in log order.
+Live mode subscribes to the running stack and writes its .rrd without the chunk index, so that its memory stays flat
+however long the run (`open_recording`); file mode (``trundle view FILE.mcap``) feeds a recorded log through the same
+`ViewerLog`, in log order, into an indexed .rrd. Either marks a cleanly closed file with the ``trundle_closed``
+recording property.
 
-Web viewer (``--viewer web``): the recording stream hosts a gRPC server bound to 127.0.0.1 (``rr.GrpcServerSink``
-with ``bind_ip``). The SDK's own ``rr.serve_web_viewer`` always binds 0.0.0.0 (no bind argument), so the HTML/Wasm is
-served instead by the ``rerun`` executable bundled with rerun-sdk, as a child process run with
-``--serve-web --bind 127.0.0.1``, pointed at that gRPC server.
+Web viewer (``--viewer web``): the recording stream hosts a gRPC server bound to 127.0.0.1 (``rr.RelayServerSink``
+with ``bind_ip``, keeping ``--web-history`` of data for a late viewer). The HTML/Wasm is served by the ``rerun``
+executable bundled with rerun-sdk, as a child process run with ``--serve-web --bind 127.0.0.1`` and pointed at that
+gRPC server, so that its exit is seen and counted (``web_viewer_exited``) while the recording goes on.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import socket
 import subprocess
 import sys
 import threading
+import warnings
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
@@ -52,6 +55,7 @@ from urllib.parse import quote
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D, wrap_angle
 from tools.mcap_log import iter_decoded, read_metadata, recorded_config
@@ -63,6 +67,8 @@ from trundle.transport import Counter, Inbox
 log = logging.getLogger("viewer")
 
 APP_ID = "trundle"
+CLOSED = "trundle_closed"  # recording property sent on a clean close
+WEB_HISTORY = "64MiB"  # what the gRPC server keeps for a late web viewer
 TIMELINE = "stamp"
 LOOPBACK = "127.0.0.1"
 LOOP_HZ = 20.0
@@ -564,13 +570,20 @@ class ViewerLog:
 # ---- recording and web viewer -----------------------------------------------------------------------------------
 
 
-def open_recording(out: Path, grpc_port: int | None = None) -> tuple[rr.RecordingStream, str | None]:
-    """A stream saved to `out`; with `grpc_port`, also served over gRPC on 127.0.0.1. Returns (stream, gRPC URI)."""
+def open_recording(out: Path, grpc_port: int | None = None, *, index: bool = True,
+                   web_history: str = WEB_HISTORY) -> tuple[rr.RecordingStream, str | None]:
+    """A stream saved to `out`; with `grpc_port`, also served over gRPC on 127.0.0.1. Returns (stream, gRPC URI).
+
+    `index`: write the RRD footer (the chunk index) on close. Its encoder keeps a row per chunk in memory until then
+    (rerun-io/rerun#12623; the live viewer grew 0.1 MB/s by it), so a live recording, which has no end in
+    sight, goes without it and its memory stays flat; a finite one (file mode) keeps it. `rerun rrd optimize` adds
+    the index to a live file afterwards. `web_history`: how much of the recording the gRPC server keeps for a web
+    viewer that connects late (oldest dropped first), the bound on its memory."""
     rec = rr.RecordingStream(APP_ID)
-    sinks: list[Any] = [rr.FileSink(str(out))]
+    sinks: list[Any] = [rr.FileSink(str(out), write_footer=index)]
     uri = None
     if grpc_port is not None:
-        server = rr.GrpcServerSink(bind_ip=LOOPBACK, port=grpc_port)
+        server = rr.RelayServerSink(bind_ip=LOOPBACK, port=grpc_port, server_memory_limit=web_history)
         uri = server.uri
         sinks.append(server)
     rec.set_sinks(*sinks)
@@ -579,15 +592,29 @@ def open_recording(out: Path, grpc_port: int | None = None) -> tuple[rr.Recordin
     return rec, uri
 
 
-def close_recording(rec: rr.RecordingStream, out: Path) -> None:
-    """Flush the batcher, finalize the file sink (writes the RRD footer), and sync the file to disk."""
+def close_recording(rec: rr.RecordingStream, out: Path, stats: dict[str, int] | None = None) -> None:
+    """Mark the recording closed (the `CLOSED` property, with `stats`), flush the batcher, finalize the file sink
+    (the RRD footer, if indexed) and sync the file to disk. A file without the property was cut short."""
     try:
+        rec.send_property(CLOSED, rr.AnyValues(**{k: int(v) for k, v in (stats or {}).items()}, closed=True))
         rec.flush(timeout_sec=10.0)
     except Exception as exc:  # a failing gRPC sink must not cost the file
         log.warning("flushing the recording: %s", exc)
     rec.disconnect()  # drops the sinks; a FileSink writes its footer and closes the file
     with open(out, "rb") as f:
         os.fsync(f.fileno())
+
+
+def closed_stats(path: Path) -> dict[str, int] | None:
+    """The stats a cleanly closed recording was marked with (`close_recording`); None for a file cut short."""
+    with warnings.catch_warnings():  # a live file has no index by design: read it whole
+        warnings.simplefilter("ignore")
+        chunks = RrdReader(path).stream()
+    for chunk in chunks:
+        if str(chunk.entity_path) == f"/__properties/{CLOSED}":
+            row = chunk.to_record_batch().to_pylist()[-1]
+            return {k: v[0] for k, v in row.items() if not k.startswith("rerun.") and k != "closed"}
+    return None
 
 
 def port_free(port: int, host: str = LOOPBACK) -> bool:
@@ -651,6 +678,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--web", dest="viewer", action="store_const", const="web", help="the same as --viewer web")
     parser.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer (127.0.0.1)")
     parser.add_argument("--grpc-port", type=int, default=9876, help="gRPC port the web viewer reads from (127.0.0.1)")
+    parser.add_argument("--web-history", default=WEB_HISTORY, metavar="SIZE",
+                        help="how much recent data the gRPC server keeps for a web viewer that connects late, e.g. "
+                        "64MiB or 1GiB (the oldest is dropped first; bounds the viewer's memory in web mode)")
 
 
 # topic -> viewer stream, subscribed to live and read from the log in file mode
@@ -707,7 +737,8 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
         log.error("%s: no such file", path)
         return 2
     web = args.viewer == "web"
-    rec, uri = open_recording(out, args.grpc_port if web else None)
+    rec, uri = open_recording(out, args.grpc_port if web else None, web_history=args.web_history)
+    stats: dict[str, int] = {}
     stop = threading.Event()
     stop_on_signals(stop, "viewer")
     web_proc: subprocess.Popen[bytes] | None = None
@@ -716,6 +747,7 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
             web_proc = start_web_viewer(args.web_port, uri)
         vlog = ViewerLog(rec, Counter(), recorded_odom_origin(path, cfg), wheel_separation=cfg.robot.wheel_separation)
         fed = log_file(vlog, path, cfg.robot.namespace, stop)
+        stats = {**vlog.stats(), "messages": fed}
         log.info("logged %d messages of %s: %s", fed, path, vlog.stats())
         if web_proc is not None:
             log.info("web viewer on http://%s:%d; Ctrl-C to stop", LOOPBACK, args.web_port)
@@ -725,7 +757,7 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
         log.error("%s: cannot read (%s); `trundle log info %s` says more", path, exc, path)
         return 2
     finally:
-        close_recording(rec, out)
+        close_recording(rec, out, stats)
         if web_proc is not None:
             stop_web_viewer(web_proc)
     log.info("wrote %s (%d bytes)", out, out.stat().st_size)
@@ -756,7 +788,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
                 log.error("--%s %d: %s:%d is in use", name.replace("_", "-"), getattr(args, name), LOOPBACK,
                           getattr(args, name))
                 return 2
-    rec, uri = open_recording(out, args.grpc_port if web else None)
+    rec, uri = open_recording(out, args.grpc_port if web else None, index=False, web_history=args.web_history)
+    stats: dict[str, int] = {}
     web_proc: subprocess.Popen[bytes] | None = None
     comp: Component | None = None
     inboxes: list[tuple[Inbox, str, str]] = []
@@ -788,9 +821,10 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         for inbox, typename, stream in inboxes:
             take(inbox, typename, stream, vlog, comp.counters)
         vlog.step(final=True)
-        log.info("stopping: %s", vlog.stats())
+        stats = vlog.stats()
+        log.info("stopping: %s", stats)
     finally:
-        close_recording(rec, out)
+        close_recording(rec, out, stats)
         if web_proc is not None:
             stop_web_viewer(web_proc)
         for inbox, _typename, _stream in inboxes:

@@ -6,6 +6,7 @@ Each component runs as its own OS process: `trundle run` starts them as `trundle
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -27,6 +28,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# Set before a command's module is imported (rerun reads RUST_LOG once, on import), unless the user set them.
+ENV_DEFAULTS: dict[str, dict[str, str]] = {
+    # the live viewer's file has no chunk index on purpose (tools.viewer.open_recording): silence rerun's warning
+    "view": {"RUST_LOG": "warn,re_log_encoding::rrd::file_sink=error"},
+}
+
+
 def usage() -> str:
     lines = ["usage: trundle COMMAND [--help] [options]", "", "commands:"]
     lines += [f"  {name:<13} {text}" for name, (_, text) in COMMANDS.items()]
@@ -43,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"trundle: unknown command '{name}'\n\n{usage()}", file=sys.stderr)
         return 2
+    for key, value in ENV_DEFAULTS.get(name, {}).items():
+        os.environ.setdefault(key, value)
     module = importlib.import_module(COMMANDS[name][0])
     return int(module.main(rest) or 0)
 
