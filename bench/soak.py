@@ -26,7 +26,8 @@ reads its recording. Per process it reports, and judges (`judge`, pure: the unit
   period) are shown beside them, and the misses are grouped into bursts (one process late alone, or the whole loop
   at once: a stall of the computer; the CPU time the hypervisor stole over the window is shown). The recorder and
   the viewer have no latency stages, only a loop whose skipped deadlines (`missed_deadlines` in their diagnostics)
-  are shown; planning and the launcher report nothing (n/a).
+  are shown; planning and the launcher report nothing (n/a). These are speed targets: the 60 s soak in `make test`
+  shows them and holds every stage only to `STALL_S`, control's staleness guard (`judge(timing=False)`).
 - Message loss, by the stamps every loop message carries (the encoder instant t_k it comes from):
   * robot/wheels/cmd: control's own record of what it sent (its `command_age` samples, one per command computed on
     fresh odometry: t_k = sample time - age) against what the recorder recorded (the MCAP's stamps), and against
@@ -83,6 +84,10 @@ MISS_S = 0.010  # [s] a latency sample above this is a deadline miss: the next e
 # Ages (the time since sensing, when a stage took its input) are not a stage's own deadline: a single one above MISS_S
 # is the host delaying a delivery (it comes with steal time), shown but judged by the p99 (as the busy-core target).
 AGE_STAGES = frozenset({"command_age", "frame_age", "odom_age"})
+# Without the timing targets (`judge(timing=False)`, the 60 s soak in `make test`: a shared, noisy machine times
+# nothing there) a stage may still never take longer than this: control's staleness guard, the first to stop the
+# wheels on a late input. A sample beyond it is a stall the robot would have felt, not a missed 10 ms deadline.
+STALL_S = Config().control.stale_periods / Config().control.rate_hz  # [s]
 ASK_S = 1.0  # [s] between asks for latency samples, one component at a time: each every 4 s, inside a ring's 5 min
 SERIES_S = 10.0  # [s] between RSS and fd samples of the series
 WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (see the module docstring)
@@ -187,8 +192,9 @@ class Figures:
     series: list[dict[str, Any]] = field(default_factory=list)  # [RSS, of it shm, fds, CPU ticks] every SERIES_S
 
 
-def judge(f: Figures) -> list[str]:
-    """Every target the figures miss, one line each (empty: all met)."""
+def judge(f: Figures, timing: bool = True) -> list[str]:
+    """Every target the figures miss, one line each (empty: all met). `timing` False leaves the 10 ms deadline
+    targets out (they are speed targets, for `make soak`); every stage is then held to STALL_S instead."""
     out: list[str] = []
     for name in f.missing:
         out.append(f"{name}: not running at the start of the window")
@@ -204,7 +210,11 @@ def judge(f: Figures) -> list[str]:
             out.append(f"{name}: {p.fds_end - p.fds_start} more open file descriptors ({p.fds_start} -> "
                        f"{p.fds_end}), more than {FD_SLACK}")
         for stage, s in p.stages.items():
-            if stage in AGE_STAGES:
+            if not timing:
+                if not s.max_ms <= 1000 * STALL_S:
+                    out.append(f"{name}: {stage} max {s.max_ms:.1f} ms, beyond control's staleness guard "
+                               f"({1000 * STALL_S:.0f} ms): a stall")
+            elif stage in AGE_STAGES:
                 if not s.p99_ms <= 1000 * MISS_S:
                     out.append(f"{name}: {stage} p99 {s.p99_ms:.1f} ms, above {1000 * MISS_S:.0f} ms ({s.over} of "
                                f"{s.n} samples above it, max {s.max_ms:.1f} ms)")
