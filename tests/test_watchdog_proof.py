@@ -23,10 +23,12 @@ from firmware_emu.watchdog import Watchdog
 from tests.test_e2e import free_port
 from tests.test_firmware_node import Lines
 from tools import watchdog_proof
+from tools.can_check import RATE_TOLERANCE
 from tools.watchdog_proof import (
     CLEAR_PERIODS,
     LISTEN_PERIODS,
     MARGIN_PERIODS,
+    SCALE_INTERVALS,
     SILENCE_SLACK,
     AxisProof,
     Beat,
@@ -96,6 +98,37 @@ def test_an_expiry_in_the_first_heartbeat_after_arming_and_one_at_the_deadline_p
     edge.heartbeat(Beat(T0 + 0.3, CLOSED, 0))
     edge.heartbeat(Beat(T0 + 0.6, IDLE, WATCHDOG))  # stamped exactly at the deadline: in time
     assert edge.phase is Phase.EXPIRED
+
+
+def test_heartbeats_steadily_slower_than_configured_stretch_the_deadline_as_far_as_the_rate_tolerance():
+    """The vcan VM's case: watchdog_timeout 1 s, heartbeats configured every 0.2 s but coming 11 % slower (an
+    emulator behind wall time, whose watchdog runs on the same clock), so the expiry shows past 1 + 3 x 0.2 s. Judged
+    in the axis's own time it is in time; an expiry as late with heartbeats on time, or heartbeats 30 % slow (beyond
+    the preflight's rate tolerance, where the stretch stops), is refused."""
+    timing = Timing(watchdog_timeout=1.0, heartbeat_period=0.2)
+
+    def proof_with(interval: float, expiry_beat: int) -> AxisProof:
+        """Heartbeats every `interval` from T0, armed just after the first, the expiry in beat `expiry_beat`."""
+        proof = AxisProof(0, "left", timing, T0)
+        proof.heartbeat(Beat(T0, IDLE, 0))
+        proof.armed(T0 + 0.01)
+        for k in range(1, expiry_beat):
+            proof.heartbeat(Beat(T0 + k * interval, CLOSED, 0))
+        proof.heartbeat(Beat(T0 + expiry_beat * interval, IDLE, WATCHDOG))
+        return proof
+
+    slow = proof_with(0.222, 8)  # 1.77 s after the last command
+    assert slow.time_scale() == pytest.approx(1.11) and slow.expiry_due() == pytest.approx(1.6 * 1.11)
+    assert slow.phase is Phase.EXPIRED
+    on_time = proof_with(0.2, 9)  # 1.79 s after
+    assert on_time.time_scale() == pytest.approx(1.0) and on_time.phase is Phase.REFUSED
+    assert on_time.problem is not None and "longer than configured" in on_time.problem
+    far = proof_with(0.26, 8)  # 2.07 s after; the stretch stops at 1 + RATE_TOLERANCE: due within 1.92 s
+    assert far.time_scale() == pytest.approx(1 + RATE_TOLERANCE) and far.phase is Phase.REFUSED
+    few = AxisProof(0, "left", timing, T0)  # too few intervals to say anything of the rate
+    for k in range(SCALE_INTERVALS):
+        few.heartbeat(Beat(T0 + 0.3 * k, IDLE, 0))
+    assert few.time_scale() == 1.0
 
 
 def test_no_expiry_by_the_deadline_refuses_names_the_node_and_what_to_set_and_wants_it_idle():

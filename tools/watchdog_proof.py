@@ -12,7 +12,9 @@ For both wheels' nodes (robot.left.node_id, robot.right.node_id):
    Set_Input_Vel 0, Set_Axis_State CLOSED_LOOP_CONTROL;
 3. send them nothing more (on an ODrive 0.5.x any CAN Simple message to an axis feeds its watchdog) and wait for a
    Heartbeat showing WATCHDOG_TIMER_EXPIRED, and no other error, in IDLE, stamped at most odrive.watchdog_timeout +
-   3 heartbeat periods after the last command (0.5 s at the defaults: 0.2 s and 0.1 s);
+   3 heartbeat periods after the last command (0.5 s at the defaults: 0.2 s and 0.1 s). Heartbeats coming steadily
+   slower than configured (the mean of more than 5 intervals) stretch that deadline as much, up to the preflight's
+   20 % rate tolerance: the watchdog runs on the same clock (an emulator behind wall time idles late by as much);
 4. send Clear_Errors and wait for a Heartbeat, stamped at most 3 heartbeat periods after it, showing no error, in
    IDLE. The axis is left so: the bridge arms it later, as without the proof. About 0.5 s in all at the defaults.
 
@@ -43,7 +45,7 @@ from typing import Any
 
 import can
 
-from tools.can_check import FLAGS, error_names, state_name
+from tools.can_check import FLAGS, RATE_TOLERANCE, error_names, state_name
 from trundle.canbus import describe, open_bus, send_frames
 from trundle.config import Config
 from trundle.odrive import protocol
@@ -54,6 +56,7 @@ log = logging.getLogger("watchdog-proof")
 LISTEN_PERIODS = 5  # heartbeat periods for each wheel's first Heartbeat
 MARGIN_PERIODS = 3  # beyond odrive.watchdog_timeout: the expiry, the Heartbeat after it, bus and scheduling slack
 CLEAR_PERIODS = 3  # heartbeat periods after Clear_Errors (or Set_Axis_State IDLE) for a Heartbeat showing it done
+SCALE_INTERVALS = 5  # heartbeat intervals seen, at least, before their mean may stretch the expiry's deadline
 SILENCE_SLACK = 0.5  # [s] by the clock past a deadline with no Heartbeat stamped beyond it: Heartbeats have stopped
 STAMP_SLACK = 1.0  # [s] a frame stamped further than this from its arrival is not on the wall clock: arrival is used
 RECV_SLICE = 0.1  # [s] longest single bus read
@@ -134,6 +137,7 @@ class AxisProof:
         self.phase = Phase.LISTEN
         self.problem: str | None = None
         self.beats = 0
+        self.first: Beat | None = None
         self.last: Beat | None = None
         self.armed_at: float | None = None  # the last arming command left
         self.cleared_at: float | None = None  # Clear_Errors left
@@ -181,13 +185,26 @@ class AxisProof:
             return self.started + self.timing.listen
         if self.phase is Phase.ARMED:
             assert self.armed_at is not None
-            return self.armed_at + self.timing.expiry_due
+            return self.armed_at + self.expiry_due()
         if self.phase is Phase.CLEARING:
             assert self.cleared_at is not None
             return self.cleared_at + self.timing.settle_due
         if self.phase is Phase.REFUSED and self.idle_at is not None and self.idle_confirmed is None:
             return self.idle_at + self.timing.settle_due
         return None
+
+    def time_scale(self) -> float:
+        """How much slower than configured this axis's Heartbeats come, 1 to 1 + RATE_TOLERANCE: its watchdog runs on
+        the same clock, so it idles that much later (an emulator behind wall time). Beyond the tolerance the preflight
+        refuses the rate, so a wrong heartbeat rate cannot stretch the bound further."""
+        if self.first is None or self.last is None or self.beats <= SCALE_INTERVALS:
+            return 1.0
+        interval = (self.last.stamp - self.first.stamp) / (self.beats - 1)
+        return min(max(interval / self.timing.heartbeat_period, 1.0), 1.0 + RATE_TOLERANCE)
+
+    def expiry_due(self) -> float:
+        """After the last command, the latest stamp of a Heartbeat showing the expiry, in this axis's time."""
+        return self.timing.expiry_due * self.time_scale()
 
     def wake_at(self) -> float | None:
         """By the clock, when this axis gives up on the Heartbeat it waits for."""
@@ -213,6 +230,7 @@ class AxisProof:
 
     def heartbeat(self, beat: Beat) -> None:
         self.beats += 1
+        self.first = self.first or beat
         self.last = beat
         if self.phase is Phase.LISTEN:
             self._first(beat)
@@ -240,18 +258,18 @@ class AxisProof:
             self.phase = Phase.READY
 
     def _while_armed(self, beat: Beat) -> None:
-        armed_at, timing = self._armed(), self.timing
+        armed_at, timing, expiry_due = self._armed(), self.timing, self.expiry_due()
         after = beat.stamp - armed_at
         expired = bool(beat.error & AxisError.WATCHDOG_TIMER_EXPIRED)
-        if beat.stamp > armed_at + timing.expiry_due:
+        if beat.stamp > armed_at + expiry_due:
             if expired:
                 self._refuse(f"WATCHDOG_TIMER_EXPIRED only in a heartbeat {after:.2f} s after the last command, "
                              f"later than odrive.watchdog_timeout = {timing.watchdog_timeout:g} s allows (due within "
-                             f"{timing.expiry_due:.2f} s): its watchdog_timeout is longer than configured. "
+                             f"{expiry_due:.2f} s): its watchdog_timeout is longer than configured. "
                              + self._what_to_set())
             elif self.closed_seen:
                 self._refuse(f"still in {state_name(beat.state)} {after:.2f} s after the last command, with no "
-                             f"WATCHDOG_TIMER_EXPIRED (due within {timing.expiry_due:.2f} s): its watchdog is off, so "
+                             f"WATCHDOG_TIMER_EXPIRED (due within {expiry_due:.2f} s): its watchdog is off, so "
                              "a dead host would leave this wheel driving. " + self._what_to_set())
             else:
                 self._refuse(f"did not enter CLOSED_LOOP_CONTROL when armed at zero velocity (heartbeat {after:.2f} s "
@@ -309,8 +327,10 @@ class AxisProof:
         if self.phase is Phase.PROVEN:
             assert self.expiry is not None
             lo, hi = self.expiry
+            slow = self.time_scale()
+            late = f"; its heartbeats {100 * (slow - 1):.0f} % slower than configured" if slow > 1.005 else ""
             return (f"proven: armed at zero velocity, idled by its watchdog {lo:.2f}-{hi:.2f} s after the last "
-                    "command (WATCHDOG_TIMER_EXPIRED), error cleared, IDLE")
+                    f"command (WATCHDOG_TIMER_EXPIRED), error cleared, IDLE{late}")
         if self.phase is Phase.READY:
             return "heard, IDLE, no error; not armed: the other wheel was refused"
         if self.phase is not Phase.REFUSED:
@@ -326,7 +346,8 @@ class AxisProof:
     def to_dict(self) -> dict[str, Any]:
         return {"node_id": self.node_id, "wheel": self.wheel, "phase": self.phase.value, "problem": self.problem,
                 "expired_after_s": list(self.expiry) if self.expiry else None, "heartbeats": self.beats,
-                "put_idle": self.idle_at is not None, "idle_confirmed": self.idle_confirmed}
+                "time_scale": self.time_scale(), "put_idle": self.idle_at is not None,
+                "idle_confirmed": self.idle_confirmed}
 
 
 @dataclass
