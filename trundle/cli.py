@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "can": ("tools.can_check", "CAN bus preflight (check: nodes heard, axis state, errors, rates; refuses to arm)"),
     "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
     "view": ("tools.viewer", "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
+    "router": ("tools.router", "the Zenoh router that joins hosts (robot and base station), on router.listen"),
     "topics": ("trundle.topics_cli", "print the table of topics"),
 }
 

@@ -256,8 +256,19 @@ class RealtimeConfig:
 
 
 @dataclass
+class RouterConfig:
+    # `trundle router`: a Zenoh router (a router-mode session of eclipse-zenoh) that sessions on other hosts reach,
+    # e.g. the robot and its base station. Loopback by default; an address other machines reach needs allow_remote.
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7448"])
+    # Other routers to connect to (a chain of routers between sites).
+    connect: list[str] = field(default_factory=list)
+    allow_remote: bool = False
+
+
+@dataclass
 class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    router: RouterConfig = field(default_factory=RouterConfig)
     can: CanConfig = field(default_factory=CanConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     odrive: OdriveConfig = field(default_factory=OdriveConfig)
@@ -372,6 +383,12 @@ def validate(cfg: Config) -> None:
     if not cfg.zenoh.allow_remote and not is_loopback_endpoint(cfg.zenoh.endpoint):
         raise ConfigError(f"zenoh.endpoint '{cfg.zenoh.endpoint}' is not on loopback: every process of the stack "
                           "would listen where other machines reach it; set zenoh.allow_remote = true if that is meant")
+    if not cfg.router.listen:
+        raise ConfigError("router.listen is empty: a router needs an endpoint to listen on, e.g. tcp/127.0.0.1:7448")
+    for endpoint in cfg.router.listen:
+        if not cfg.router.allow_remote and not is_loopback_endpoint(endpoint):
+            raise ConfigError(f"router.listen '{endpoint}' is not on loopback: the router would accept sessions from "
+                              "other machines; set router.allow_remote = true if that is meant")
     positive = {
         "robot.wheel_radius": cfg.robot.wheel_radius,
         "robot.wheel_separation": cfg.robot.wheel_separation,
