@@ -32,7 +32,16 @@ from bridge.count_guard import CountGuard
 from bridge.wheel_state import LEFT, RIGHT, AxisUnits, WheelPairer
 from trundle.config import Config
 from trundle.odrive import protocol
-from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, InputMode, ProtocolError
+from trundle.odrive.protocol import (
+    AxisError,
+    AxisState,
+    Cmd,
+    ControlMode,
+    InputMode,
+    ProtocolError,
+    error_names,
+    state_name,
+)
 
 JOINTS = ("left_wheel_joint", "right_wheel_joint")  # = trundle.topics.WHEEL_JOINTS, the order of every message
 CAUGHT_UP_AFTER = 5.0  # [s] of frames in time before falling behind again counts as a new episode
@@ -89,21 +98,6 @@ class Decoded(NamedTuple):
     notes: list[Note]
 
 
-def describe_errors(axis_error: int) -> str:
-    if axis_error == 0:
-        return "no error"
-    names = [flag.name for flag in AxisError if flag and axis_error & flag and flag.name]
-    rest = axis_error & ~sum(int(f) for f in AxisError)
-    if rest:
-        names.append(f"0x{rest:X}")
-    return "|".join(names)
-
-
-def axis_state_name(state: int) -> str:
-    try:
-        return AxisState(state).name
-    except ValueError:
-        return f"state {state}"
 
 
 class BridgeCore:
@@ -237,8 +231,8 @@ class BridgeCore:
             return
         down = [s for s in (LEFT, RIGHT) if not self.closed_loop(s)]
         if down and self.stall is None:
-            self.stall = self.last_stall = "; ".join(f"{JOINTS[s]} {axis_state_name(self.axis_state[s])}, "
-                                                     f"{describe_errors(self.axis_error[s])}" for s in down)
+            self.stall = self.last_stall = "; ".join(f"{JOINTS[s]} {state_name(self.axis_state[s])}, "
+                                                     f"{error_names(self.axis_error[s], sep='|')}" for s in down)
             policy = self.cfg.bridge.rearm
             then = ("re-arming once fresh commands flow (bridge.rearm = watchdog) if the watchdog expiry is its only "
                     "error" if policy == "watchdog" else "not re-arming (bridge.rearm = never): restart the bridge")
@@ -272,9 +266,9 @@ class BridgeCore:
                 if side not in self.refused:
                     self.refused.add(side)
                     notes.append(self._note("error", "", f"not re-arming {JOINTS[side]} (node {node}): "
-                                                   f"{describe_errors(error)} needs a look (only a watchdog expiry "
-                                                   "is re-armed); once someone clears it (Clear_Errors) the bridge "
-                                                   "re-arms"))
+                                                   f"{error_names(error, sep='|')} needs a look (only a watchdog "
+                                                   "expiry is re-armed); once someone clears it (Clear_Errors) the "
+                                                   "bridge re-arms"))
                 continue
             if now - self.rearm_since > self.cfg.bridge.startup_timeout:
                 self.gave_up.add(side)
@@ -283,7 +277,7 @@ class BridgeCore:
                                                "giving up; restart the bridge"))
                 continue
             notes.append(self._note("info", "rearms", f"re-arming {JOINTS[side]} (node {node}): "
-                                                f"{axis_state_name(self.axis_state[side])}, {describe_errors(error)}"))
+                                                f"{state_name(self.axis_state[side])}, {error_names(error, sep='|')}"))
             out += self.arm_frames(side)
         if waiting and not out:  # an estop waits for a person: bridge.startup_timeout runs from when it is cleared
             self.rearm_since = None
@@ -406,8 +400,8 @@ class BridgeCore:
         self.heartbeat_seen = True
         if changed and axis_error:
             out.notes.append(self._note("error", "axis_faults", f"{JOINTS[side]} (node {self.nodes[side]}) reports "
-                                                          f"{describe_errors(axis_error)}, state "
-                                                          f"{axis_state_name(axis_state)}"))
+                                                          f"{error_names(axis_error, sep='|')}, state "
+                                                          f"{state_name(axis_state)}"))
         out.statuses.append(AxisStatus(side, stamp, axis_error, axis_state,
                                        {"motor_error_flag": int(s["Motor_Error_Flag"]),
                                         "encoder_error_flag": int(s["Encoder_Error_Flag"]),

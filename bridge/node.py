@@ -42,7 +42,7 @@ from typing import Any
 
 import can
 
-from bridge.core import LEFT, RIGHT, BridgeCore, Decoded, Note, Out, axis_state_name, describe_errors
+from bridge.core import LEFT, RIGHT, BridgeCore, Decoded, Note, Out
 from bridge.frame_log import FrameLog
 from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames, wire
@@ -52,7 +52,7 @@ from trundle.component import Component, add_can_args, run_main
 from trundle.config import Config
 from trundle.fast_cdr import JointCommand, JointStateCdr, WheelTicksCdr, joint_command
 from trundle.log_budget import LogBudget
-from trundle.odrive.protocol import AxisState
+from trundle.odrive.protocol import AxisState, error_names, state_name
 
 log = logging.getLogger("bridge")
 
@@ -213,7 +213,7 @@ class Bridge:
                 closed = st.state == AxisState.CLOSED_LOOP_CONTROL
                 level = msgs.ERROR if st.error else (msgs.OK if closed else msgs.WARN)
                 statuses.append((level, topics.WHEEL_JOINTS[st.side],
-                                 f"{axis_state_name(st.state)}, {describe_errors(st.error)}",
+                                 f"{state_name(st.state)}, {error_names(st.error, sep='|')}",
                                  f"odrive node {self.core.nodes[st.side]}",
                                  {"axis_state": st.state, "axis_error": f"0x{st.error:08X}", **st.flags}))
             self.pub_status.put(msgs.diagnostic_array(max(st.stamp for st in d.statuses), statuses))
@@ -299,8 +299,8 @@ class Bridge:
                     if core.closed_loop(side):
                         continue
                     log.error("%s (node %d) did not reach CLOSED_LOOP_CONTROL: %s, %s", topics.WHEEL_JOINTS[side],
-                              core.nodes[side], axis_state_name(core.axis_state[side]),
-                              describe_errors(core.axis_error[side]))
+                              core.nodes[side], state_name(core.axis_state[side]),
+                              error_names(core.axis_error[side], sep="|"))
                 if not core.heartbeat_seen:
                     log.error("no heartbeat at all on %s/%s: is the controller powered and the bus configured "
                               "(can.interface, can.channel, robot.*.node_id)?", cfg.can.interface, cfg.can.channel)

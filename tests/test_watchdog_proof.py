@@ -23,7 +23,6 @@ from firmware_emu.watchdog import Watchdog
 from tests.test_e2e import free_port
 from tests.test_firmware_node import Lines
 from tools import watchdog_proof
-from tools.can_check import RATE_TOLERANCE
 from tools.watchdog_proof import (
     CLEAR_PERIODS,
     LISTEN_PERIODS,
@@ -38,7 +37,7 @@ from tools.watchdog_proof import (
 from trundle.canbus import open_bus
 from trundle.config import CanConfig, Config, EmulatorConfig, ZenohConfig, load_config
 from trundle.odrive import protocol
-from trundle.odrive.protocol import AxisError, AxisState, Cmd
+from trundle.odrive.protocol import RATE_TOLERANCE, AxisError, AxisState, Cmd
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUNDLE = [sys.executable, "-m", "trundle"]

@@ -36,13 +36,19 @@ from trundle.canbus import describe, open_bus
 from trundle.component import add_can_args, add_common_args, parse_config
 from trundle.config import Config
 from trundle.odrive import protocol
-from trundle.odrive.protocol import AxisError, AxisState, Cmd, ProtocolError
+from trundle.odrive.protocol import (
+    FLAGS,
+    RATE_TOLERANCE,
+    AxisState,
+    Cmd,
+    ProtocolError,
+    error_names,
+    state_name,
+)
 
 log = logging.getLogger("can-check")
 
-RATE_TOLERANCE = 0.2  # a rate within +-20 % of the configured one passes
 ARMABLE = (AxisState.IDLE, AxisState.CLOSED_LOOP_CONTROL)
-FLAGS = ("Motor_Error_Flag", "Encoder_Error_Flag", "Controller_Error_Flag")
 
 
 @dataclass
@@ -83,21 +89,6 @@ class Report:
         return not self.problems
 
 
-def state_name(state: int | None) -> str:
-    if state is None:
-        return "no heartbeat"
-    try:
-        return AxisState(state).name
-    except ValueError:
-        return f"state {state}"
-
-
-def error_names(error: int) -> str:
-    if not error:
-        return "no error"
-    names = [e.name for e in AxisError if e and error & e]
-    unknown = error & ~sum(int(e) for e in AxisError)
-    return " | ".join(names + ([f"0x{unknown:X}"] if unknown else []))
 
 
 def judge(nodes: dict[int, Node], cfg: Config, duration: float) -> list[str]:

@@ -45,11 +45,21 @@ from typing import Any
 
 import can
 
-from tools.can_check import FLAGS, RATE_TOLERANCE, error_names, state_name
 from trundle.canbus import describe, open_bus, send_frames
 from trundle.config import Config
 from trundle.odrive import protocol
-from trundle.odrive.protocol import AxisError, AxisState, Cmd, ControlMode, InputMode, ProtocolError
+from trundle.odrive.protocol import (
+    FLAGS,
+    RATE_TOLERANCE,
+    AxisError,
+    AxisState,
+    Cmd,
+    ControlMode,
+    InputMode,
+    ProtocolError,
+    error_names,
+    state_name,
+)
 
 log = logging.getLogger("watchdog-proof")
 

@@ -205,3 +205,27 @@ def decode(arb_id: int, data: bytes, is_rtr: bool = False, is_extended: bool = F
 
 def finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+# ---- status in words: heartbeats as the preflight, the watchdog proof and the bridge log them ----------------------
+
+FLAGS = ("Motor_Error_Flag", "Encoder_Error_Flag", "Controller_Error_Flag")  # the Heartbeat's error flag signals
+RATE_TOLERANCE = 0.2  # a controller's message rate within +-20 % of the configured one passes the preflight
+
+
+def state_name(state: int | None) -> str:
+    if state is None:
+        return "no heartbeat"
+    try:
+        return AxisState(state).name
+    except ValueError:
+        return f"state {state}"
+
+
+def error_names(error: int, sep: str = " | ") -> str:
+    """The AxisError flags set in `error` by name (unknown bits in hex), or "no error"."""
+    if not error:
+        return "no error"
+    names = [e.name for e in AxisError if e and error & e and e.name]
+    unknown = error & ~sum(int(e) for e in AxisError)
+    return sep.join(names + ([f"0x{unknown:X}"] if unknown else []))
