@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import math
+import signal
 import socket
+import subprocess
+import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +18,9 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D
+from tests.test_e2e import free_port
+from tests.test_firmware_node import Lines
+from tests.test_router import listening_addresses
 from tools import viewer
 from trundle import msgs, topics
 from trundle.transport import Counter
@@ -373,3 +381,33 @@ def test_reference_footprint_control_error_overruns_and_the_text_log_are_logged(
     np.testing.assert_allclose(err, [0.25, 0.2, 0.15, 0.1, 0.05])
     _, overruns = _scalars(store, "/" + viewer.OVERRUNS + "/bridge")
     np.testing.assert_allclose(overruns, [0, 1, 2, 3, 4])
+
+
+def test_live_web_mode_serves_on_loopback_only_and_stops_cleanly(tmp_path: Path):
+    """`trundle view --web` live, as a process: the gRPC relay (RelayServerSink, its history bounded) and the
+    bundled web viewer both listen on 127.0.0.1 alone, the page is served, and SIGTERM leaves a cleanly closed file."""
+    out, web, grpc = tmp_path / "live.rrd", free_port(), free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "trundle", "view", "--out", str(out), "--web", "--web-port",
+                             str(web), "--grpc-port", str(grpc), "--web-history", "16MiB", "--zenoh",
+                             f"tcp/127.0.0.1:{free_port()}"], text=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        lines = Lines(proc)
+        lines.wait_for(f"web viewer on http://127.0.0.1:{web}", 60.0)
+        deadline, page = time.monotonic() + 30.0, b""
+        while time.monotonic() < deadline and not page:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2.0) as r:
+                    page = r.read()
+            except OSError:
+                time.sleep(0.3)  # the web server is still starting: ask again
+        assert b"<html" in page.lower()
+        assert listening_addresses(web) == {"0100007F"} and listening_addresses(grpc) == {"0100007F"}
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert viewer.closed_stats(out) is not None
+
