@@ -103,13 +103,18 @@ def main() -> int:
               f"{1000 * median(s, 'odom_to_command_p99')[0]:14.2f} {'yes' if not keeps[rate] else 'NO':>9}")
     ok = [r for r in sorted(rows) if not keeps[r]]
     failing = [r for r in sorted(rows) if keeps[r]]
-    first_fail = failing[0] if failing else None
-    if first_fail is None:
+    if not failing:
         print(f"the stack keeps up at every rate tried, up to {max(rows):.0f} Hz")
     else:
-        below = [r for r in ok if r < first_fail]
-        print(f"the stack keeps up to {max(below):.0f} Hz" if below else "the stack keeps up at no rate tried")
-        print(f"it stops keeping up at {first_fail:.0f} Hz: " + "; ".join(keeps[first_fail]))
+        # Each rate is judged alone and the verdicts need not be monotonic in R (one run measured sensing->actuation
+        # p99 above 5 ms at 50 and 100 Hz and below it at 200-500 Hz), so the rates kept are listed, not assumed to
+        # be those below the first miss.
+        print("the stack keeps up at " + (", ".join(f"{r:.0f}" for r in ok) + " Hz" if ok else "no rate tried"))
+        above = [r for r in failing if not ok or r > max(ok)]
+        if above:
+            print(f"it stops keeping up at {above[0]:.0f} Hz: " + "; ".join(keeps[above[0]]))
+        for r in (r for r in failing if r not in above):
+            print(f"  also short at {r:.0f} Hz: " + "; ".join(keeps[r]))
     out = ROOT / "runs" / "bench" / "scaling.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"runs": RUNS, "window_s": WINDOW,
