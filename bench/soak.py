@@ -75,7 +75,7 @@ from trundle import msgs, topics
 from trundle.canbus import wire
 from trundle.config import Config
 from trundle.latency import summary
-from trundle.transport import Counter, Newest, Publisher, _zenoh_config, stats_key
+from trundle.transport import Counter, Newest, Publisher, stats_key, zenoh_config
 
 DEFAULT_DURATION = 600.0  # [s] of the measuring window
 RSS_GROWTH = 0.05  # at most this growth of RSS over the window
@@ -308,7 +308,7 @@ def observer_session(endpoint: str) -> Any:
     page; the latency samples the soak asks for are tens of kB, so with shared memory every component answering
     would grow a pool (+16-28 MB RSS, a /dev/shm fd and, at the first answers, 15-30 ms stalls, measured) for the
     soak alone. Without it on this side, the link to the soak carries them inline."""
-    conf = _zenoh_config([f"{endpoint.split('/', 1)[0]}/127.0.0.1:0"], [endpoint])
+    conf = zenoh_config([f"{endpoint.split('/', 1)[0]}/127.0.0.1:0"], [endpoint])
     conf.insert_json5("transport/shared_memory/enabled", "false")
     return zenoh.open(conf)
 

@@ -98,8 +98,6 @@ class Decoded(NamedTuple):
     notes: list[Note]
 
 
-
-
 class BridgeCore:
     def __init__(self, cfg: Config) -> None:
         robot, b = cfg.robot, cfg.bridge

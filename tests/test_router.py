@@ -20,6 +20,7 @@ from tests.test_e2e import free_port, processes_mentioning
 from tests.test_firmware_node import Lines
 from tools.router import router_config
 from trundle.config import ConfigError, load_config
+from trundle.transport import zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT = 30.0  # [s] for the router to listen (a Python start and a Zenoh session on a busy machine)
@@ -27,11 +28,7 @@ START_TIMEOUT = 30.0  # [s] for the router to listen (a Python start and a Zenoh
 
 def client(endpoint: str) -> zenoh.Session:
     """A client-mode session that reaches the others only through the router at `endpoint`."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("client"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return zenoh.open(conf)
+    return zenoh.open(zenoh_config([], [endpoint], mode="client"))
 
 
 @contextmanager

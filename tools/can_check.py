@@ -89,8 +89,6 @@ class Report:
         return not self.problems
 
 
-
-
 def judge(nodes: dict[int, Node], cfg: Config, duration: float) -> list[str]:
     """What is off for the stack to arm these controllers (empty: ready)."""
     problems = []

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import threading
 
@@ -19,6 +18,7 @@ import zenoh
 
 from trundle.component import run_main, stop_on_signals
 from trundle.config import Config, ConfigError, validate
+from trundle.transport import zenoh_config
 
 log = logging.getLogger("router")
 
@@ -26,13 +26,9 @@ LOOK_S = 1.0  # [s] between looks at the routers and peers linked to this one
 
 
 def router_config(listen: list[str], connect: list[str]) -> zenoh.Config:
-    """A router-mode session's config: listen and connect where configured, no multicast scouting."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    return conf
+    """A router-mode session's config: the stack's own (no multicast scouting, its link queues), listening and
+    connecting where configured."""
+    return zenoh_config(list(listen), list(connect), mode="router")
 
 
 def linked(session: zenoh.Session) -> list[str]:

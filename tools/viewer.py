@@ -748,7 +748,7 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
         vlog = ViewerLog(rec, Counter(), recorded_odom_origin(path, cfg), wheel_separation=cfg.robot.wheel_separation)
         fed = log_file(vlog, path, cfg.robot.namespace, stop)
         stats = {**vlog.stats(), "messages": fed}
-        log.info("logged %d messages of %s: %s", fed, path, vlog.stats())
+        log.info("logged %d messages of %s: %s", fed, path, stats)
         if web_proc is not None:
             log.info("web viewer on http://%s:%d; Ctrl-C to stop", LOOPBACK, args.web_port)
             while not stop.wait(0.5) and web_proc.poll() is None:

@@ -37,7 +37,7 @@ CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answer
 STATS_PREFIX = "_stats"  # <namespace>/_stats/<component>: a queryable answering its latency samples as JSON
 
 
-TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see _zenoh_config
+TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see zenoh_config
 # Zenoh's runtimes (receive with two worker threads, transmit, acceptor, network, application) each woke for every
 # delivery or put: one thread running them all does the same work with a third of the wake-ups. Read once, when the
 # process opens its first session; a ZENOH_RUNTIME set by the user wins.
@@ -45,9 +45,10 @@ ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: 
                 "app: (handover: rx))"
 
 
-def _zenoh_config(listen: list[str], connect: list[str]) -> zenoh.Config:
+def zenoh_config(listen: list[str], connect: list[str], mode: str = "peer") -> zenoh.Config:
+    """The Zenoh config of every session of the stack (peer), of `trundle router` (router) and of a client."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
@@ -81,7 +82,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
     ephemeral = f"{proto}/{endpoint_host(cfg.endpoint)}:0"
     if rendezvous:
         try:
-            return zenoh.open(_zenoh_config([cfg.endpoint], list(cfg.connect)))
+            return zenoh.open(zenoh_config([cfg.endpoint], list(cfg.connect)))
         except zenoh.ZError as exc:
             if "in use" not in str(exc):
                 raise
@@ -90,7 +91,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
                     f"{cfg.endpoint} is already in use (another stack running?); stop it or choose another endpoint, "
                     "e.g. --zenoh tcp/127.0.0.1:7450"
                 ) from None
-    return zenoh.open(_zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect]))
+    return zenoh.open(zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect]))
 
 
 def encoding_for(typename: str) -> zenoh.Encoding:
