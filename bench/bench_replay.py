@@ -89,7 +89,7 @@ def synthesize(path: Path, duration: float = DURATION) -> int:
 
     events = []
     for topic, sim, count in MIX:
-        key = topics.sim_key(topic) if sim else topics.robot_key(NS, topic)
+        key = topics.sim_key(topic, NS) if sim else topics.robot_key(NS, topic)
         offset = (zlib.crc32(topic.key.encode()) % 1000) * 1e-6  # topics do not all tick at the same instant
         for i in range(count):
             t = T0 + offset + i * duration / count
@@ -152,7 +152,7 @@ def bench_decode(path: Path) -> tuple[float, float, float, float]:
     from tools.log_columns import read_columns
     from tools.mcap_log import iter_decoded
 
-    keys = [topics.sim_key(t) if sim else topics.robot_key(NS, t) for t, sim, _n in MIX]
+    keys = [topics.sim_key(t, NS) if sim else topics.robot_key(NS, t) for t, sim, _n in MIX]
 
     def raw() -> int:
         with open(path, "rb") as f:

@@ -35,7 +35,7 @@ def heartbeats() -> list[can.Message]:
 
 
 def send(endpoint: str, rate: float, seconds: float) -> int:
-    bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)
+    bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=endpoint)
     robot = frames(0) + frames(1)
     others = [m for node in range(2, 10) for m in frames(node)]
     beat = heartbeats()
@@ -69,7 +69,7 @@ def send(endpoint: str, rate: float, seconds: float) -> int:
 
 
 def count(endpoint: str, seconds: float) -> int:
-    bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)
+    bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=endpoint)
     print("ready", flush=True)
     received, first, last = 0, 0.0, 0.0
     deadline = time.monotonic() + seconds

@@ -39,7 +39,7 @@ reads its recording. Per process it reports, and judges (`judge`, pure: the unit
     `rx_frames` from their last diagnostics (the bridge stops first, so nothing is in flight at the end; the few
     bring-up frames it sends before the emulator's bus subscription has reached it, and sends again until both axes
     are up, are in the difference), the recorded raw-frame mirror robot/can/tx against `tx_frames`, and gaps in the
-    10 ms grids of robot/wheels/ticks, robot/odom and sim/ground_truth and in robot/cmd_vel's 20 ms periods.
+    10 ms grids of robot/wheels/ticks, robot/odom and sim/robot/ground_truth and in robot/cmd_vel's 20 ms periods.
 - No component restarted or died, and no process of the stack is left once it is stopped.
 
 `python -m bench soak --duration 600` (`make soak SOAK_S=600`) prints one table and writes runs/soak/soak.json (and
@@ -441,7 +441,7 @@ class Driver:
         self.status = Newest(session, topics.robot_key(NS, topics.CONTROL_STATUS), topics.CONTROL_STATUS.type,
                              counters)
         self.planned = Newest(session, topics.robot_key(NS, topics.PLANNED_GOAL), topics.PLANNED_GOAL.type, counters)
-        self.truth = Newest(session, topics.sim_key(topics.GROUND_TRUTH), topics.GROUND_TRUTH.type, counters)
+        self.truth = Newest(session, topics.sim_key(topics.GROUND_TRUTH, NS), topics.GROUND_TRUTH.type, counters)
         self.pause = threading.Event()  # never set: its wait() is the pause between looks
 
     def control(self) -> tuple[str, int | None]:
@@ -531,7 +531,7 @@ def mirrored_frames(paths: list[Path]) -> int:
 def loss_figures(stats: Stats, paths: list[Path], t0: float, t1: float, diag_end: dict[str, dict[str, str]],
                  info: dict[str, Any]) -> list[Loss]:
     keys = {"cmd": topics.robot_key(NS, topics.WHEEL_CMD), "ticks": topics.robot_key(NS, topics.WHEEL_TICKS),
-            "odom": topics.robot_key(NS, topics.ODOM), "truth": topics.sim_key(topics.GROUND_TRUTH),
+            "odom": topics.robot_key(NS, topics.ODOM), "truth": topics.sim_key(topics.GROUND_TRUTH, NS),
             "cmd_vel": topics.robot_key(NS, topics.CMD_VEL)}
     rec = recorded_stamps(paths, list(keys.values()))
     sent = stats.stamps("control", "command_age")

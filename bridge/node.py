@@ -323,7 +323,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
         log.info("writing every raw frame to %s", cfg.bridge.can_log)
     comp = Component("bridge", cfg)
     try:
-        bus = open_bus(cfg.can, cfg.zenoh, session=comp.session)
+        bus = open_bus(cfg.can, cfg.zenoh, session=comp.session, namespace=cfg.robot.namespace)
     except can.CanError as exc:
         log.error("%s", exc)
         comp.close()

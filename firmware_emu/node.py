@@ -52,7 +52,7 @@ On the CAN bus it answers like the real controller: Heartbeat every odrive.heart
 Get_Encoder_Count every odrive.encoder_period per axis, RTR requests, Set_Axis_State / Set_Controller_Mode /
 Set_Input_Vel / Set_Limits / Estop / Clear_Errors / Reboot, and the velocity watchdog (odrive.watchdog_timeout).
 Node ids come from robot.left.node_id and robot.right.node_id. The plant's ground truth (nav_msgs/Odometry, frame
-world) is published on Zenoh under sim/ground_truth, which the stack never reads."""
+world) is published on Zenoh under sim/<namespace>/ground_truth, which the stack never reads."""
 
 EPILOG = """\
 bus selection:
@@ -165,7 +165,7 @@ class Emulator:
         self.outputs += 1
 
     def ground_truth(self, now: float) -> bytes:
-        """sim/ground_truth (nav_msgs/Odometry, CDR) of the plant at sim time `now`."""
+        """sim/<namespace>/ground_truth (nav_msgs/Odometry, CDR) of the plant at sim time `now`."""
         pose, twist = self.fw.plant.pose, self.fw.plant.twist
         return self.truth_cdr.encode(self.wall0 + now, pose.x, pose.y, pose.theta, twist.v, twist.omega)
 
@@ -268,7 +268,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         log.error("cannot open the Zenoh session on %s: %s", cfg.zenoh.endpoint, exc)
         return 1
     try:
-        bus = open_bus(cfg.can, cfg.zenoh, session=comp.session)
+        bus = open_bus(cfg.can, cfg.zenoh, session=comp.session, namespace=cfg.robot.namespace)
     except Exception as exc:
         log.error("cannot open CAN bus (interface '%s', channel '%s'): %s", cfg.can.interface, cfg.can.channel, exc)
         comp.close()
@@ -277,7 +277,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
              getattr(bus, "channel_info", "?"), cfg.robot.left.node_id, cfg.robot.right.node_id)
     log.info("loop %.0f Hz, heartbeat every %g s, encoder frames every %g s, ground truth %.0f Hz on %s, "
              "watchdog %g s", emu.rate_hz, cfg.odrive.heartbeat_period, cfg.odrive.encoder_period,
-             emu.ground_truth_rate_hz, topics.sim_key(topics.GROUND_TRUTH), cfg.odrive.watchdog_timeout)
+             emu.ground_truth_rate_hz, topics.sim_key(topics.GROUND_TRUTH, cfg.robot.namespace),
+             cfg.odrive.watchdog_timeout)
     emulator = Emulator(cfg, comp, bus, Firmware(cfg))
     try:
         emulator.run(args.duration)

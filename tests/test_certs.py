@@ -18,7 +18,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from tests.test_e2e import free_port
 from tools import certs
 from tools.router import router_config
-from trundle.transport import zenoh_config
+from trundle.transport import tls_config, zenoh_config
 
 WAIT_S = 20.0  # [s] for a subscription to reach a publisher through the router
 
@@ -54,7 +54,7 @@ def test_the_ca_signs_one_certificate_per_role_named_by_its_cn_with_private_keys
 def tls_session(mode: str, endpoints: list[str], certs_dir: Path | None, role: str) -> zenoh.Session:
     conf = router_config(endpoints, []) if mode == "router" else zenoh_config([], endpoints, mode=mode)
     if certs_dir is not None:
-        certs.tls_config(conf, certs_dir, role)
+        tls_config(conf, str(certs_dir), role)
     return zenoh.open(conf)
 
 
@@ -84,7 +84,7 @@ def test_zenoh_mutual_tls_admits_role_certificates_and_refuses_a_client_without_
         other = tmp_path / "other"  # a certificate from another CA: refused as well
         certs.write_certs(other, ["robot"], [])
         with pytest.raises(zenoh.ZError):
-            conf = certs.tls_config(zenoh_config([], [endpoint], mode="client"), other, "robot")
+            conf = tls_config(zenoh_config([], [endpoint], mode="client"), str(other), "robot")
             conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(tmp_path / "ca.crt")))
             zenoh.open(conf)
     finally:

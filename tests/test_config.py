@@ -47,6 +47,9 @@ def test_tables_merge_key_by_key():
     ('launcher.respawn=["control", "firmware"]', "launcher.respawn names ['firmware']"),
     ("launcher.max_respawns=-1", "launcher.max_respawns must be >= 0"),
     ("launcher.respawn_delay=0", "'launcher.respawn_delay' must be > 0"),
+    ('launcher.components=["emu", "bridge", "localization"]', "the real-time loop runs on one computer"),
+    ('launcher.components=["planning", "planner"]', "distinct names from"),
+    ('zenoh.mode="router"', "zenoh.mode must be peer or client"),
 ])
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -70,3 +73,18 @@ def test_loopback_endpoints_need_no_opt_in_and_a_remote_one_is_taken_when_allowe
         assert load_config(None, [f'zenoh.endpoint="{endpoint}"']).zenoh.endpoint == endpoint
     cfg = load_config(None, ['zenoh.endpoint="tcp/0.0.0.0:7447"', "zenoh.allow_remote=true"])
     assert cfg.zenoh.endpoint == "tcp/0.0.0.0:7447"
+
+
+def test_the_shipped_roles_split_the_components_and_keep_the_loop_on_the_robot():
+    from trundle.config import REALTIME_LOOP, role_profile
+
+    robot = load_config(base=role_profile("robot"))
+    base = load_config(base=role_profile("base"))
+    assert set(REALTIME_LOOP) <= set(robot.launcher.components) and not robot.launcher.drive
+    assert not set(REALTIME_LOOP) & set(base.launcher.components) and base.launcher.drive
+    assert "planning" in base.launcher.components and "record" in base.launcher.components
+    assert base.zenoh.mode == "client" and base.zenoh.connect and robot.zenoh.connect  # both join a router
+    everything = load_config(base=role_profile("all") or None)
+    assert set(everything.launcher.components) == set(robot.launcher.components) | set(base.launcher.components)
+    with pytest.raises(ConfigError, match="role must be one of"):
+        role_profile("drone")

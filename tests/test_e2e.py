@@ -98,7 +98,7 @@ def recorded(run_result):
 
 
 def test_mcap_holds_every_topic_decoded(recorded):
-    expected = {f"/robot/{t.key}" for t in topics.ROBOT_TOPICS} | {f"/sim/{t.key}" for t in topics.SIM_TOPICS}
+    expected = {f"/robot/{t.key}" for t in topics.ROBOT_TOPICS} | {f"/sim/robot/{t.key}" for t in topics.SIM_TOPICS}
     expected.discard(f"/robot/{topics.REFERENCE_PATH.key}")  # a goal run sends none; the scenario runs do
     expected.discard(f"/robot/{topics.REFERENCE.key}")  # the default regulator tracks no trajectory; trackers do
     missing = expected - set(recorded)
@@ -114,7 +114,7 @@ def test_mcap_holds_every_topic_decoded(recorded):
 def test_ground_truth_ends_at_the_goal(run_result, recorded):
     _, _, run_dirs = run_result
     goal = json.loads((run_dirs[0] / "config.json").read_text())["scenario"]["goal"]
-    final = recorded["/sim/ground_truth"][-1][1].pose.pose
+    final = recorded["/sim/robot/ground_truth"][-1][1].pose.pose
     err = math.hypot(final.position.x - goal[0], final.position.y - goal[1])
     heading = abs(math.remainder(yaw(final.orientation) - goal[2], 2 * math.pi))
     assert err < 0.05, f"final position error {err:.4f} m"
@@ -127,7 +127,7 @@ def test_odometry_agrees_with_ground_truth(recorded):
                 for _, m in recorded[topic]]
         return np.array(rows)
 
-    truth, odom = series("/sim/ground_truth"), series("/robot/odom")
+    truth, odom = series("/sim/robot/ground_truth"), series("/robot/odom")
     idx = np.clip(np.searchsorted(truth[:, 0], odom[:, 0]), 1, len(truth) - 1)
     # nearest ground-truth sample in stamp for every odometry message
     nearer = np.where(np.abs(truth[idx - 1, 0] - odom[:, 0]) < np.abs(truth[idx, 0] - odom[:, 0]), idx - 1, idx)

@@ -161,7 +161,7 @@ def test_control_planning_and_the_recorder_killed_are_restarted_and_the_goal_is_
     assert summary["recordings"] == ["run.mcap", "run.1.mcap"]
     recovered = recover(run_dir / "run.mcap", tmp_path / "recovered.mcap")  # killed mid-write: flushed chunks stay
     with open(tmp_path / "recovered.mcap", "rb") as f:
-        kept = sum(1 for _ in make_reader(f).iter_messages(topics=["/sim/ground_truth"]))
+        kept = sum(1 for _ in make_reader(f).iter_messages(topics=["/sim/robot/ground_truth"]))
     # the recorder flushes a chunk every second: at most about that is lost
     assert kept > 100 and recovered.last_log_time * 1e-9 > killed_recorder - 1.5, (kept, recovered)
     print(f"FIGURES control kill: zero on both axes {1000 * (zeroed - last_command):.0f} ms after control's last "
@@ -174,7 +174,8 @@ def test_the_bridge_and_localization_killed_stop_the_robot_and_their_restarts_re
     with running(tmp_path, goal=FAR) as run:
         states: list[tuple[float, int, int, int]] = []  # (monotonic, node, axis_state, axis_error) of heartbeats
         lock = threading.Lock()
-        bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=run.endpoint, receive_own_messages=False)
+        bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=run.endpoint,
+                      receive_own_messages=False)
         stop = threading.Event()
 
         def listen() -> None:

@@ -75,7 +75,7 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
                     diags[st.name] = msgs.diagnostic_values(st)
 
         sub = run.session.declare_subscriber(topics.robot_key("robot", topics.DIAGNOSTICS), on_diag)
-        bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=run.endpoint)
+        bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=run.endpoint)
         try:
             frames = random_frames(rng, FRAMES)
             for i in range(0, FRAMES, 200):  # one virtual-bus message per 200 frames, ~10,000 frames a second

@@ -35,7 +35,8 @@ class Bus:
     reads what the bridge sent from the robot/can/tx mirror."""
 
     def __init__(self, run: Run) -> None:
-        self.bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=run.endpoint, receive_own_messages=False)
+        self.bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=run.endpoint,
+                           receive_own_messages=False)
         self.lock = threading.Lock()
         self.heartbeats: list[tuple[float, int, int, int]] = []  # (monotonic, node, axis_state, axis_error)
         self.bridge_sent: list[tuple[float, int, Cmd]] = []  # (monotonic arrival, node, cmd) from robot/can/tx

@@ -136,13 +136,13 @@ def test_eight_reference_path_is_recorded_and_tracked_below_1_cm_after_20_s(eigh
 
 def odometry_vs_truth(run_dir: Path) -> tuple[np.ndarray, np.ndarray, list[float]]:
     """Per common stamp: position and heading error of odometry against ground truth; and the stamps compared."""
-    series: dict[str, dict[float, tuple[float, float, float]]] = {"/robot/odom": {}, "/sim/ground_truth": {}}
+    series: dict[str, dict[float, tuple[float, float, float]]] = {"/robot/odom": {}, "/sim/robot/ground_truth": {}}
     with open(run_dir / "run.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _s, channel, _m, decoded in reader.iter_decoded_messages(topics=list(series)):
             series[channel.topic][round(msgs.to_seconds(decoded.header.stamp), 6)] = msgs.pose_xytheta(
                 decoded.pose.pose)
-    odom, truth = series["/robot/odom"], series["/sim/ground_truth"]
+    odom, truth = series["/robot/odom"], series["/sim/robot/ground_truth"]
     common = sorted(set(odom) & set(truth))
     pos = np.array([math.hypot(odom[t][0] - truth[t][0], odom[t][1] - truth[t][1]) for t in common])
     head = np.array([abs(math.remainder(odom[t][2] - truth[t][2], 2 * math.pi)) for t in common])

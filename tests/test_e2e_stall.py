@@ -86,7 +86,8 @@ class Run:
                 self.bridge_status += [(int(st.level[0]) if isinstance(st.level, bytes) else int(st.level),
                                         st.message) for st in m.status if st.name == "bridge"]
 
-        self.subs = [subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH), msgs.ODOMETRY, on_truth, Counter()),
+        self.subs = [subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH, "robot"), msgs.ODOMETRY, on_truth,
+                               Counter()),
                      subscribe(self.session, topics.robot_key("robot", topics.DIAGNOSTICS), msgs.DIAGNOSTIC_ARRAY,
                                on_diag, Counter())]
 
@@ -193,7 +194,7 @@ def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
 
         sub = subscribe(run.session, topics.robot_key("robot", topics.WHEEL_STATE), msgs.JOINT_STATE, on_wheels,
                         Counter())
-        bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=run.endpoint)
+        bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=run.endpoint)
         try:
             arb, data = protocol.encode(1, Cmd.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.IDLE))
             deadline = time.monotonic() + 20

@@ -123,9 +123,9 @@ def test_emulator_process_on_the_virtual_bus_and_clean_sigint() -> None:
         lines.wait_for("firmware_emu ready", timeout=20)
         ground_truth: queue.Queue[object] = queue.Queue()
         session = open_session(ZenohConfig(endpoint=endpoint))
-        sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH),
+        sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH, "robot"),
                                          lambda s: ground_truth.put(msgs.decode(s.payload.to_bytes(), msgs.ODOMETRY)))
-        bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)
+        bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=endpoint)
         assert heartbeat_of(bus, 0, timeout=5) == (0, 1)
         assert heartbeat_of(bus, 1, timeout=5) == (0, 1)
         send(bus, 0, Cmd.SET_AXIS_STATE, Axis_Requested_State=8)

@@ -44,7 +44,7 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
     try:
         assert ready.wait(60), "the recorder did not announce itself"
         odom = Publisher(session, "robot/odom", msgs.ODOMETRY, block=True)
-        truth = Publisher(session, "sim/ground_truth", msgs.ODOMETRY, block=True)
+        truth = Publisher(session, "sim/robot/ground_truth", msgs.ODOMETRY, block=True)
         sent_at = time.time()
         for i in range(N):
             odom.put(msgs.odometry(1000.0 + i * 0.01, "odom", "base_link", i * 0.001, 0.0, 0.0, 0.1, 0.0))
@@ -71,7 +71,7 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
             times.append((message.publish_time, message.log_time))
         f.seek(0)
         metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    assert counts["/robot/odom"] == N and counts["/sim/ground_truth"] == N // 10
+    assert counts["/robot/odom"] == N and counts["/sim/robot/ground_truth"] == N // 10
     assert stamps == sorted(stamps) and len(set(stamps)) == N  # each once, in order
     # publish time is the publisher's Zenoh timestamp, log time the recorder's receive time: both real, ordered
     assert all(sent_at - 5 < pub / 1e9 < log / 1e9 + 0.001 for pub, log in times)
@@ -136,3 +136,18 @@ def test_a_component_slow_to_answer_for_its_config_does_not_hold_up_the_writing(
     with open(out, "rb") as f:
         metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     assert json.loads(metadata["config/ghost"]["config"]) == {"ghost": "slow but there"}
+
+
+def test_gaps_are_found_per_topic_by_its_rate_and_counted():
+    from tools.recorder import GapTracker
+
+    gaps = GapTracker("robot")
+    ms = 1_000_000
+    for i in range(100):  # odometry at 100 Hz, then 3 s of nothing (a link down), then on
+        assert gaps.seen("robot/odom", i * 10 * ms) is None
+    gap = gaps.seen("robot/odom", 990 * ms + 3000 * ms)
+    assert gap is not None and abs(gap.seconds - 3.0) < 1e-9 and gap.lost == 299
+    assert gaps.seen("robot/odom", 4000 * ms) is None
+    assert gaps.seen("robot/goal_pose", 0) is None and gaps.seen("robot/goal_pose", 60_000 * ms) is None  # no rate
+    assert gaps.seen("robot/cmd_vel", 0) is None and gaps.seen("robot/cmd_vel", 150 * ms) is None  # jitter at 50 Hz
+    assert gaps.per_topic() == {"robot/odom": {"gaps": 1, "total_s": 3.0, "longest_s": 3.0, "lost": 299}}

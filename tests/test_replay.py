@@ -31,7 +31,7 @@ from trundle.transport import alive_key, open_session
 pytestmark = pytest.mark.e2e
 
 T0_NS = 1_700_000_000_000_000_000  # log time of the first message [ns]
-ODOM, GOAL, TRUTH = "robot/odom", "robot/planning/goal", "sim/ground_truth"
+ODOM, GOAL, TRUTH = "robot/odom", "robot/planning/goal", "sim/robot/ground_truth"
 CAN_RX, CAN_TX = "robot/can/rx", "robot/can/tx"
 
 
@@ -249,7 +249,8 @@ def test_can_sends_the_received_frames_onto_the_virtual_bus_in_order(tmp_path, e
     path = tmp_path / "can.mcap"
     write_log(path, entries)
     assert len(expected) == 20
-    bus = can.Bus(interface="zenoh", channel="vcan0", endpoint=endpoint)  # first: it listens on the endpoint
+    # first: it listens on the endpoint
+    bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=endpoint)
     try:
         proc = subprocess.Popen(replay_cmd(path, endpoint, "--can", "--set", "can.interface=zenoh",
                                            "--set", "can.channel=vcan0"),

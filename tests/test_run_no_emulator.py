@@ -41,7 +41,7 @@ TRUNDLE = [sys.executable, "-m", "trundle"]
 
 @contextlib.contextmanager
 def ground_truth_on(endpoint: str) -> Iterator[Callable[[], Any]]:
-    """Listen on `endpoint` (an emulator's own Zenoh) and keep its newest sim/ground_truth; yields a getter."""
+    """Listen on `endpoint` (an emulator's own Zenoh) and keep its newest sim/robot/ground_truth; yields a getter."""
     session = open_session(ZenohConfig(endpoint=endpoint))
     newest: list[Any] = []
     lock = threading.Lock()
@@ -54,7 +54,7 @@ def ground_truth_on(endpoint: str) -> Iterator[Callable[[], Any]]:
         with lock:
             return newest[0] if newest else None
 
-    sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH), on_truth)
+    sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH, "robot"), on_truth)
     try:
         yield get
     finally:

@@ -335,7 +335,7 @@ def test_file_mode_logs_a_recorded_mcap_like_live_mode(tmp_path: Path):
         ns_ = round(t * NS)
         gt = msgs.odometry(t, "world", "base_link", 1.0, 2.0 + 0.01 * k, math.pi / 2, 1, 0)
         od = msgs.odometry(t, "odom", "base_link", 0.01 * k + 0.02, 0.0, 0.0, 1.0, 0.0)
-        sink.write("sim/ground_truth", msgs.ODOMETRY, msgs.encode(gt, msgs.ODOMETRY), ns_, ns_)
+        sink.write("sim/robot/ground_truth", msgs.ODOMETRY, msgs.encode(gt, msgs.ODOMETRY), ns_, ns_)
         sink.write("robot/odom", msgs.ODOMETRY, msgs.encode(od, msgs.ODOMETRY), ns_ + 1, ns_ + 1)
     sink.close()
     out = tmp_path / "view.rrd"

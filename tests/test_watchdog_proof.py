@@ -354,7 +354,7 @@ class HeartbeatLog:
     """Every Heartbeat on a bus, heard by a listener of the test's own (a second host on the wire)."""
 
     def __init__(self, endpoint: str) -> None:
-        self.bus = open_bus(CanConfig(), ZenohConfig(endpoint=endpoint))
+        self.bus = open_bus(CanConfig(), ZenohConfig(endpoint=endpoint), namespace="robot")
         self.heard: list[Heard] = []
         self.cond = threading.Condition()
         self.stop = threading.Event()

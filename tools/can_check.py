@@ -141,7 +141,7 @@ def listen(bus: can.BusABC, duration: float) -> tuple[dict[int, Node], int, int]
 
 def check(cfg: Config, duration: float) -> Report:
     """Open the configured bus, listen, judge. Raises can.CanError when the bus cannot be opened."""
-    bus = open_bus(cfg.can, cfg.zenoh)
+    bus = open_bus(cfg.can, cfg.zenoh, namespace=cfg.robot.namespace)
     try:
         nodes, frames, undecodable = listen(bus, duration)
         where = describe(bus, cfg.can)

@@ -15,7 +15,8 @@ the role's own key go there. The same with the openssl CLI, per role:
     openssl x509 -req -in robot.csr -CA ca.crt -CAkey ca.key -days 825 -out robot.crt \\
         -extfile <(printf "subjectAltName=DNS:localhost,IP:127.0.0.1\\nextendedKeyUsage=serverAuth,clientAuth")
 
-`tls_config` puts them into a Zenoh config (`transport/link/tls`, mutual TLS on).
+`trundle.transport.tls_config` puts them into a Zenoh config (`transport/link/tls`, mutual TLS on); a session uses
+them with zenoh.certs = DIR and zenoh.identity = ROLE, the router with router.certs and router.identity.
 """
 
 from __future__ import annotations
@@ -23,13 +24,11 @@ from __future__ import annotations
 import argparse
 import datetime
 import ipaddress
-import json
 import logging
 import os
 import sys
 from pathlib import Path
 
-import zenoh
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
@@ -38,7 +37,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 log = logging.getLogger("certs")
 
 CA_NAME = "trundle-ca"
-DEFAULT_ROLES = ("robot", "base")
+DEFAULT_ROLES = ("router", "robot", "base")
 DEFAULT_DAYS = 825  # the longest validity TLS clients commonly accept for a leaf certificate
 BASE_HOSTS = ("localhost", "127.0.0.1")
 
@@ -120,17 +119,6 @@ def write_certs(out: Path, roles: list[str], hosts: list[str], days: int = DEFAU
         _write_key(out / f"{role}.key", key)
         _write_cert(out / f"{role}.crt", cert)
     return files
-
-
-def tls_config(conf: zenoh.Config, certs: Path, role: str) -> zenoh.Config:
-    """Mutual TLS for a Zenoh config: the CA as root, `role`'s certificate and key to listen and to connect with.
-    Its endpoints must be tls/... ones."""
-    ca, crt, key = (str((certs / name).resolve()) for name in ("ca.crt", f"{role}.crt", f"{role}.key"))
-    for k, v in (("root_ca_certificate", ca), ("listen_certificate", crt), ("listen_private_key", key),
-                 ("connect_certificate", crt), ("connect_private_key", key)):
-        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
-    conf.insert_json5("transport/link/tls/enable_mtls", "true")
-    return conf
 
 
 def main(argv: list[str] | None = None) -> int:

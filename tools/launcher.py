@@ -65,7 +65,7 @@ from trundle.component import (
     setup_logging,
     stop_on_signals,
 )
-from trundle.config import Config, ConfigError
+from trundle.config import LAUNCHED, REALTIME_LOOP, Config, ConfigError
 from trundle.transport import (
     ALIVE_PREFIX,
     Counter,
@@ -190,7 +190,7 @@ def component_argv(name: str, args: argparse.Namespace, cfg: Config, run_dir: Pa
     """`trundle <name>` with the run's config; name may be a command and its subcommand ("can check"). A restarted
     recorder or viewer (`attempt` > 0) writes a file of its own, so that nothing the first one wrote is lost."""
     argv = [sys.executable, "-m", "trundle", *name.split(), "--zenoh", cfg.zenoh.endpoint, "--log-level",
-            args.log_level]
+            args.log_level, "--role", getattr(args, "role", "all")]
     if args.config:
         argv += ["--config", args.config]
     for o in args.overrides:
@@ -231,10 +231,10 @@ class Launcher:
             cfg.localization.state_file = str(self.run_dir / "odometry.state")
             args.overrides.append(f"localization.state_file={json.dumps(cfg.localization.state_file)}")
         (self.run_dir / "config.json").write_text(cfg.to_json())
-        names = ["record", "view", "emu", "bridge", "localization", "planning", "control"]
-        if args.no_emulator:
+        names = [n for n in LAUNCHED if n in cfg.launcher.components]
+        if args.no_emulator and "emu" in names:
             names.remove("emu")
-        if args.viewer == "off":
+        if args.viewer == "off" and "view" in names:
             names.remove("view")
         self.children = {n: Child(n, component_argv(n, args, cfg, self.run_dir), self.run_dir / "logs" / f"{n}.log")
                          for n in names}
@@ -404,6 +404,35 @@ class Launcher:
         at the default rates)."""
         return self.cfg.odrive.encoder_period + 1.0 / self.cfg.localization.rate_hz + LIVE_SLACK
 
+    def serve(self) -> bool:
+        """Tend the components until stopped (SIGINT/SIGTERM): a robot whose goals come from a base station. False
+        if one died and may not be restarted."""
+        log.info("serving until stopped (Ctrl-C): goals and plans come from the base station, through %s",
+                 ", ".join(self.cfg.zenoh.connect) or self.cfg.zenoh.endpoint)
+        self.supervise(lambda _now: False, math.inf, lambda: "")
+        return self.stop.is_set()
+
+    def wait_for_loop(self) -> bool:
+        """Wait for the real-time loop's components that another computer runs (a base station's launcher: the
+        robot's bridge, localization and control, through the router), at most --ready-timeout."""
+        remote = {n for n in REALTIME_LOOP if n not in self.children}
+        if not remote:
+            return True
+        log.info("waiting for the robot's %s through %s", ", ".join(sorted(remote)), ", ".join(self.cfg.zenoh.connect))
+        deadline = time.monotonic() + self.args.ready_timeout
+        assert self.watch is not None
+        while not self.stop.is_set():
+            missing = self.watch.ready(remote)
+            if not missing:
+                log.info("the robot's %s are live", ", ".join(sorted(remote)))
+                return True
+            if time.monotonic() > deadline:
+                log.error("the robot's %s not heard within %.0f s: is `trundle run --role robot` running, and does it "
+                          "reach the router (zenoh.connect)?", ", ".join(sorted(missing)), self.args.ready_timeout)
+                return False
+            time.sleep(0.05)  # polling the readiness set
+        return False
+
     def supervise(self, step: Callable[[float], bool], timeout: float, timed_out: Callable[[], str]) -> bool:
         """Call step(seconds since start) every poll until it says done (True); False if a component dies, the
         timeout passes (logging timed_out()) or the launcher is stopped."""
@@ -551,7 +580,7 @@ class Poses(NamedTuple):
 
 def final_poses(path: Path, namespace: str) -> tuple[Poses | None, Poses | None]:
     """Ground truth and odometry as recorded (None for a key the log does not hold, or an unreadable log)."""
-    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "odom": topics.robot_key(namespace, topics.ODOM)}
+    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH, namespace), "odom": topics.robot_key(namespace, topics.ODOM)}
     try:
         read = read_columns(path, keys.values())
     except Exception as exc:
@@ -595,7 +624,9 @@ def print_summary(result: dict[str, Any]) -> None:
     print(f"run directory : {result['run_dir']}")
     case = result.get("scenario")
     tracking = bool(case) and CASES[case["name"]].kind == "track"  # no goal: judged against the reference below
-    if not tracking:
+    if "served" in result:
+        print(f"served until stopped, goals from the base station ({'clean' if result['served'] else 'FAILED'})")
+    elif not tracking:
         print(f"goal          : x={result['goal'][0]:.3f} m  y={result['goal'][1]:.3f} m  "
               f"theta={result['goal'][2]:.3f} rad  ({'reached' if result['reached'] else 'NOT reached'})")
     if "goal_position_error_m" in result and not tracking:
@@ -654,27 +685,36 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     except EndpointInUseError as exc:
         log.error("%s", exc)
         return 2
-    reached = False
+    reached = served = False
     try:
         first = [n for n in ("record", "view") if n in launcher.children]
         stack = [n for n in ("emu", "bridge", "localization", "planning", "control") if n in launcher.children]
-        ok = launcher.start_and_wait(first) and (not args.no_emulator or launcher.preflight()) and \
+        arming = args.no_emulator and "bridge" in launcher.children
+        ok = launcher.start_and_wait(first) and (not arming or launcher.preflight()) and \
             launcher.start_and_wait(stack)
         if ok:
             pids = ", ".join(f"{n}={c.proc.pid}" for n, c in launcher.children.items() if c.proc)
             log.info("all components ready (%s)", pids)
-            launcher.wait_until_live()
-            assert launcher.watch is not None
-            launcher.watch.stop_odometry()
-            reached = launcher.drive_case(case) if case is not None else launcher.drive(goal)
+            if not cfg.launcher.drive:
+                served = launcher.serve()
+            elif launcher.wait_for_loop():
+                launcher.wait_until_live()
+                assert launcher.watch is not None
+                launcher.watch.stop_odometry()
+                reached = launcher.drive_case(case) if case is not None else launcher.drive(goal)
     finally:
         launcher.stop_all()
         result = launcher.summary(goal, reached)
+        if not cfg.launcher.drive:
+            result["served"] = served
+            (launcher.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         if case is not None:
             result["scenario"] = launcher.judge(case)
             (launcher.run_dir / "summary.json").write_text(json.dumps(result, indent=2))
         launcher.close()
     print_summary(result)
+    if not cfg.launcher.drive:
+        return 0 if served else 1  # stopped by SIGINT/SIGTERM is how serving ends
     if launcher.stop.is_set():
         return 130  # stopped by SIGINT/SIGTERM, the shell convention
     return 0 if reached else 1

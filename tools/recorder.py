@@ -24,7 +24,7 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -48,6 +48,61 @@ def git_revision() -> str:
 
 
 INBOX_LIMIT = 200_000  # samples waiting to be written at most (minutes of a default run); beyond, counted and dropped
+GAP_PERIODS = 10  # a stream silent for this many of its periods (and GAP_MIN_S) has a gap: said, and kept in the log
+GAP_MIN_S = 0.25  # [s] below this a pause is scheduling jitter, not a gap (a busy host holds a 100 Hz stream 80 ms)
+
+
+class Gap(NamedTuple):
+    key: str
+    start_ns: int  # receive time of the last message before the gap [ns]
+    end_ns: int  # and of the first after it [ns]
+    lost: int  # messages the stream's nominal rate puts in the gap, about
+
+    @property
+    def seconds(self) -> float:
+        return (self.end_ns - self.start_ns) * 1e-9
+
+
+class GapTracker:
+    """Per topic of a nominal rate (`trundle.topics`), the pauses in what arrives: a link to the robot that went
+    down, a process that stalled. Judged by receive time, since that is what the link delays."""
+
+    def __init__(self, namespace: str) -> None:
+        self.namespace = namespace
+        self.last_ns: dict[str, int] = {}
+        self.limit_ns: dict[str, int | None] = {}
+        self.rate: dict[str, float] = {}
+        self.gaps: list[Gap] = []
+
+    def _limit(self, key: str) -> int | None:
+        if key not in self.limit_ns:
+            topic = topics.by_key(key, self.namespace)
+            hz = topic.nominal_hz if topic is not None else None
+            self.limit_ns[key] = None if hz is None else round(1e9 * max(GAP_PERIODS / hz, GAP_MIN_S))
+            self.rate[key] = hz or 0.0
+        return self.limit_ns[key]
+
+    def seen(self, key: str, received_ns: int) -> Gap | None:
+        """Note a message of `key` received at `received_ns`; the gap it ends, if any."""
+        limit = self._limit(key)
+        last = self.last_ns.get(key)
+        self.last_ns[key] = received_ns
+        if limit is None or last is None or received_ns - last <= limit:
+            return None
+        gap = Gap(key, last, received_ns, max(0, round((received_ns - last) * 1e-9 * self.rate[key]) - 1))
+        self.gaps.append(gap)
+        return gap
+
+    def per_topic(self) -> dict[str, dict[str, float]]:
+        """For each topic that had a gap: how many, their total and longest [s], and messages lost, about."""
+        out: dict[str, dict[str, float]] = {}
+        for g in self.gaps:
+            row = out.setdefault(g.key, {"gaps": 0, "total_s": 0.0, "longest_s": 0.0, "lost": 0})
+            row["gaps"] += 1
+            row["total_s"] = round(row["total_s"] + g.seconds, 3)
+            row["longest_s"] = round(max(row["longest_s"], g.seconds), 3)
+            row["lost"] += g.lost
+        return out
 
 
 class ReceiveQueue:
@@ -76,7 +131,7 @@ class ReceiveQueue:
 def run(cfg: Config, args: argparse.Namespace) -> int:
     out = Path(args.out)
     comp = Component("recorder", cfg)
-    keys = args.topics or [f"{cfg.robot.namespace}/**", f"{topics.SIM_NAMESPACE}/**"]
+    keys = args.topics or [f"{cfg.robot.namespace}/**", f"{topics.SIM_NAMESPACE}/{cfg.robot.namespace}/**"]
     metadata = {
         "trundle": {"git_revision": git_revision(), "host": platform.node(),
                     "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "topics": json.dumps(keys)},
@@ -84,6 +139,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     }
     sink = McapSink(out, metadata)
     inbox = ReceiveQueue()
+    gaps = GapTracker(cfg.robot.namespace)
     subs = [comp.session.declare_subscriber(k, direct(inbox.on_sample)) for k in keys]
     # every component that announces itself gets its configuration recorded, as metadata "config/<component>", asked
     # for on a thread of its own: a component that does not answer must not hold up the writing
@@ -101,19 +157,26 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     log.info("recording %s to %s", ", ".join(keys), out)
     try:
         while not comp.stop.is_set():
-            drain(inbox, sink, comp)
+            drain(inbox, sink, comp, gaps)
             configs.write_to(sink)
             sink.maybe_flush()
-            comp.diagnostics(extra={"messages": sum(sink.counts.values()), "dropped": inbox.dropped})
+            comp.diagnostics(extra={"messages": sum(sink.counts.values()), "dropped": inbox.dropped,
+                                    "gaps": len(gaps.gaps)})
             loop.sleep()
     finally:
         for sub in subs:
             sub.undeclare()
         configs.stop()
-        drain(inbox, sink, comp)
+        drain(inbox, sink, comp, gaps)
         configs.write_to(sink)
+        lost = gaps.per_topic()
+        if lost:  # in the file too: what a link down or a stall cost, per topic
+            sink.add_metadata("gaps", {key: json.dumps(row) for key, row in lost.items()})
         sink.close()
         log.info("wrote %d messages on %d topics to %s", sum(sink.counts.values()), len(sink.counts), out)
+        for key, row in lost.items():
+            log.warning("gaps on %s: %d, %.2f s in all (longest %.2f s), about %d messages lost", key, row["gaps"],
+                        row["total_s"], row["longest_s"], row["lost"])
         if inbox.dropped:
             log.error("%d messages dropped: the writer fell more than %d messages behind", inbox.dropped,
                       inbox.limit)
@@ -160,13 +223,16 @@ class ConfigRecorder:
             sink.add_metadata(f"config/{name}", {"config": config})
 
 
-def drain(inbox: ReceiveQueue, sink: McapSink, comp: Component) -> None:
+def drain(inbox: ReceiveQueue, sink: McapSink, comp: Component, gaps: GapTracker) -> None:
     for sample, received in inbox.take():
         typename = typename_of(sample)
         if typename is None:
             comp.counters.inc("not_cdr")
             continue
         key = str(sample.key_expr)
+        gap = gaps.seen(key, received)
+        if gap is not None:
+            log.warning("gap on %s: nothing for %.2f s, about %d messages lost", key, gap.seconds, gap.lost)
         try:
             sink.write(key, typename, sample.payload.to_bytes(), received, publish_time_ns(sample) or received)
         except Exception:  # an unknown type must not stop the recording of everything else

@@ -322,7 +322,7 @@ class CanOutput:
 
     def __init__(self, cfg: Config, speed: float | None) -> None:
         self.description = f"CAN {cfg.can.interface} channel {cfg.can.channel}"
-        self.bus = open_bus(cfg.can, cfg.zenoh)
+        self.bus = open_bus(cfg.can, cfg.zenoh, namespace=cfg.robot.namespace)
         self.speed = speed
         self.send_errors = 0
         self.bus_frames = 0  # frames the bus delivered to the replay (e.g. the bridge's commands), discarded

@@ -5,19 +5,25 @@ the sessions that connect to it and carries no data of its own. It listens on `r
 an address other machines reach needs `router.allow_remote = true`), connects to the routers of `router.connect`,
 and never scouts by multicast. Start it on either host, or on a machine between them. It logs the sessions it has a
 transport with (routers, peers, clients) whenever they change.
+
+With `router.certs` (a folder `trundle certs` wrote) its tls/ endpoints take only sessions whose certificate its CA
+signed, and access control is on (`trundle.acl`): a robot (CN = its namespace, in `router.robots`) may publish only
+its own topics, a base (CN in `router.bases`) only goals, reference paths and plans, and the rest is denied.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
 import logging
+import sys
 import threading
 
 import zenoh
 
+from trundle import acl
 from trundle.component import run_main, stop_on_signals
-from trundle.config import Config, ConfigError, validate
+from trundle.config import Config, ConfigError, RouterConfig
 from trundle.transport import zenoh_config
 
 log = logging.getLogger("router")
@@ -25,10 +31,14 @@ log = logging.getLogger("router")
 LOOK_S = 1.0  # [s] between looks at the routers and peers linked to this one
 
 
-def router_config(listen: list[str], connect: list[str]) -> zenoh.Config:
+def router_config(listen: list[str], connect: list[str], secure: RouterConfig | None = None) -> zenoh.Config:
     """A router-mode session's config: the stack's own (no multicast scouting, its link queues), listening and
-    connecting where configured."""
-    return zenoh_config(list(listen), list(connect), mode="router")
+    connecting where configured; with `secure` (a RouterConfig whose certs are set) mutual TLS and access control."""
+    if secure is None or not secure.certs:
+        return zenoh_config(list(listen), list(connect), mode="router")
+    conf = zenoh_config(list(listen), list(connect), mode="router", tls=(secure.certs, secure.identity))
+    conf.insert_json5("access_control", json.dumps(acl.access_control(secure.robots, secure.bases)))
+    return conf
 
 
 def linked(session: zenoh.Session) -> list[str]:
@@ -42,18 +52,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
-    if args.listen:  # held to the same rules as router.listen in the config
-        cfg = dataclasses.replace(cfg, router=dataclasses.replace(cfg.router, listen=args.listen))
-        try:
-            validate(cfg)
-        except ConfigError as exc:
-            log.error("--listen: %s", exc)
-            return 2
     listen = cfg.router.listen
     stop = threading.Event()
     stop_on_signals(stop, "router")
     try:
-        session = zenoh.open(router_config(listen, cfg.router.connect))
+        session = zenoh.open(router_config(listen, cfg.router.connect, cfg.router))
+    except ConfigError as exc:  # certificates named but not there
+        log.error("%s", exc)
+        return 2
     except zenoh.ZError as exc:
         log.error("cannot listen on %s: %s; is another router there? Set router.listen (or --listen)",
                   ", ".join(listen), exc)
@@ -61,6 +67,9 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     try:
         log.info("router %s listening on %s%s", session.info.zid(), ", ".join(listen),
                  f", connecting to {', '.join(cfg.router.connect)}" if cfg.router.connect else "")
+        if cfg.router.certs:
+            log.info("mutual TLS as %s (CA of %s); access control on: robots %s, bases %s, the rest denied",
+                     cfg.router.identity, cfg.router.certs, ", ".join(cfg.router.robots), ", ".join(cfg.router.bases))
         seen: list[str] = []
         while not stop.wait(LOOK_S):
             now = linked(session)
@@ -74,4 +83,11 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("router", run, argv, __doc__ or "", extra_args=add_args)
+    # --listen is router.listen: applied with the --set overrides, so that it is validated with the rest of the config
+    # (an endpoint off loopback, TLS with router.certs)
+    pre = argparse.ArgumentParser(add_help=False)
+    add_args(pre)
+    known, rest = pre.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if known.listen:
+        rest += ["--set", f"router.listen={json.dumps(known.listen)}"]
+    return run_main("router", run, rest, __doc__ or "", extra_args=add_args)

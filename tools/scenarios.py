@@ -102,7 +102,7 @@ def load_run(mcap_paths: Path | Sequence[Path], case: Case, drive: DiffDrive,
              namespace: str = "robot") -> CaseRun | None:
     """The recorded closed loop of `case` from a log or a run's recordings in order (None if they hold no start or
     no ground truth after it)."""
-    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH), "cmd": topics.robot_key(namespace, topics.CMD_VEL),
+    keys = {"truth": topics.sim_key(topics.GROUND_TRUTH, namespace), "cmd": topics.robot_key(namespace, topics.CMD_VEL),
             "path": topics.robot_key(namespace, topics.PLAN), "goal": topics.robot_key(namespace, topics.PLANNED_GOAL)}
     paths = [mcap_paths] if isinstance(mcap_paths, Path) else list(mcap_paths)
     log = {name: read.get(key) for read in [read_run(paths, keys.values())] for name, key in keys.items()}

@@ -699,7 +699,7 @@ def take(inbox: Inbox, typename: str, stream: str, vlog: ViewerLog, counters: Co
 
 def log_file(vlog: ViewerLog, path: Path, namespace: str, stop: threading.Event) -> int:
     """Feed a recorded MCAP through the same logging as live mode, in log order; the number of messages fed."""
-    streams = {topics.sim_key(t) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t): name
+    streams = {topics.sim_key(t, namespace) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t): name
                for t, name in STREAM_TOPICS.items()}
     fed = 0
     for key, decoded in iter_decoded(path, streams):
@@ -800,8 +800,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose),
                          wheel_separation=cfg.robot.wheel_separation)
         # Zenoh queues what arrives until the loop takes it: nothing runs in Python per message on receive
-        inboxes = [(Inbox(comp.session, topics.sim_key(t) if t in topics.SIM_TOPICS else comp.key(t)), t.type, stream)
-                   for t, stream in STREAM_TOPICS.items()]
+        inboxes = [(Inbox(comp.session, topics.sim_key(t, comp.ns) if t in topics.SIM_TOPICS else comp.key(t)),
+                    t.type, stream) for t, stream in STREAM_TOPICS.items()]
         for _inbox, typename, _stream in inboxes:
             msgs.prepare(typename)
         loop = comp.rate(LOOP_HZ)

@@ -463,7 +463,7 @@ def run_proof(bus: can.BusABC, cfg: Config) -> list[AxisProof]:
 
 def prove(cfg: Config) -> ProofReport:
     """Open the configured bus and run the proof. Raises can.CanError when the bus cannot be opened or fails."""
-    bus = open_bus(cfg.can, cfg.zenoh)
+    bus = open_bus(cfg.can, cfg.zenoh, namespace=cfg.robot.namespace)
     try:
         where = describe(bus, cfg.can)
         start = time.monotonic()

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from trundle import msgs, realtime, topics
-from trundle.config import PYTHON_CAN, Config, ConfigError, load_config
+from trundle.config import PYTHON_CAN, ROLES, Config, ConfigError, load_config, role_profile
 from trundle.latency import LatencyStats
 from trundle.rate import FixedRate
 from trundle.transport import (
@@ -45,6 +45,9 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override one config value, e.g. --set control.params.posture.k1=0.8 (repeatable)")
     parser.add_argument("--zenoh", metavar="ENDPOINT", help="Zenoh rendezvous endpoint (default tcp/127.0.0.1:7447)")
+    parser.add_argument("--role", choices=ROLES, default="all",
+                        help="deployment role: robot or base applies the shipped profile (trundle/profiles/ROLE.toml: "
+                        "which components, the router to join) under --config and --set; all (default): one computer")
     parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
@@ -74,7 +77,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     overrides = list(args.overrides) + can_overrides(args)
     if getattr(args, "zenoh", None):
         overrides.append(f'zenoh.endpoint="{args.zenoh}"')
-    return load_config(args.config, overrides)
+    return load_config(args.config, overrides, base=role_profile(getattr(args, "role", "all")) or None)
 
 
 def setup_logging(level: str, name: str) -> None:
@@ -133,6 +136,7 @@ class Component:
         self.ns = cfg.robot.namespace
         self.counters = Counter()
         self.stop = threading.Event()
+        self._publishers: list[Publisher] = []  # their counts go out with the diagnostics, as sent.<key>
         self.session = open_session(cfg.zenoh)
         self._diag = self.publisher(topics.DIAGNOSTICS)
         self._last_diag = 0.0
@@ -154,8 +158,11 @@ class Component:
         return f"{self.ns}/{name}"
 
     def publisher(self, topic: topics.Topic, sim: bool = False, block: bool = False) -> Publisher:
-        key = topics.sim_key(topic) if sim else self.key(topic)
-        return Publisher(self.session, key, topic.type, block)
+        key = topics.sim_key(topic, self.ns) if sim else self.key(topic)
+        pub = Publisher(self.session, key, topic.type, block)
+        if topic is not topics.DIAGNOSTICS:
+            self._publishers.append(pub)
+        return pub
 
     def subscribe(self, topic: topics.Topic, callback: Any, timed: bool = False,
                   decode: Callable[[bytes], Any] | None = None) -> None:
@@ -262,6 +269,7 @@ class Component:
         for stage in self.stages:
             values.update(stage.diagnostics())
         values.update(self.counters.snapshot())
+        values.update({f"sent.{pub.key}": pub.sent for pub in self._publishers})
         values.update(self._extra)
         self._diag.put(msgs.diagnostic_array(time.time(), [(level, self.name, message, self.name, values)]))
 

@@ -31,11 +31,20 @@ class ZenohConfig:
     # Rendezvous endpoint: the first process to start listens here, every later one connects to it.
     # Loopback by default, so nothing leaves the machine; another address (e.g. "tcp/0.0.0.0:7447") needs allow_remote.
     endpoint: str = "tcp/127.0.0.1:7447"
-    # Extra endpoints to connect to (other machines' stacks, a zenohd router).
+    # Extra endpoints to connect to (other machines' stacks, a `trundle router`).
     connect: list[str] = field(default_factory=list)
+    # "peer": the processes mesh on the rendezvous endpoint (and reach zenoh.connect too). "client": a process joins
+    # only the routers of zenoh.connect and listens nowhere, so everything it sends or gets passes a router and its
+    # access control (a base station's processes, beside the router on their host).
+    mode: str = "peer"
     # A rendezvous endpoint off loopback makes every process of the stack listen where other machines reach it:
     # refused unless this says it is meant.
     allow_remote: bool = False
+    # Mutual TLS on the links to tls/ endpoints (a `trundle router` with router.certs): the folder `trundle certs`
+    # wrote, and the certificate this host's processes present, by name: DIR/<identity>.crt and .key. The identity is
+    # the CN the router's access control knows: a robot's namespace ("robot", "r1"), or "base". "" = none.
+    certs: str = ""
+    identity: str = ""
 
 
 def endpoint_host(endpoint: str) -> str:
@@ -229,6 +238,9 @@ class ScenarioConfig:
 
 
 LAUNCHED = ("record", "view", "emu", "bridge", "localization", "planning", "control")  # `trundle run`'s components
+REALTIME_LOOP = ("bridge", "localization", "control")  # sensing to actuation: on one computer, with the bus
+PROFILES_DIR = Path(__file__).parent / "profiles"  # `--role NAME`: NAME.toml, a config applied under --config
+ROLES = ("all", "robot", "base")
 
 
 @dataclass
@@ -242,6 +254,12 @@ class LauncherConfig:
     respawn_delay: float = 0.5  # [s] before the first restart of a component; doubles with each further restart
     respawn_max_delay: float = 8.0  # [s] bound of that backoff
     max_respawns: int = 5  # restarts per component and run; a death after that ends the run as a failure
+    # The components this host runs, from LAUNCHED (`trundle run --role robot|base` ships two sets, trundle/profiles).
+    # The real-time loop (bridge, localization, control) stays together on one computer: never across a link.
+    components: list[str] = field(default_factory=lambda: list(LAUNCHED))
+    # true: send the goal (or the scenario) and end the run when it is reached; false: start the components and serve
+    # until stopped (SIGINT/SIGTERM), as a robot does whose goals come from a base station.
+    drive: bool = True
 
 
 @dataclass
@@ -263,6 +281,14 @@ class RouterConfig:
     # Other routers to connect to (a chain of routers between sites).
     connect: list[str] = field(default_factory=list)
     allow_remote: bool = False
+    # The folder `trundle certs` wrote: with it the router's tls/ endpoints take only sessions that present a
+    # certificate of its CA (mutual TLS), it presents DIR/<identity>.crt itself, and access control is on: denied
+    # unless allowed, a robot may publish only its own topics (its CN is its namespace, listed in robots), a base
+    # (CN in bases) only goals, reference paths and plans (`trundle.acl`). "" = plain links, no access control.
+    certs: str = ""
+    identity: str = "router"
+    robots: list[str] = field(default_factory=lambda: ["robot"])
+    bases: list[str] = field(default_factory=lambda: ["base"])
 
 
 @dataclass
@@ -355,6 +381,15 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
     return key.strip().split("."), value
 
 
+def role_profile(role: str) -> dict[str, Any]:
+    """The shipped profile of a deployment role (trundle/profiles/ROLE.toml) as a config table; {} for "all"."""
+    if role == "all":
+        return {}
+    if role not in ROLES:
+        raise ConfigError(f"role must be one of {', '.join(ROLES)}, got '{role}'")
+    return tomllib.loads((PROFILES_DIR / f"{role}.toml").read_text())
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
                 base: dict[str, Any] | None = None) -> Config:
     """Defaults, then `base` (a whole config as `Config.to_dict` gives it, e.g. one recorded in a log), then the TOML
@@ -380,6 +415,11 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 
 def validate(cfg: Config) -> None:
+    if cfg.zenoh.mode not in ("peer", "client"):
+        raise ConfigError(f"zenoh.mode must be peer or client, got '{cfg.zenoh.mode}'")
+    if cfg.zenoh.mode == "client" and not cfg.zenoh.connect:
+        raise ConfigError("zenoh.mode = client needs a router to join: set zenoh.connect, e.g. "
+                          '["tcp/127.0.0.1:7448"] (`trundle router`)')
     if not cfg.zenoh.allow_remote and not is_loopback_endpoint(cfg.zenoh.endpoint):
         raise ConfigError(f"zenoh.endpoint '{cfg.zenoh.endpoint}' is not on loopback: every process of the stack "
                           "would listen where other machines reach it; set zenoh.allow_remote = true if that is meant")
@@ -389,6 +429,7 @@ def validate(cfg: Config) -> None:
         if not cfg.router.allow_remote and not is_loopback_endpoint(endpoint):
             raise ConfigError(f"router.listen '{endpoint}' is not on loopback: the router would accept sessions from "
                               "other machines; set router.allow_remote = true if that is meant")
+    _validate_tls(cfg)
     positive = {
         "robot.wheel_radius": cfg.robot.wheel_radius,
         "robot.wheel_separation": cfg.robot.wheel_separation,
@@ -436,6 +477,14 @@ def validate(cfg: Config) -> None:
     if not cfg.bridge.pair_window < cfg.odrive.encoder_period:
         raise ConfigError(f"bridge.pair_window ({cfg.bridge.pair_window} s) must be below odrive.encoder_period "
                           f"({cfg.odrive.encoder_period} s): frames of two samples would pair as one")
+    comps = cfg.launcher.components
+    if not comps or len(set(comps)) != len(comps) or any(n not in LAUNCHED for n in comps):
+        raise ConfigError(f"launcher.components {comps}: a non-empty list of distinct names from "
+                          f"{', '.join(LAUNCHED)}")
+    loop = [n for n in REALTIME_LOOP if n in comps]
+    if loop and len(loop) != len(REALTIME_LOOP):
+        raise ConfigError(f"launcher.components has {', '.join(loop)} but not all of {', '.join(REALTIME_LOOP)}: "
+                          "the real-time loop runs on one computer, never across a link (--role robot runs it)")
     unknown = [n for n in cfg.launcher.respawn if n not in LAUNCHED]
     if unknown:
         raise ConfigError(f"launcher.respawn names {unknown}: the components are {', '.join(LAUNCHED)}")
@@ -466,3 +515,38 @@ def validate(cfg: Config) -> None:
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
             raise ConfigError(f"config '{name}' must be [x, y, theta] (m, m, rad), got {pose!r}")
 
+
+
+def tls_files(certs: str, identity: str) -> tuple[str, str, str]:
+    """The CA, certificate and key of `identity` in the folder `certs` (absolute), checked when a session is about to
+    use them, not at load (a log's recorded config names files of the machine it was recorded on)."""
+    files = tuple(str((Path(certs) / f).resolve()) for f in ("ca.crt", f"{identity}.crt", f"{identity}.key"))
+    missing = [f for f in files if not Path(f).is_file()]
+    if missing:
+        raise ConfigError(f"{', '.join(missing)} missing; make them with `trundle certs {certs} --role {identity}` "
+                          "(and every other role, in one call: one CA signs them all)")
+    return files[0], files[1], files[2]
+
+
+def _validate_tls(cfg: Config) -> None:
+    """Certificates named wherever TLS is asked for."""
+    z, r = cfg.zenoh, cfg.router
+    own = [z.endpoint] if z.mode == "peer" else []  # a client listens nowhere
+    tls_links = [e for e in [*own, *z.connect] if e.startswith(("tls/", "quic/"))]
+    if tls_links and not z.certs:
+        raise ConfigError(f"zenoh endpoints {tls_links} are TLS: set zenoh.certs to the folder `trundle certs DIR` "
+                          "wrote, and zenoh.identity to this host's certificate (a robot's namespace, or base)")
+    for section, certs, identity in (("zenoh", z.certs, z.identity), ("router", r.certs, r.identity)):
+        if not certs:
+            continue
+        if not identity:
+            raise ConfigError(f"{section}.certs is set but {section}.identity is empty: name the certificate this "
+                              f"host presents, DIR/<identity>.crt (a robot's namespace, base, router)")
+    if r.certs:
+        if not any(e.startswith(("tls/", "quic/")) for e in r.listen):
+            raise ConfigError(f"router.certs is set but router.listen {r.listen} has no tls/ endpoint: a plain one "
+                              "would take sessions with no certificate, e.g. tls/127.0.0.1:7448")
+        names = [*r.robots, *r.bases]
+        if not r.robots or not r.bases or len(set(names)) != len(names) or not all(names):
+            raise ConfigError(f"router.robots {r.robots} and router.bases {r.bases} must be non-empty lists of "
+                              "distinct names (certificate CNs: a robot's is its namespace)")

@@ -89,7 +89,7 @@ def by_key(key: str, namespace: str = "robot") -> Topic | None:
         if key == robot_key(namespace, topic):
             return topic
     for topic in SIM_TOPICS:
-        if key == sim_key(topic):
+        if key == sim_key(topic, namespace):
             return topic
     return None
 
@@ -98,8 +98,9 @@ def robot_key(namespace: str, topic: Topic) -> str:
     return f"{namespace}/{topic.key}"
 
 
-def sim_key(topic: Topic) -> str:
-    return f"{SIM_NAMESPACE}/{topic.key}"
+def sim_key(topic: Topic, namespace: str) -> str:
+    """Ground truth of the robot `namespace`, under sim/ apart from its own topics (two robots' never mix)."""
+    return f"{SIM_NAMESPACE}/{namespace}/{topic.key}"
 
 
 def markdown_table(namespace: str = "robot") -> str:
@@ -108,5 +109,6 @@ def markdown_table(namespace: str = "robot") -> str:
         rows.append(f"| `{robot_key(namespace, topic)}` | {topic.type} | {topic.rate} | {topic.publisher} | "
                     f"{topic.description} |")
     for topic in SIM_TOPICS:
-        rows.append(f"| `{sim_key(topic)}` | {topic.type} | {topic.rate} | {topic.publisher} | {topic.description} |")
+        rows.append(f"| `{sim_key(topic, namespace)}` | {topic.type} | {topic.rate} | {topic.publisher} | "
+                    f"{topic.description} |")
     return "\n".join(rows)

@@ -26,7 +26,7 @@ from typing import Any
 import zenoh
 
 from trundle import msgs
-from trundle.config import ZenohConfig, endpoint_host
+from trundle.config import ZenohConfig, endpoint_host, tls_files
 from trundle.log_budget import LogBudget
 
 log = logging.getLogger(__name__)
@@ -45,8 +45,10 @@ ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: 
                 "app: (handover: rx))"
 
 
-def zenoh_config(listen: list[str], connect: list[str], mode: str = "peer") -> zenoh.Config:
-    """The Zenoh config of every session of the stack (peer), of `trundle router` (router) and of a client."""
+def zenoh_config(listen: list[str], connect: list[str], mode: str = "peer",
+                 tls: tuple[str, str] | None = None) -> zenoh.Config:
+    """The Zenoh config of every session of the stack (peer), of `trundle router` (router) and of a client; with
+    `tls` = (certs folder, identity) its tls/ links are mutual TLS (`tls_config`)."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -58,6 +60,20 @@ def zenoh_config(listen: list[str], connect: list[str], mode: str = "peer") -> z
     # planned path (up to 64 kB), and the reference sample published right after it was lost to the recorder. 16
     # batches (1 MB per link) absorb such bursts.
     conf.insert_json5("transport/link/tx/queue/size/data", json.dumps(TX_QUEUE_BATCHES))
+    if tls is not None:
+        tls_config(conf, *tls)
+    return conf
+
+
+def tls_config(conf: zenoh.Config, certs: str, identity: str) -> zenoh.Config:
+    """Mutual TLS for a Zenoh config: the CA of `certs` (a folder `trundle certs` wrote) as the only root, and
+    `identity`'s certificate and key to listen and to connect with. Only its tls/ endpoints use them.
+    ConfigError if a file is missing."""
+    ca, crt, key = tls_files(certs, identity)
+    for k, v in (("root_ca_certificate", ca), ("listen_certificate", crt), ("listen_private_key", key),
+                 ("connect_certificate", crt), ("connect_private_key", key)):
+        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+    conf.insert_json5("transport/link/tls/enable_mtls", "true")
     return conf
 
 
@@ -71,7 +87,8 @@ class EndpointInUseError(RuntimeError):
 def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = False) -> zenoh.Session:
     """Open a peer session; listen on the rendezvous endpoint if it is free, otherwise connect to it.
 
-    With `must_own` the endpoint must be free (the launcher: two stacks must never mix on one endpoint).
+    With `must_own` the endpoint must be free (the launcher: two stacks must never mix on one endpoint). In client
+    mode (zenoh.mode) the session joins the routers of `cfg.connect` alone and listens nowhere.
     """
     global _log_initialised
     if not _log_initialised:
@@ -80,9 +97,12 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
         _log_initialised = True
     proto = cfg.endpoint.split("/", 1)[0]
     ephemeral = f"{proto}/{endpoint_host(cfg.endpoint)}:0"
+    tls = (cfg.certs, cfg.identity) if cfg.certs else None
+    if cfg.mode == "client":
+        return zenoh.open(zenoh_config([], list(cfg.connect), mode="client", tls=tls))
     if rendezvous:
         try:
-            return zenoh.open(zenoh_config([cfg.endpoint], list(cfg.connect)))
+            return zenoh.open(zenoh_config([cfg.endpoint], list(cfg.connect), tls=tls))
         except zenoh.ZError as exc:
             if "in use" not in str(exc):
                 raise
@@ -91,7 +111,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
                     f"{cfg.endpoint} is already in use (another stack running?); stop it or choose another endpoint, "
                     "e.g. --zenoh tcp/127.0.0.1:7450"
                 ) from None
-    return zenoh.open(zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect]))
+    return zenoh.open(zenoh_config([ephemeral], [cfg.endpoint, *cfg.connect], tls=tls))
 
 
 def encoding_for(typename: str) -> zenoh.Encoding:
@@ -146,14 +166,17 @@ class Publisher:
         self.typename = typename
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, encoding=encoding_for(typename), congestion_control=congestion)
+        self.sent = 0  # messages put, for the diagnostics: a log across a router is checked against it
         msgs.prepare(typename)
 
     def put(self, msg: Any) -> None:
         self._pub.put(msgs.encode(msg, self.typename))
+        self.sent += 1
 
     def put_bytes(self, payload: bytes) -> None:
         """A message of this publisher's type, already in CDR (`trundle.canbus.wire`)."""
         self._pub.put(payload)
+        self.sent += 1
 
 
 def subscribe(

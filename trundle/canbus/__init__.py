@@ -9,10 +9,11 @@ import can
 from trundle.config import PYTHON_CAN, CanConfig, ZenohConfig
 
 
-def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> dict[str, Any]:
+def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None, *, namespace: str) -> dict[str, Any]:
     """The keyword arguments for can.Bus. Whatever is not given here python-can fills from its own configuration
     (environment variables and config files, as its docs describe), which is all of it for "python-can". The Zenoh
-    virtual bus shares `session` (the process's own) when given and the bus is on the process's endpoint."""
+    virtual bus is the robot `namespace`'s own wire, and shares `session` (the process's own) when given and the bus
+    is on the process's endpoint."""
     kwargs = dict(cfg.options)
     if cfg.context:
         kwargs["config_context"] = cfg.context
@@ -23,6 +24,7 @@ def bus_kwargs(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> d
         kwargs["channel"] = cfg.channel
     if cfg.interface == "zenoh":
         kwargs.setdefault("endpoint", zenoh_cfg.endpoint)
+        kwargs.setdefault("namespace", namespace)
         if session is not None and kwargs["endpoint"] == zenoh_cfg.endpoint:  # a bus of its own is a wire apart
             kwargs["session"] = session
     elif cfg.interface != "virtual" and cfg.bitrate:
@@ -37,10 +39,10 @@ def describe(bus: can.BusABC, cfg: CanConfig) -> str:
     return f"{cfg.interface}/{cfg.channel}"
 
 
-def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None) -> can.BusABC:
-    """Open the configured bus. The Zenoh virtual bus gets the stack's rendezvous endpoint unless configured, and
-    shares `session` if given."""
-    kwargs = bus_kwargs(cfg, zenoh_cfg, session)
+def open_bus(cfg: CanConfig, zenoh_cfg: ZenohConfig, session: Any = None, *, namespace: str) -> can.BusABC:
+    """Open the configured bus. The Zenoh virtual bus gets the stack's rendezvous endpoint unless configured, is
+    the robot `namespace`'s own wire, and shares `session` if given."""
+    kwargs = bus_kwargs(cfg, zenoh_cfg, session, namespace=namespace)
     try:
         return can.Bus(**kwargs)
     except OSError as exc:  # socketcan without kernel support raises plain OSError, not CanError

@@ -1,8 +1,10 @@
 """A python-can interface plugin (``interface="zenoh"``) that carries CAN frames over Zenoh on loopback.
 
 It is the default virtual bus: separate processes share it with no root, no kernel CAN support and no traffic off the
-machine. Every bus instance publishes on ``vcan/<channel>/<instance id>`` and subscribes to ``vcan/<channel>/*``,
-dropping its own frames, so it behaves like a node on a shared CAN segment (no echo unless receive_own_messages).
+machine. Every bus instance publishes on ``vcan/<channel>/<instance id>`` and subscribes to ``vcan/<channel>/*``
+(``vcan/<namespace>/<channel>/...`` with `namespace=`: the stack passes its robot's, so that two robots whose Zenoh
+sessions meet through a router each keep a bus of their own), dropping its own frames, so it behaves like a node on a
+shared CAN segment (no echo unless receive_own_messages).
 Registered through the ``can.interface`` entry point, so ``can.Bus(interface="zenoh", channel="vcan0")`` works
 anywhere python-can does.
 
@@ -87,9 +89,11 @@ class ZenohBus(can.BusABC):
         endpoint: str = ZenohConfig.endpoint,
         receive_own_messages: bool = False,
         session: Any = None,
+        namespace: str = "",
         **kwargs: Any,
     ) -> None:
         self.channel = str(channel)
+        wire = f"{KEY_PREFIX}/{namespace}/{self.channel}" if namespace else f"{KEY_PREFIX}/{self.channel}"
         self.channel_info = f"Zenoh virtual CAN '{self.channel}' via {endpoint}"
         self._id = uuid.uuid4().hex[:12]
         self._rx = Mailbox()  # one item per received message
@@ -100,13 +104,13 @@ class ZenohBus(can.BusABC):
         self._owns_session = session is None
         self._session = open_session(ZenohConfig(endpoint=endpoint)) if session is None else session
         self._pub = self._session.declare_publisher(
-            f"{KEY_PREFIX}/{self.channel}/{self._id}", encoding=encoding_for(msgs.CAN_FRAME_ARRAY)
+            f"{wire}/{self._id}", encoding=encoding_for(msgs.CAN_FRAME_ARRAY)
         )
         # Not our own frames: a subscriber hears its own session's puts too, and each one would cost a callback and
         # the GIL on the sending thread just to be dropped (100 a second from the emulator's encoder stream).
         self._logs = LogBudget(log)  # one line per malformed payload, up to a budget
         origin = zenoh.Locality.ANY if receive_own_messages else zenoh.Locality.REMOTE
-        self._sub = self._session.declare_subscriber(f"{KEY_PREFIX}/{self.channel}/*", direct(self._on_sample),
+        self._sub = self._session.declare_subscriber(f"{wire}/*", direct(self._on_sample),
                                                      allowed_origin=origin)
         msgs.prepare(msgs.CAN_FRAME_ARRAY)  # as transport.Publisher does: no code generation at the first frame
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
