@@ -200,6 +200,10 @@ def main() -> int:
             two.close()
         print(f"router at default rates: one robot {cpu1:.1f} % CPU, {rss1:.1f} MB; two robots {cpu2:.1f} % CPU, "
               f"{rss2:.1f} MB")
+        for ns in ("r1", "r2"):
+            both = recording_loss(Path(tmp) / "two" / f"{ns}.mcap", ns)
+            sent, kept = sum(s for s, _ in both.values()), sum(r for _, r in both.values())
+            print(f"  with two robots, {ns} at its base: {kept} of {sent} messages recorded")
         out = ROOT / "runs" / "bench" / "router.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"hops": hops, "goal_to_motion_s": motion, "loss": loss,
