@@ -1,7 +1,8 @@
 """The robot and its base station through `trundle router` with mutual TLS and access control (`trundle certs`,
-router.certs), the whole stack as processes on loopback: the authorised path reaches the goal; a session with no
-certificate cannot join; one with the base's certificate cannot move the robot by publishing wheel commands, as the
-emulator's ground truth shows, while the same commands from the robot's side do move it."""
+router.certs), the whole stack as processes on loopback: the authorised path reaches the goal, though the router is
+killed mid-run and restarted (the base's recorder and viewer rejoin by themselves, the recorder logs the gap); a
+session with no certificate cannot join; one with the base's certificate cannot move the robot by publishing wheel
+commands, as the emulator's ground truth shows, while the same commands from the robot's side do move it."""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ import zenoh
 
 from tests.test_e2e import free_port, processes_mentioning
 from tests.test_firmware_node import Lines
-from tools import certs
+from tools import certs, viewer
+from tools.mcap_log import read_metadata
 from trundle import msgs, topics
 from trundle.transport import zenoh_config
 
@@ -83,12 +85,26 @@ def test_tls_and_access_control_let_the_base_send_goals_but_never_wheel_commands
                       *secure("robot"))
         robot_log = Lines(robot)
         robot_log.wait_for("serving until stopped", START_S)
-        base = spawn("run", "--role", "base", "--viewer", "off", "--goal", "0.6,0.2,0", "--out-dir",
-                     str(tmp_path / "base"), *secure("base"))
-        out, err = base.communicate(timeout=RUN_S)  # nothing else reads its pipes
-        assert base.returncode == 0, out[-3000:] + err[-6000:]  # the authorised path: goal sent, planned, reached
-        summary = json.loads(next((tmp_path / "base").glob("*/summary.json")).read_text())
-        assert summary["reached"], summary
+        base = spawn("run", "--role", "base", "--goal", "1.2,0.4,0", "--out-dir", str(tmp_path / "base"),
+                     *secure("base"))
+        base_log = Lines(base)
+        base_log.wait_for("goal sent", START_S)
+        # the router dies mid-run and comes back: the robot carries on by itself, the base's processes rejoin
+        router.kill()
+        router.wait()
+        killed = time.monotonic()
+        router = spawn("router", "--listen", router_ep, "--set", f'router.certs="{d}"')
+        Lines(router).wait_for("access control on", START_S)
+        down_s = time.monotonic() - killed
+        base.wait(timeout=RUN_S)
+        assert base.returncode == 0, base_log.text()[-6000:]  # the authorised path: goal sent, planned, reached
+        run_dir = next((tmp_path / "base").iterdir())
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["reached"] and summary["goal_position_error_m"] < 0.02, summary
+        gaps = {k: json.loads(v) for k, v in read_metadata(run_dir / "run.mcap").get("gaps", {}).items()}
+        assert gaps.get("robot/odom", {}).get("longest_s", 0) > 0.5 * down_s, (gaps, down_s)  # what it cost, said
+        closed = viewer.closed_stats(run_dir / "run.rrd")  # the viewer rejoined too, and went on pairing poses
+        assert closed is not None and closed["pose_pairs"] > 100, closed
 
         with pytest.raises(zenoh.ZError):  # no certificate: the handshake fails, nothing joins
             zenoh.open(zenoh_config([], [router_ep], mode="client"))

@@ -113,6 +113,6 @@ def test_the_vm_returns_output_and_exit_code_and_has_vcan_up(tmp_path):
 @pytest.mark.e2e
 @pytest.mark.skipif(vcan_vm.vm_problem() is not None, reason=f"no VM here: {vcan_vm.vm_problem()}")
 def test_the_vm_is_powered_off_at_the_timeout():
-    done = vm("--timeout", "20", "--", "sleep", "600")
-    assert done.returncode == vcan_vm.TIMEOUT_EXIT and "timed out after 20 s" in done.stderr
+    done = vm("--timeout", "8", "--", "sleep", "600")  # the VM boots in about 5 s: cut off in or after the boot
+    assert done.returncode == vcan_vm.TIMEOUT_EXIT and "timed out after 8 s" in done.stderr
     assert qemu_processes() == []
