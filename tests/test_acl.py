@@ -21,21 +21,27 @@ from trundle.transport import zenoh_config
 WAIT_S = 10.0  # [s] for subscriptions to propagate through the router
 
 
-def test_every_topic_has_a_side_and_commands_belong_to_the_robot_goals_to_the_base():
+def test_every_topic_has_an_owner_and_commands_belong_to_control_goals_to_the_base():
     for topic in (*topics.ROBOT_TOPICS, *topics.SIM_TOPICS):
         assert acl.side_of(topic)  # a topic no side publishes could not cross at all
-    robot, base = set(acl.robot_keys("r1")), set(acl.base_keys(["r1", "r2"]))
-    assert {"r1/wheels/cmd", "r1/wheels/state", "r1/wheels/ticks", "r1/odom", "sim/r1/ground_truth"} <= robot
+    keys = {p: set(acl.robot_keys("r1", p)) for p in acl.ROBOT_PROCESSES}
+    base = set(acl.base_keys(["r1", "r2"]))
+    assert "r1/wheels/cmd" in keys["control"] and not [p for p in keys if p != "control" and "r1/wheels/cmd" in keys[p]]
+    assert {"r1/wheels/state", "r1/wheels/ticks"} <= keys["bridge"]
+    assert not [p for p in keys if p != "bridge" and keys[p] & {"r1/wheels/state", "r1/wheels/ticks"}]
+    assert "r1/odom" in keys["localization"] and keys["firmware_emu"] == {"sim/r1/ground_truth", "r1/diagnostics"}
+    assert keys["launcher"] == {"r1/diagnostics"}  # the robot's launcher publishes nothing else
+    robot = set().union(*keys.values())
     assert {"r1/goal_pose", "r1/reference_path", "r1/planning/goal", "r1/planning/trajectory",
             "r2/goal_pose"} <= base
-    assert not {k for k in robot | base if "wheels" in k or "odom" in k} & base  # no base puts what moves wheels
+    assert not {k for k in base if "wheels" in k or "odom" in k}  # no base puts what moves wheels or says where
     assert not {k for k in robot if "goal" in k or "reference_path" in k or "planning" in k}
     assert not [k for k in robot | base if k.startswith("vcan")]  # a robot's CAN wire never crosses
     assert not [k for k in robot if not k.startswith(("r1/", "sim/r1/"))]  # a robot publishes its own keys only
     section = acl.access_control(["r1", "r2"], ["base"])
     assert section["enabled"] and section["default_permission"] == "deny"
-    assert {s["id"]: s["cert_common_names"] for s in section["subjects"]} == {
-        "base": ["base"], "robot r1": ["r1"], "robot r2": ["r2"]}
+    cns = {s["id"]: s["cert_common_names"] for s in section["subjects"]}
+    assert cns["base"] == ["base"] and cns["r2.control"] == ["r2.control"] and len(cns) == 1 + 2 * 5
 
 
 def test_the_router_config_needs_certificates_a_tls_endpoint_and_distinct_names(tmp_path):
@@ -58,7 +64,7 @@ def test_the_router_config_needs_certificates_a_tls_endpoint_and_distinct_names(
 def secured(tmp_path_factory) -> Iterator[tuple[str, Path]]:
     """A router with mutual TLS and access control for robots "robot" and "r2", in this process."""
     d = tmp_path_factory.mktemp("certs")
-    certs.write_certs(d, ["router", "robot", "r2", "base"], [])
+    certs.write_certs(d, ["router", "base", *certs.robot_roles(["robot", "r2"])], [])
     endpoint = f"tls/127.0.0.1:{free_port()}"
     router = zenoh.open(router_config([endpoint], [], RouterConfig(listen=[endpoint], certs=str(d),
                                                                    robots=["robot", "r2"])))
@@ -110,23 +116,25 @@ def delivered(sender: zenoh.Session, receiver: zenoh.Session, key: str, marker: 
             handle.undeclare()
 
 
-def test_a_base_cannot_command_the_wheels_nor_another_robot_but_may_send_goals(secured):
+def test_only_control_may_command_the_wheels_and_only_the_base_send_goals(secured):
     endpoint, d = secured
-    robot = session(endpoint, d, "robot")  # the robot's side, as the router sees it
-    base, other = session(endpoint, d, "base"), session(endpoint, d, "r2")
+    control, bridge = session(endpoint, d, "robot.control"), session(endpoint, d, "robot.bridge")
+    base, other = session(endpoint, d, "base"), session(endpoint, d, "r2.control")
     listener = session(endpoint, d, "base")
     try:
-        assert not delivered(base, robot, "robot/wheels/cmd", marker="robot/goal_pose")  # refused where it enters
-        assert not delivered(base, robot, "robot/odom", marker="robot/goal_pose")  # nor may it fake the measurement
-        assert not delivered(base, robot, "vcan/robot/vcan0/x", marker="robot/goal_pose")  # nor reach the CAN wire
-        assert not delivered(other, robot, "robot/wheels/cmd", marker="r2/odom")  # another robot: refused too
-        assert not delivered(robot, listener, "robot/goal_pose", marker="robot/odom")  # a robot sets no goals
-        # what each side owns goes through, and everyone authenticated may listen
-        assert delivered(robot, listener, "robot/wheels/cmd", marker="robot/odom")
-        assert delivered(base, robot, "robot/reference_path", marker="robot/goal_pose")
-        assert delivered(other, listener, "r2/wheels/cmd", marker="r2/odom")
+        assert not delivered(base, control, "robot/wheels/cmd", marker="robot/goal_pose")  # refused where it enters
+        assert not delivered(base, control, "robot/odom", marker="robot/goal_pose")  # nor may it fake the measurement
+        assert not delivered(base, control, "vcan/robot/vcan0/x", marker="robot/goal_pose")  # nor reach the CAN wire
+        assert not delivered(other, bridge, "robot/wheels/cmd", marker="r2/cmd_vel")  # another robot's control
+        assert not delivered(bridge, listener, "robot/wheels/cmd", marker="robot/wheels/state")  # another process
+        assert not delivered(control, listener, "robot/goal_pose", marker="robot/cmd_vel")  # a robot sets no goals
+        # what each owns goes through, and everyone authenticated may listen
+        assert delivered(control, listener, "robot/wheels/cmd", marker="robot/cmd_vel")
+        assert delivered(bridge, listener, "robot/wheels/ticks", marker="robot/wheels/state")
+        assert delivered(base, control, "robot/reference_path", marker="robot/goal_pose")
+        assert delivered(other, listener, "r2/wheels/cmd", marker="r2/cmd_vel")
     finally:
-        for s in (robot, base, other, listener):
+        for s in (control, bridge, base, other, listener):
             s.close()
 
 

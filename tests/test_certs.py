@@ -28,11 +28,13 @@ def cert(path: Path) -> x509.Certificate:
 
 
 def test_the_ca_signs_one_certificate_per_role_named_by_its_cn_with_private_keys_0600(tmp_path):
-    assert certs.main([str(tmp_path), "--role", "robot", "--role", "base", "--host", "10.0.0.2",
+    assert certs.main([str(tmp_path), "--robot", "r1", "--role", "laptop", "--host", "10.0.0.2",
                        "--host", "base.local"]) == 0
     ca = cert(tmp_path / "ca.crt")
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
-    for role in ("robot", "base"):
+    processes = [f"r1.{p}" for p in ("firmware_emu", "bridge", "localization", "control", "launcher")]
+    assert sorted(f.stem for f in tmp_path.glob("*.crt")) == sorted(["ca", "router", "base", "laptop", *processes])
+    for role in ("r1.control", "base", "laptop"):
         leaf = cert(tmp_path / f"{role}.crt")
         leaf.verify_directly_issued_by(ca)  # raises if the CA did not sign it
         assert leaf.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == role
@@ -44,10 +46,10 @@ def test_the_ca_signs_one_certificate_per_role_named_by_its_cn_with_private_keys
         assert {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH} <= set(eku)
         assert stat.S_IMODE((tmp_path / f"{role}.key").stat().st_mode) == 0o600
     assert stat.S_IMODE((tmp_path / "ca.key").stat().st_mode) == 0o600
-    before = (tmp_path / "robot.crt").read_bytes()
+    before = (tmp_path / "base.crt").read_bytes()
     assert certs.main([str(tmp_path)]) == 2  # never overwritten without --force
-    assert (tmp_path / "robot.crt").read_bytes() == before
-    assert certs.main([str(tmp_path), "--force"]) == 0 and (tmp_path / "robot.crt").read_bytes() != before
+    assert (tmp_path / "base.crt").read_bytes() == before
+    assert certs.main([str(tmp_path), "--force"]) == 0 and (tmp_path / "base.crt").read_bytes() != before
     assert certs.main([str(tmp_path / "x"), "--role", "ca"]) == 2  # a role may not take the CA's files
 
 

@@ -70,10 +70,10 @@ def push(session: zenoh.Session) -> None:
 
 def test_tls_and_access_control_let_the_base_send_goals_but_never_wheel_commands(tmp_path):
     d = tmp_path / "certs"
-    certs.write_certs(d, ["router", "robot", "base"], [])
+    certs.write_certs(d, ["router", "base", *certs.robot_roles(["robot"])], [])
     router_ep, robot_ep = f"tls/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
-    secure = lambda identity: ["--set", f'zenoh.connect=["{router_ep}"]', "--set", f'zenoh.certs="{d}"',  # noqa: E731
-                               "--set", f'zenoh.identity="{identity}"']
+    # the profiles name the certificates: each robot process its own (robot.control, ...), the base's base.crt
+    secure = ["--set", f'zenoh.connect=["{router_ep}"]', "--set", f'zenoh.certs="{d}"']
     spawn = lambda *a: subprocess.Popen([sys.executable, "-m", "trundle", *a], cwd=ROOT, text=True,  # noqa: E731
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     router = spawn("router", "--listen", router_ep, "--set", f'router.certs="{d}"')
@@ -82,11 +82,11 @@ def test_tls_and_access_control_let_the_base_send_goals_but_never_wheel_commands
     try:
         Lines(router).wait_for("access control on", START_S)
         robot = spawn("run", "--role", "robot", "--zenoh", robot_ep, "--out-dir", str(tmp_path / "robot"),
-                      *secure("robot"))
+                      *secure)
         robot_log = Lines(robot)
         robot_log.wait_for("serving until stopped", START_S)
         base = spawn("run", "--role", "base", "--goal", "1.2,0.4,0", "--out-dir", str(tmp_path / "base"),
-                     *secure("base"))
+                     *secure)
         base_log = Lines(base)
         base_log.wait_for("goal sent", START_S)
         # the router dies mid-run and comes back: the robot carries on by itself, the base's processes rejoin
@@ -110,7 +110,7 @@ def test_tls_and_access_control_let_the_base_send_goals_but_never_wheel_commands
             zenoh.open(zenoh_config([], [router_ep], mode="client"))
 
         as_base = zenoh.open(zenoh_config([], [router_ep], mode="client", tls=(str(d), "base")))
-        as_robot = zenoh.open(zenoh_config([], [router_ep], mode="client", tls=(str(d), "robot")))
+        as_robot = zenoh.open(zenoh_config([], [router_ep], mode="client", tls=(str(d), "robot.control")))
         try:
             truth = Truth(as_base)  # anyone authenticated may listen
             assert truth.arrived.wait(START_S)
@@ -118,7 +118,7 @@ def test_tls_and_access_control_let_the_base_send_goals_but_never_wheel_commands
             push(as_base)
             held = truth.after(50, START_S)  # half a second more: any motion would show
             moved_by_base = math.dist(start, held)
-            push(as_robot)  # the same commands from the robot's side: the path itself works
+            push(as_robot)  # the same commands with control's own certificate: the path itself works
             moved_by_robot = math.dist(held, truth.after(50, START_S))
         finally:
             as_base.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -31,21 +32,32 @@ REASON = hosts.unavailable()
 START_S = 60.0  # [s] for a launcher to have its components up (Python starts on a busy 2-core machine)
 RUN_S = 120.0  # [s] for the base's run to end
 LINK_DOWN_S = 3.0  # [s] the fault: the link between the hosts down this long
-GOAL = Pose2D(1.5, 0.5, 0.0)
+GOAL = Pose2D(2.5, 0.5, 0.0)  # about 10 s of driving: the link goes down mid-way
 
-# Prints "moved" once the robot's ground truth is 5 cm from where it started: the link goes down mid-motion.
+# Prints "moved" once the robot's ground truth is 5 cm from where it started and every process of the robot has sent
+# 4 diagnostics since this began (the base's recorder, started before, has them too: a window to count before the
+# link goes down), "still" if not within argv[2] s.
 WATCH = """
 import sys, threading, math, zenoh
 from trundle import msgs
 from trundle.transport import zenoh_config
-first, moved = [], threading.Event()
-def on(s):
+first, diags, moved, done = [], {}, [False], threading.Event()
+def check():
+    if moved[0] and len(diags) == 4 and min(diags.values()) >= 4: done.set()
+def on_truth(s):
     p = msgs.decode(s.payload.to_bytes(), msgs.ODOMETRY).pose.pose.position
     first or first.append((p.x, p.y))
-    if math.hypot(p.x - first[0][0], p.y - first[0][1]) > 0.05: moved.set()
+    moved[0] = moved[0] or math.hypot(p.x - first[0][0], p.y - first[0][1]) > 0.05
+    check()
+def on_diag(s):
+    for st in msgs.decode(s.payload.to_bytes(), msgs.DIAGNOSTIC_ARRAY).status:
+        if st.name in ("firmware_emu", "bridge", "localization", "control"):
+            diags[st.name] = diags.get(st.name, 0) + 1
+    check()
 with zenoh.open(zenoh_config([], [sys.argv[1]], mode="client")) as s:
-    sub = s.declare_subscriber("sim/robot/ground_truth", on)
-    print("moved" if moved.wait(float(sys.argv[2])) else "still", flush=True)
+    subs = [s.declare_subscriber("sim/robot/ground_truth", on_truth),
+            s.declare_subscriber("robot/diagnostics", on_diag)]
+    print("moved" if done.wait(float(sys.argv[2])) else "still", flush=True)
 """
 
 
@@ -159,9 +171,15 @@ def test_goal_from_the_base_reached_on_the_robot_through_a_router_and_a_link_tha
     assert "gap on robot/odom" in (run_dir / "logs" / "record.log").read_text()
     after = [m.log_time for m, _ in recorded["/robot/odom"] if m.log_time > up_ns]
     assert len(after) > 100, len(after)
+    # and meanwhile the robot drove on by itself, on the goal it had: ground truth stamped across the outage
+    truth = [(msgs.to_nanoseconds(d.header.stamp), d.pose.pose.position)
+             for _, d in recorded["/sim/robot/ground_truth"]]
+    before_down = [p for t, p in truth if t < down_ns][-1]
+    after_up = next(p for t, p in truth if t > up_ns)
+    assert math.hypot(after_up.x - before_down.x, after_up.y - before_down.y) > 0.1, (before_down, after_up)
 
 
-# Run in robot r2's host as r2's processes are (a peer on its loopback that joins the router with r2's certificate):
+# Run in robot r2's host as r2's bridge is (a peer on its loopback that joins the router with the bridge's certificate):
 # counts the puts on r2/wheels/cmd asking 7.77 rad/s (the other robot's) and the markers that robot r1 puts after
 # each; prints both once 20 markers came (or 30 s).
 CROSS_WATCH = """
@@ -176,20 +194,20 @@ def on_marker(s):
     if s.payload.to_bytes() != b"marker": return  # r1's own diagnostics, on the same key
     seen["markers"] += 1
     if seen["markers"] >= 20: done.set()
-with zenoh.open(zenoh_config(["tcp/127.0.0.1:0"], sys.argv[1:3], tls=(sys.argv[3], "r2"))) as s:
+with zenoh.open(zenoh_config(["tcp/127.0.0.1:0"], sys.argv[1:3], tls=(sys.argv[3], "r2.bridge"))) as s:
     subs = [s.declare_subscriber("r2/wheels/cmd", on_cmd), s.declare_subscriber("r1/diagnostics", on_marker)]
     print("ready", flush=True)
     done.wait(30.0)
     print(json.dumps(seen), flush=True)
 """
 
-# Run in robot r1's host with r1's certificate, through the router: wheel commands for r2, each followed by a
+# Run in robot r1's host with r1's control's certificate, through the router: wheel commands for r2, each followed by a
 # marker on a key of r1's own, which the router lets through (its diagnostics), until killed.
 CROSS_PUSH = """
 import sys, time, zenoh
 from trundle import msgs
 from trundle.transport import zenoh_config
-with zenoh.open(zenoh_config([], [sys.argv[1]], mode="client", tls=(sys.argv[2], "r1"))) as s:
+with zenoh.open(zenoh_config([], [sys.argv[1]], mode="client", tls=(sys.argv[2], "r1.control"))) as s:
     cmd = msgs.encode(msgs.joint_state(time.time(), ["l", "r"], velocity=[7.77, 7.77]), msgs.JOINT_STATE)
     while True:
         s.put("r2/wheels/cmd", cmd)
@@ -205,26 +223,26 @@ def test_two_robots_behind_one_router_each_reach_their_goal_and_neither_can_comm
     ip1, _, _, _ = net.link(base, r1, 2)
     ip2, _, _, _ = net.link(base, r2, 3)
     d = tmp_path / "certs"
-    certs.write_certs(d, ["router", "r1", "r2", "base"], [ip1, ip2])
+    certs.write_certs(d, ["router", "base", *certs.robot_roles(["r1", "r2"])], [ip1, ip2])
     tls = lambda ip: f"tls/{ip}:7448"  # noqa: E731
     _router, router_log = trundle(net, base, "router", "--listen", tls(ip1), "--listen", tls(ip2), "--set",
                                  "router.allow_remote=true", "--set", f'router.certs="{d}"', "--set",
                                  'router.robots=["r1", "r2"]')
     router_log.wait_for("access control on", START_S)
 
-    def joined(ns: str, ip: str, identity: str) -> list[str]:
+    def joined(ns: str, ip: str) -> list[str]:  # the profiles name the certificates (r1.control, ..., base)
         return ["--set", f"robot.namespace={ns}", "--set", f'zenoh.connect=["{tls(ip)}"]', "--set",
-                f'zenoh.certs="{d}"', "--set", f"zenoh.identity={identity}"]
+                f'zenoh.certs="{d}"']
 
     robots = []
     for host, ns, ip in ((r1, "r1", ip1), (r2, "r2", ip2)):
-        proc, lines = trundle(net, host, "run", "--role", "robot", "--out-dir", str(tmp_path / ns), *joined(ns, ip, ns))
+        proc, lines = trundle(net, host, "run", "--role", "robot", "--out-dir", str(tmp_path / ns), *joined(ns, ip))
         robots.append((proc, lines))
     for _proc, lines in robots:
         lines.wait_for("serving until stopped", START_S)
     goals = {"r1": Pose2D(0.8, 0.3, 0.0), "r2": Pose2D(-0.6, -0.4, 0.0)}
     bases = {ns: trundle(net, base, "run", "--role", "base", "--viewer", "off", "--out-dir", str(tmp_path / f"b{ns}"),
-                         "--goal", f"{g.x},{g.y},{g.theta}", *joined(ns, ip, "base"))
+                         "--goal", f"{g.x},{g.y},{g.theta}", *joined(ns, ip))
              for (ns, g), ip in zip(goals.items(), (ip1, ip2), strict=True)}
 
     watch = net.popen(r2, [sys.executable, "-c", CROSS_WATCH, "tcp/127.0.0.1:7447", tls(ip2), str(d)], cwd=ROOT,

@@ -1,7 +1,10 @@
 """`trundle certs DIR`: a certificate authority and one certificate per role, for Zenoh's mutual TLS.
 
-    trundle certs DIR [--role robot --role base ...] [--host NAME_OR_IP ...] [--days N] [--force]
+    trundle certs DIR [--robot NS ...] [--role NAME ...] [--host NAME_OR_IP ...] [--days N] [--force]
 
+The roles: router, base, and for each robot namespace NS (--robot, default robot) one per process of the robot,
+NS.firmware_emu, NS.bridge, NS.localization, NS.control and NS.launcher (the access control lets each publish only
+what it owns, `trundle.acl`); --role adds any other name.
 Writes DIR/ca.crt and DIR/ca.key (the CA, CN trundle-ca), and for each role DIR/ROLE.crt and DIR/ROLE.key: an ECDSA
 P-256 key and a certificate signed by the CA with CN = the role (what Zenoh's access control matches, as
 `cert_common_names`), good for TLS server and client alike, with subjectAltNames localhost, 127.0.0.1 and every
@@ -11,12 +14,14 @@ the role's own key go there. The same with the openssl CLI, per role:
 
     openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 825 -subj /CN=trundle-ca \\
         -keyout ca.key -out ca.crt
-    openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj /CN=robot -keyout robot.key -out robot.csr
-    openssl x509 -req -in robot.csr -CA ca.crt -CAkey ca.key -days 825 -out robot.crt \\
+    openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj /CN=robot.control -keyout robot.control.key \\
+        -out robot.control.csr
+    openssl x509 -req -in robot.control.csr -CA ca.crt -CAkey ca.key -days 825 -out robot.control.crt \\
         -extfile <(printf "subjectAltName=DNS:localhost,IP:127.0.0.1\\nextendedKeyUsage=serverAuth,clientAuth")
 
 `trundle.transport.tls_config` puts them into a Zenoh config (`transport/link/tls`, mutual TLS on); a session uses
-them with zenoh.certs = DIR and zenoh.identity = ROLE, the router with router.certs and router.identity.
+them with zenoh.certs = DIR and zenoh.identity (the profiles: "{namespace}.{component}" on the robot, "base"), the
+router with router.certs and router.identity.
 """
 
 from __future__ import annotations
@@ -34,10 +39,12 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from trundle import acl
+
 log = logging.getLogger("certs")
 
 CA_NAME = "trundle-ca"
-DEFAULT_ROLES = ("router", "robot", "base")
+BASE_ROLES = ("router", "base")
 DEFAULT_DAYS = 825  # the longest validity TLS clients commonly accept for a leaf certificate
 BASE_HOSTS = ("localhost", "127.0.0.1")
 
@@ -121,20 +128,27 @@ def write_certs(out: Path, roles: list[str], hosts: list[str], days: int = DEFAU
     return files
 
 
+def robot_roles(namespaces: list[str]) -> list[str]:
+    """The certificates of robots `namespaces`: one per process, NS.<process>."""
+    return [acl.robot_identity(ns, p) for ns in namespaces for p in acl.ROBOT_PROCESSES]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="trundle certs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dir", type=Path, metavar="DIR", help="where to write ca.crt, ca.key, ROLE.crt, ROLE.key")
-    parser.add_argument("--role", action="append", metavar="NAME",
-                        help="a role to make a certificate for, its CN (repeatable; default: "
-                        f"{', '.join(DEFAULT_ROLES)})")
+    parser.add_argument("--robot", action="append", metavar="NS",
+                        help="a robot namespace: a certificate for each of its processes, NS.<process> (repeatable; "
+                        "default: robot)")
+    parser.add_argument("--role", action="append", default=[], metavar="NAME",
+                        help="another role to make a certificate for, its CN (repeatable; router and base always)")
     parser.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                         help="a name or address the router is reached at, added to every certificate (repeatable)")
     parser.add_argument("--days", type=int, default=DEFAULT_DAYS, help=f"validity [days] (default {DEFAULT_DAYS})")
     parser.add_argument("--force", action="store_true", help="replace certificates and keys already in DIR")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    roles = args.role or list(DEFAULT_ROLES)
+    roles = [*BASE_ROLES, *robot_roles(args.robot or ["robot"]), *args.role]
     bad = [r for r in roles if not r or "/" in r or r.startswith(".")]
     if bad or len(set(roles)) != len(roles) or "ca" in roles or args.days <= 0:
         log.error("roles must be distinct plain names other than 'ca' (got %s), and --days > 0", roles)

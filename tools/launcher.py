@@ -19,6 +19,12 @@ control's own verdict. --can-log FORMAT also writes the raw frames
 as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
 --ready-timeout gives slow machines longer to start.
 
+Deployment roles (`--role`, the shipped profiles trundle/profiles/ROLE.toml): `--role robot` starts the emulator (or,
+with --no-emulator, nothing but the checks of the real controllers), the bridge, localization and control, joins the
+router of zenoh.connect and serves until stopped, sending no goal; `--role base` starts planning, the recorder and the
+viewer as clients of that router, waits for the robot's loop to be heard through it, sends the goal and ends when it
+is reached. `--role all` (the default) runs everything here.
+
 With --scenario NAME one of the chapter's cases runs instead (`stack.core.cases`, listed below): every process gets the
 case's configuration (`tools.scenarios.overrides`; your own --set still wins), the launcher sends the case's goal or
 reference path, runs for the case's duration in message time, and judges the recorded run against the pure
@@ -248,7 +254,7 @@ class Launcher:
 
     # ---- zenoh -----------------------------------------------------------------------------------------------------
     def open(self) -> None:
-        self.session = open_session(self.cfg.zenoh, must_own=True)
+        self.session = open_session(self.cfg.zenoh, must_own=True, component="launcher", namespace=self.ns)
         self.watch = Watch(self.session, self.ns, self.counters)
         self.goal_pub = Publisher(self.session, topics.robot_key(self.ns, topics.GOAL_POSE), topics.GOAL_POSE.type,
                                   block=True)
@@ -760,6 +766,11 @@ def main(argv: list[str] | None = None) -> int:
         args.overrides.insert(0, "bridge.rearm=never")
     if args.goal and args.scenario:
         parser.error("--goal and --scenario exclude each other: a scenario brings its own goal or reference")
+    if args.scenario and args.role != "all":
+        parser.error("--scenario configures every process for its case (control's gains, the emulator's start): run "
+                     "it where they all run, --role all")
+    if args.goal and args.role == "robot":
+        parser.error("--role robot sends no goal: send it from the base, trundle run --role base --goal X,Y,THETA")
     if args.goal:
         try:
             x, y, th = (float(v) for v in args.goal.split(","))

@@ -454,7 +454,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         if args.can:
             output = CanOutput(cfg, speed)
         else:
-            session = open_session(cfg.zenoh)
+            session = open_session(cfg.zenoh, component="replay", namespace=cfg.robot.namespace)
             if not args.allow_commands:
                 sel = without_acted_on(sel, session, cfg)
             if not sel.messages:

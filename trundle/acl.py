@@ -1,13 +1,14 @@
 """Zenoh access control for a router between robots and base stations: who may publish what, from the topic table.
 
-Sessions are told apart by their certificate's CN (mutual TLS, `trundle certs`): a robot's is its namespace, a base
-station's is listed in router.bases. Denied unless allowed. Every authenticated session may subscribe, query, reply
-and hold liveliness tokens on the stack's keys; but a put enters the router only from the side that owns the topic
-(`trundle.topics`, its publisher): a robot publishes its own sensing, odometry, wheel commands, diagnostics and
-ground truth, a base only goals, reference paths and plans (and its own diagnostics). So no base and no other robot
-can command a robot's wheels, and nothing from the far side is ever acted on but a goal or a plan. The virtual CAN
-bus (vcan/**) is a robot's own wire and never crosses. The granularity is the host: a robot's processes share its
-certificate, as they share its disk, and their links to each other stay on its loopback, never through the router.
+Sessions are told apart by their certificate's CN (mutual TLS, `trundle certs`). A robot's processes each have their
+own, `<namespace>.<process>` (robot.control, robot.bridge, ...), a base station's is listed in router.bases. Denied
+unless allowed. Every authenticated session may subscribe, query, reply and hold liveliness tokens on the stack's
+keys; but a put enters the router only from the process that owns the topic (`trundle.topics`, its publisher): a
+robot's control its wheel commands, its bridge the wheel state and ticks, its localization the odometry, its emulator
+the ground truth, every process its diagnostics; a base only goals, reference paths and plans. So no base, no other
+robot and no other process's key can command a robot's wheels through the router, and nothing from the far side is
+acted on but a goal or a plan. The virtual CAN bus (vcan/**) is a robot's own wire and never crosses. What the ACL
+cannot see is a robot's own loopback: its processes meet there directly, never through the router.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from typing import Any
 
 from trundle import topics
 
-ROBOT_SIDE = frozenset({"firmware_emu", "bridge", "localization", "control"})
+ROBOT_PROCESSES = ("firmware_emu", "bridge", "localization", "control", "launcher")  # each its own certificate
+ROBOT_SIDE = frozenset(ROBOT_PROCESSES)
 BASE_SIDE = frozenset({"planning", "user / launcher"})
 BOTH = frozenset({"every component"})
 
@@ -38,10 +40,15 @@ def side_of(topic: topics.Topic) -> frozenset[str]:
     raise ValueError(f"topic {topic.key}: publisher '{topic.publisher}' is on neither side; place it in trundle.acl")
 
 
-def robot_keys(namespace: str) -> list[str]:
-    """The keys robot `namespace` may put: its own topics and its ground truth."""
-    own = [topics.robot_key(namespace, t) for t in topics.ROBOT_TOPICS if "robot" in side_of(t)]
-    return own + [topics.sim_key(t, namespace) for t in topics.SIM_TOPICS]
+def robot_identity(namespace: str, process: str) -> str:
+    """The CN of the certificate of a robot's process: robot.control, r1.bridge."""
+    return f"{namespace}.{process}"
+
+
+def robot_keys(namespace: str, process: str) -> list[str]:
+    """The keys process `process` of robot `namespace` may put: the topics it publishes and its diagnostics."""
+    mine = [t for t in (*topics.ROBOT_TOPICS, *topics.SIM_TOPICS) if t.publisher == process or t.publisher in BOTH]
+    return [topics.sim_key(t, namespace) if t in topics.SIM_TOPICS else topics.robot_key(namespace, t) for t in mine]
 
 
 def base_keys(namespaces: list[str]) -> list[str]:
@@ -50,8 +57,8 @@ def base_keys(namespaces: list[str]) -> list[str]:
 
 
 def access_control(robots: list[str], bases: list[str]) -> dict[str, Any]:
-    """Zenoh's `access_control` config section for a router serving `robots` (namespaces, each its certificate's CN)
-    and base stations `bases` (their CNs)."""
+    """Zenoh's `access_control` config section for a router serving `robots` (namespaces; each process of robot NS
+    presents the certificate NS.<process>) and base stations `bases` (their CNs)."""
     rules: list[dict[str, Any]] = [
         {"id": "shared", "messages": SHARED_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
          "key_exprs": ["**"]},
@@ -63,9 +70,11 @@ def access_control(robots: list[str], bases: list[str]) -> dict[str, Any]:
     subjects: list[dict[str, Any]] = [{"id": "base", "cert_common_names": list(bases)}]
     policies: list[dict[str, Any]] = [{"rules": ["shared", "deliver", "base puts"], "subjects": ["base"]}]
     for ns in robots:
-        rules.append({"id": f"robot {ns} puts", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
-                      "key_exprs": robot_keys(ns)})
-        subjects.append({"id": f"robot {ns}", "cert_common_names": [ns]})
-        policies.append({"rules": ["shared", "deliver", f"robot {ns} puts"], "subjects": [f"robot {ns}"]})
+        for process in ROBOT_PROCESSES:
+            who = robot_identity(ns, process)
+            rules.append({"id": f"{who} puts", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
+                          "key_exprs": robot_keys(ns, process)})
+            subjects.append({"id": who, "cert_common_names": [who]})
+            policies.append({"rules": ["shared", "deliver", f"{who} puts"], "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -137,7 +137,7 @@ class Component:
         self.counters = Counter()
         self.stop = threading.Event()
         self._publishers: list[Publisher] = []  # their counts go out with the diagnostics, as sent.<key>
-        self.session = open_session(cfg.zenoh)
+        self.session = open_session(cfg.zenoh, component=name, namespace=self.ns)
         self._diag = self.publisher(topics.DIAGNOSTICS)
         self._last_diag = 0.0
         self._extra: dict[str, Any] = {}

@@ -41,8 +41,10 @@ class ZenohConfig:
     # refused unless this says it is meant.
     allow_remote: bool = False
     # Mutual TLS on the links to tls/ endpoints (a `trundle router` with router.certs): the folder `trundle certs`
-    # wrote, and the certificate this host's processes present, by name: DIR/<identity>.crt and .key. The identity is
-    # the CN the router's access control knows: a robot's namespace ("robot", "r1"), or "base". "" = none.
+    # wrote, and the certificate a process presents, by name: DIR/<identity>.crt and .key, the CN the router's access
+    # control knows. {namespace} and {component} stand for the robot's namespace and the process's name: a robot's
+    # processes each present their own ("{namespace}.{component}": robot.control, robot.bridge; the robot profile's),
+    # a base's all "base" (the base profile's). "" = none.
     certs: str = ""
     identity: str = ""
 
@@ -535,13 +537,19 @@ def _validate_tls(cfg: Config) -> None:
     tls_links = [e for e in [*own, *z.connect] if e.startswith(("tls/", "quic/"))]
     if tls_links and not z.certs:
         raise ConfigError(f"zenoh endpoints {tls_links} are TLS: set zenoh.certs to the folder `trundle certs DIR` "
-                          "wrote, and zenoh.identity to this host's certificate (a robot's namespace, or base)")
+                          "wrote, and zenoh.identity to the certificate a process presents "
+                          "({namespace}.{component}, base)")
     for section, certs, identity in (("zenoh", z.certs, z.identity), ("router", r.certs, r.identity)):
         if not certs:
             continue
         if not identity:
             raise ConfigError(f"{section}.certs is set but {section}.identity is empty: name the certificate this "
-                              f"host presents, DIR/<identity>.crt (a robot's namespace, base, router)")
+                              f"host presents, DIR/<identity>.crt (e.g. {{namespace}}.{{component}}, base, router)")
+        try:
+            identity.format(namespace="n", component="c")
+        except (KeyError, IndexError, ValueError):
+            raise ConfigError(f"{section}.identity '{identity}': only {{namespace}} and {{component}} may stand in "
+                              "it") from None
     if r.certs:
         if not any(e.startswith(("tls/", "quic/")) for e in r.listen):
             raise ConfigError(f"router.certs is set but router.listen {r.listen} has no tls/ endpoint: a plain one "

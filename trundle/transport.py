@@ -84,11 +84,18 @@ class EndpointInUseError(RuntimeError):
     """The rendezvous endpoint is taken, and this session had to own it."""
 
 
-def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = False) -> zenoh.Session:
+def identity(cfg: ZenohConfig, component: str, namespace: str) -> str:
+    """The certificate a process presents (zenoh.identity with {namespace} and {component} filled in)."""
+    return cfg.identity.format(namespace=namespace, component=component or "tool")
+
+
+def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = False, component: str = "",
+                 namespace: str = "robot") -> zenoh.Session:
     """Open a peer session; listen on the rendezvous endpoint if it is free, otherwise connect to it.
 
     With `must_own` the endpoint must be free (the launcher: two stacks must never mix on one endpoint). In client
-    mode (zenoh.mode) the session joins the routers of `cfg.connect` alone and listens nowhere.
+    mode (zenoh.mode) the session joins the routers of `cfg.connect` alone and listens nowhere. With zenoh.certs its
+    TLS links present the certificate of `component` of robot `namespace` (`identity`).
     """
     global _log_initialised
     if not _log_initialised:
@@ -97,7 +104,7 @@ def open_session(cfg: ZenohConfig, rendezvous: bool = True, must_own: bool = Fal
         _log_initialised = True
     proto = cfg.endpoint.split("/", 1)[0]
     ephemeral = f"{proto}/{endpoint_host(cfg.endpoint)}:0"
-    tls = (cfg.certs, cfg.identity) if cfg.certs else None
+    tls = (cfg.certs, identity(cfg, component, namespace)) if cfg.certs else None
     if cfg.mode == "client":
         return zenoh.open(zenoh_config([], list(cfg.connect), mode="client", tls=tls))
     if rendezvous:
