@@ -7,8 +7,9 @@ and never scouts by multicast. Start it on either host, or on a machine between 
 transport with (routers, peers, clients) whenever they change.
 
 With `router.certs` (a folder `trundle certs` wrote) its tls/ endpoints take only sessions whose certificate its CA
-signed, and access control is on (`trundle.acl`): a robot (CN = its namespace, in `router.robots`) may publish only
-its own topics, a base (CN in `router.bases`) only goals, reference paths and plans, and the rest is denied.
+signed, and access control is on (`trundle.acl`): each process of a robot (CN <namespace>.<process>, the namespaces
+in `router.robots`) may publish only the topics it owns, a base (CN in `router.bases`) only goals, reference paths
+and plans, and the rest is denied.
 """
 
 from __future__ import annotations

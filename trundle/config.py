@@ -285,8 +285,9 @@ class RouterConfig:
     allow_remote: bool = False
     # The folder `trundle certs` wrote: with it the router's tls/ endpoints take only sessions that present a
     # certificate of its CA (mutual TLS), it presents DIR/<identity>.crt itself, and access control is on: denied
-    # unless allowed, a robot may publish only its own topics (its CN is its namespace, listed in robots), a base
-    # (CN in bases) only goals, reference paths and plans (`trundle.acl`). "" = plain links, no access control.
+    # unless allowed, each process of a robot (CN <namespace>.<process>, the namespaces listed in robots) may publish
+    # only the topics it owns, a base (CN in bases) only goals, reference paths and plans (`trundle.acl`).
+    # "" = plain links, no access control.
     certs: str = ""
     identity: str = "router"
     robots: list[str] = field(default_factory=lambda: ["robot"])
@@ -557,4 +558,4 @@ def _validate_tls(cfg: Config) -> None:
         names = [*r.robots, *r.bases]
         if not r.robots or not r.bases or len(set(names)) != len(names) or not all(names):
             raise ConfigError(f"router.robots {r.robots} and router.bases {r.bases} must be non-empty lists of "
-                              "distinct names (certificate CNs: a robot's is its namespace)")
+                              "distinct names (the robots' namespaces, the bases' certificate CNs)")
