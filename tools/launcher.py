@@ -19,11 +19,11 @@ control's own verdict. --can-log FORMAT also writes the raw frames
 as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
 --ready-timeout gives slow machines longer to start.
 
-Deployment roles (`--role`, the shipped profiles trundle/profiles/ROLE.toml): `--role robot` starts the emulator (or,
-with --no-emulator, nothing but the checks of the real controllers), the bridge, localization and control, joins the
-router of zenoh.connect and serves until stopped, sending no goal; `--role base` starts planning, the recorder and the
-viewer as clients of that router, waits for the robot's loop to be heard through it, sends the goal and ends when it
-is reached. `--role all` (the default) runs everything here.
+Deployment roles (`--role`, the shipped profiles trundle/profiles/ROLE.toml): `--role robot` starts the emulator
+(with --no-emulator none: the real controllers are checked as above), the bridge, localization and control, joins
+the router of zenoh.connect and serves until stopped, sending no goal; `--role base` starts planning, the recorder
+and the viewer as clients of that router, waits for the robot's loop to be heard through it, sends the goal and ends
+when it is reached. `--role all` (the default) runs everything here.
 
 With --scenario NAME one of the chapter's cases runs instead (`stack.core.cases`, listed below): every process gets the
 case's configuration (`tools.scenarios.overrides`; your own --set still wins), the launcher sends the case's goal or
