@@ -526,8 +526,10 @@ def tls_files(certs: str, identity: str) -> tuple[str, str, str]:
     files = tuple(str((Path(certs) / f).resolve()) for f in ("ca.crt", f"{identity}.crt", f"{identity}.key"))
     missing = [f for f in files if not Path(f).is_file()]
     if missing:
-        raise ConfigError(f"{', '.join(missing)} missing; make them with `trundle certs {certs} --role {identity}` "
-                          "(and every other role, in one call: one CA signs them all)")
+        ns, dot, _process = identity.partition(".")
+        how = f"--robot {ns}" if dot else f"--role {identity}"  # a robot process's: one per process of robot NS
+        raise ConfigError(f"{', '.join(missing)} missing; make them with `trundle certs {certs} {how}` (with every "
+                          "other robot and role, in one call: one CA signs them all)")
     return files[0], files[1], files[2]
 
 
