@@ -25,13 +25,13 @@ import time
 from pathlib import Path
 
 import zenoh
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from bench import hop
 from bench.stack import CLK_TCK, ROOT, free_port, median_spread, processes
 from tools.launcher import Watch
+from tools.mcap_log import sent_and_recorded
 from trundle import msgs, topics
+from trundle.acl import ROBOT_PROCESSES
 from trundle.config import ZenohConfig
 from trundle.latency import summary
 from trundle.transport import Counter, Publisher, open_session
@@ -147,28 +147,8 @@ def goal_to_motion(session: zenoh.Session, ns: str, goal: tuple[float, float, fl
 
 
 def recording_loss(path: Path, ns: str) -> dict[str, tuple[int, int]]:
-    """Per robot topic: (sent, recorded) between the second and the last diagnostics of its publisher in the log
-    (the second: the recorder may have joined mid-second)."""
-    diag_key = topics.robot_key(ns, topics.DIAGNOSTICS)
-    stamps: dict[str, list[int]] = {}
-    per_proc: dict[str, list[tuple[int, dict[str, str]]]] = {}
-    with open(path, "rb") as f:
-        for _schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]) \
-                .iter_decoded_messages():
-            key = channel.topic.lstrip("/")
-            stamps.setdefault(key, []).append(message.log_time)
-            if key == diag_key:
-                for st in decoded.status:
-                    per_proc.setdefault(st.name, []).append((message.log_time, msgs.diagnostic_values(st)))
-    out: dict[str, tuple[int, int]] = {}
-    for name, series in per_proc.items():
-        if name not in ("firmware_emu", "bridge", "localization", "control") or len(series) < 3:
-            continue
-        (t0, v0), (t1, v1) = series[1], series[-1]
-        for k in (k for k in v1 if k.startswith("sent.") and k in v0):
-            topic = k[len("sent."):]
-            out[topic] = (int(v1[k]) - int(v0[k]), sum(1 for t in stamps.get(topic, []) if t0 < t < t1))
-    return out
+    """Per robot topic: (sent, recorded), the log against the robot processes' own counts."""
+    return sent_and_recorded(path, topics.robot_key(ns, topics.DIAGNOSTICS), ROBOT_PROCESSES)
 
 
 def main() -> int:

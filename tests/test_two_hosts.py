@@ -23,7 +23,7 @@ from stack.core.geometry import Pose2D
 from tests import hosts
 from tests.test_e2e import read_mcap
 from tests.test_firmware_node import Lines
-from tools.mcap_log import read_metadata
+from tools.mcap_log import read_metadata, sent_and_recorded
 from trundle import msgs, topics
 
 pytestmark = pytest.mark.e2e
@@ -32,6 +32,7 @@ REASON = hosts.unavailable()
 START_S = 60.0  # [s] for a launcher to have its components up (Python starts on a busy 2-core machine)
 RUN_S = 120.0  # [s] for the base's run to end
 LINK_DOWN_S = 3.0  # [s] the fault: the link between the hosts down this long
+ROBOT_LOOP = ("firmware_emu", "bridge", "localization", "control")  # the robot's processes that publish
 GOAL = Pose2D(2.5, 0.5, 0.0)  # about 10 s of driving: the link goes down mid-way
 
 # Prints "moved" once the robot's ground truth is 5 cm from where it started and every process of the robot has sent
@@ -89,15 +90,6 @@ def log_times(path: Path, text: str) -> list[int]:
     return out
 
 
-def diag_statuses(recorded: dict[str, list], key: str) -> dict[str, list[tuple[int, dict[str, str]]]]:
-    """Per process, its diagnostics as recorded: (log time [ns], values), in log order."""
-    out: dict[str, list[tuple[int, dict[str, str]]]] = {}
-    for message, decoded in recorded.get(key, []):
-        for st in decoded.status:
-            out.setdefault(st.name, []).append((message.log_time, msgs.diagnostic_values(st)))
-    return out
-
-
 def test_goal_from_the_base_reached_on_the_robot_through_a_router_and_a_link_that_goes_down(net, tmp_path):
     base, robot = net.add("base"), net.add("robot")
     base_ip, _robot_ip, _base_dev, robot_dev = net.link(base, robot, 1)
@@ -149,20 +141,12 @@ def test_goal_from_the_base_reached_on_the_robot_through_a_router_and_a_link_tha
 
     # before the link went down nothing was lost: what the log holds between two diagnostics of a robot process is
     # what that process says it sent in between (give or take a message put while its counts were read)
-    checked = 0
-    for name, diags in diag_statuses(recorded, "/robot/diagnostics").items():
-        if name not in ("firmware_emu", "bridge", "localization", "control"):
-            continue
-        before = [(t, v) for t, v in diags if t < down_ns - 500_000_000]
-        assert len(before) >= 3, (name, len(before))
-        (t0, v0), (t1, v1) = before[1], before[-1]  # not the first: the recorder may have joined mid-second
-        for key in (k for k in v1 if k.startswith("sent.")):
-            channel = "/" + key[len("sent."):]
-            sent = int(v1[key]) - int(v0[key])
-            logged = sum(1 for m, _ in recorded.get(channel, []) if t0 < m.log_time < t1)
-            assert abs(logged - sent) <= 2, (name, channel, sent, logged)
-            checked += 1
-    assert checked >= 10, checked  # wheels state, ticks, status, can rx/tx, odom, cmd, cmd_vel, status, truth
+    counts = sent_and_recorded(run_dir / "run.mcap", "robot/diagnostics", ROBOT_LOOP, until_ns=down_ns - 500_000_000)
+    # each of the four processes had at least three diagnostics in that window, so its topics are there
+    assert {"robot/wheels/ticks", "robot/odom", "robot/wheels/cmd", "sim/robot/ground_truth"} <= set(counts), counts
+    for channel, (sent, logged) in counts.items():
+        assert abs(logged - sent) <= 2, (channel, sent, logged)
+    assert len(counts) >= 10, counts  # wheels state, ticks, status, can rx/tx, odom, cmd, cmd_vel, status, truth
 
     # the recorder says what the link cost, per topic; and it rejoined: the streams go on after the link is back
     gaps = {k: json.loads(v) for k, v in read_metadata(run_dir / "run.mcap").get("gaps", {}).items()}

@@ -129,6 +129,37 @@ def read_decoded(path: Path, keys: Iterable[str]) -> dict[str, list[Any]]:
     return out
 
 
+def sent_and_recorded(path: Path, diagnostics_key: str, publishers: Iterable[str],
+                      until_ns: int | None = None) -> dict[str, tuple[int, int]]:
+    """Per key that a process of `publishers` counts in its diagnostics (`sent.<key>`): (messages it says it sent,
+    messages the log holds), both between its second and its last diagnostics logged before `until_ns` (the second:
+    the recorder may have joined mid-second). A process with fewer than three such diagnostics is left out. This is
+    how a log taken across a link is checked for loss against its publishers' own counts."""
+    wanted = set(publishers)
+    received: dict[str, list[int]] = {}
+    diags: dict[str, list[tuple[int, dict[str, str]]]] = {}
+    decode = MessageDecoder(path)
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            key = channel.topic.lstrip("/")
+            received.setdefault(key, []).append(message.log_time)
+            if key != diagnostics_key or (until_ns is not None and message.log_time >= until_ns):
+                continue
+            decoded = decode(schema, channel, message.data)
+            for st in decoded.status if decoded is not None else ():
+                if st.name in wanted:
+                    diags.setdefault(st.name, []).append((message.log_time, msgs.diagnostic_values(st)))
+    out: dict[str, tuple[int, int]] = {}
+    for series in diags.values():
+        if len(series) < 3:
+            continue
+        (t0, v0), (t1, v1) = series[1], series[-1]
+        for k in (k for k in v1 if k.startswith("sent.") and k in v0):
+            key = k[len("sent."):]
+            out[key] = (int(v1[k]) - int(v0[k]), sum(1 for t in received.get(key, []) if t0 < t < t1))
+    return out
+
+
 def read_metadata(path: Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as f:
         return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

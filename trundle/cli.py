@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
     "view": ("tools.viewer", "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
     "router": ("tools.router", "the Zenoh router that joins hosts (robot and base station), on router.listen"),
-    "certs": ("tools.certs", "a CA and a certificate per role (robot, base, ...) for Zenoh's mutual TLS"),
+    "certs": ("tools.certs", "a CA and a certificate per role (router, base, each robot process) for mutual TLS"),
     "topics": ("trundle.topics_cli", "print the table of topics"),
 }
 
