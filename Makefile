@@ -19,9 +19,10 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tools/vcan_vm.py says which).
+# The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tools/vcan_vm.py says which);
+# under software emulation its realtime tests skip, saying why. No hypothesis plugin: slow to import in a VM.
 test-vcan: $(STAMP)
-	$(PY) -m tools.vcan_vm --timeout 900 -- $(abspath $(PY)) -m pytest tests/vcan -p no:cacheprovider $(PYTEST_ARGS)
+	$(PY) -m tools.vcan_vm --timeout 900 -- $(abspath $(PY)) -m pytest tests/vcan -p no:cacheprovider -p no:hypothesispytest $(PYTEST_ARGS)
 
 # Speed targets: figures printed as ratios against a baseline measured in the same run (not timed unit tests).
 bench: $(STAMP)

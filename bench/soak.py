@@ -27,7 +27,8 @@ reads its recording. Per process it reports, and judges (`judge`, pure: the unit
   at once: a stall of the computer; the CPU time the hypervisor stole over the window is shown). The recorder and
   the viewer have no latency stages, only a loop whose skipped deadlines (`missed_deadlines` in their diagnostics)
   are shown; planning and the launcher report nothing (n/a). These are speed targets: the 60 s soak in `make test`
-  shows them and holds every stage only to `STALL_S`, control's staleness guard (`judge(timing=False)`).
+  shows them and holds every stage's p99 only to `STALL_S`, control's staleness guard, and its worst sample to
+  `OUTAGE_S` (`judge(timing=False)`).
 - Message loss, by the stamps every loop message carries (the encoder instant t_k it comes from):
   * robot/wheels/cmd: control's own record of what it sent (its `command_age` samples, one per command computed on
     fresh odometry: t_k = sample time - age) against what the recorder recorded (the MCAP's stamps), and against
@@ -85,9 +86,13 @@ MISS_S = 0.010  # [s] a latency sample above this is a deadline miss: the next e
 # is the host delaying a delivery (it comes with steal time), shown but judged by the p99 (as the busy-core target).
 AGE_STAGES = frozenset({"command_age", "frame_age", "odom_age"})
 # Without the timing targets (`judge(timing=False)`, the 60 s soak in `make test`: a shared, noisy machine times
-# nothing there) a stage may still never take longer than this: control's staleness guard, the first to stop the
-# wheels on a late input. A sample beyond it is a stall the robot would have felt, not a missed 10 ms deadline.
+# nothing there) a stage's p99 must still be within control's staleness guard, the first to stop the wheels on a late
+# input: a stage late that often is the stack's own stall, not a missed 10 ms deadline. Its single worst sample is
+# shown, not judged, up to OUTAGE_S: on this VM host the hypervisor pauses every process at once (a fresh clone's
+# soak saw 70 ms at the emulator with 43 s of CPU time stolen in 63 s), which no code in the guest can prevent.
+# Beyond OUTAGE_S, the motor controllers' watchdog timeout, the robot would have stopped dead: that fails anyway.
 STALL_S = Config().control.stale_periods / Config().control.rate_hz  # [s]
+OUTAGE_S = Config().odrive.watchdog_timeout  # [s]
 ASK_S = 1.0  # [s] between asks for latency samples, one component at a time: each every 4 s, inside a ring's 5 min
 SERIES_S = 10.0  # [s] between RSS and fd samples of the series
 WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (see the module docstring)
@@ -194,7 +199,8 @@ class Figures:
 
 def judge(f: Figures, timing: bool = True) -> list[str]:
     """Every target the figures miss, one line each (empty: all met). `timing` False leaves the 10 ms deadline
-    targets out (they are speed targets, for `make soak`); every stage is then held to STALL_S instead."""
+    targets out (they are speed targets, for `make soak`); every stage's p99 is then held to STALL_S instead, and
+    its worst sample to OUTAGE_S."""
     out: list[str] = []
     for name in f.missing:
         out.append(f"{name}: not running at the start of the window")
@@ -211,9 +217,12 @@ def judge(f: Figures, timing: bool = True) -> list[str]:
                        f"{p.fds_end}), more than {FD_SLACK}")
         for stage, s in p.stages.items():
             if not timing:
-                if not s.max_ms <= 1000 * STALL_S:
-                    out.append(f"{name}: {stage} max {s.max_ms:.1f} ms, beyond control's staleness guard "
-                               f"({1000 * STALL_S:.0f} ms): a stall")
+                if not s.p99_ms <= 1000 * STALL_S:
+                    out.append(f"{name}: {stage} p99 {s.p99_ms:.1f} ms, beyond control's staleness guard "
+                               f"({1000 * STALL_S:.0f} ms): a stall (max {s.max_ms:.1f} ms)")
+                if not s.max_ms <= 1000 * OUTAGE_S:
+                    out.append(f"{name}: {stage} max {s.max_ms:.1f} ms, beyond the motor controllers' watchdog "
+                               f"timeout ({1000 * OUTAGE_S:.0f} ms): an outage")
             elif stage in AGE_STAGES:
                 if not s.p99_ms <= 1000 * MISS_S:
                     out.append(f"{name}: {stage} p99 {s.p99_ms:.1f} ms, above {1000 * MISS_S:.0f} ms ({s.over} of "

@@ -92,7 +92,7 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
         sub.undeclare()
         with lock:
             seen = {name: dict(values) for name, values in diags.items()}
-        code, output, summary = run.finish()
+        code, output, summary = run.finish(stop=True)  # the counters are in: no need to wait for scenario.timeout
     assert summary["restarts"] == {}, output[-4000:]  # no process died
     assert "Traceback" not in output
     bridge, emu = seen["bridge"], seen["firmware_emu"]

@@ -108,7 +108,11 @@ class Run:
         (pid,) = [p for p in processes_mentioning(f"trundle {component} --zenoh {self.endpoint}")]
         return pid
 
-    def finish(self, timeout: float = 120) -> tuple[int, str, dict[str, Any]]:
+    def finish(self, timeout: float = 120, stop: bool = False) -> tuple[int, str, dict[str, Any]]:
+        """Wait for the launcher to end (or, `stop`, end it now with SIGINT: it still writes its summary); its exit
+        code, output and summary."""
+        if stop and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
         out, err = self.proc.communicate(timeout=timeout)
         for sub in self.subs:
             sub.undeclare()
@@ -210,7 +214,7 @@ def test_one_axis_idled_by_another_node_brakes_the_other_wheel(tmp_path):
             sub.undeclare()
         with lock:
             after = [w for w in wheels if w[0] > idled + 0.5]
-        _code, _output, summary = run.finish()
+        _code, _output, summary = run.finish(stop=True)  # seen what it shows: no need to wait for scenario.timeout
     assert after
     assert max(abs(left) for _t, left, _r in after) < 0.05  # the left wheel, commanded zero, braked to rest
     assert min(right for _t, _l, right in after) > 1.0  # the idle right one still coasts

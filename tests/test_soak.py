@@ -83,24 +83,35 @@ def test_an_age_is_judged_by_its_p99_and_its_samples_above_10_ms_are_shown():
     assert line == "control: command_age p99 10.4 ms, above 10 ms (45 of 3000 samples above it, max 30.0 ms)"
 
 
-def test_without_timing_a_missed_10_ms_deadline_passes_and_a_stall_past_the_staleness_guard_fails():
+def test_without_timing_a_missed_deadline_or_one_host_pause_passes_a_stall_or_an_outage_fails():
     def late(f: Figures) -> None:  # fails the timing targets, twice
         f.processes["control"].stages["odom_to_command"] = StageFigures(3000, 1, 0, 0, 0.3, 0.5, 12.9)
         f.processes["firmware_emu"].stages["command_age"] = StageFigures(6000, 71, 0, 0, 3.4, 10.4, 24.0)
 
-    def stalled(f: Figures) -> None:
-        f.processes["localization"].stages["odom_age"] = StageFigures(6000, 3, 0, 0, 2.0, 4.0, 1000 * soak.STALL_S + 1)
+    def paused(f: Figures) -> None:  # one sample past the guard: the whole computer paused once
+        f.processes["firmware_emu"].stages["command_age"] = StageFigures(6000, 300, 0, 0, 10.4, 36.6, 70.0)
 
-    assert len(failing(late)) == 2
-    for change, expected in ((late, 0), (stalled, 1)):
+    def stalled(f: Figures) -> None:  # late past the guard in more than 1 % of its samples
+        f.processes["localization"].stages["odom_age"] = StageFigures(6000, 90, 0, 0, 2.0, 1000 * soak.STALL_S + 1,
+                                                                      80.0)
+
+    def outage(f: Figures) -> None:
+        f.processes["bridge"].stages["frame_age"] = StageFigures(6000, 3, 0, 0, 2.0, 4.0, 1000 * soak.OUTAGE_S + 1)
+
+    assert len(failing(late)) == 2 and len(failing(paused)) == 1
+    for change, expected in ((late, 0), (paused, 0), (stalled, 1), (outage, 1)):
         f = copy.deepcopy(healthy())
         change(f)
-        assert len(judge(f, timing=False)) == expected
+        assert len(judge(f, timing=False)) == expected, change.__name__
     f = copy.deepcopy(healthy())
     stalled(f)
     (line,) = judge(f, timing=False)
-    assert line.startswith("localization: odom_age max 61.0 ms, beyond control's staleness guard (60 ms)")
+    assert line.startswith("localization: odom_age p99 61.0 ms, beyond control's staleness guard (60 ms)")
     assert abs(soak.STALL_S - 3 / 50) < 1e-12  # control.stale_periods at control.rate_hz, the defaults
+    f = copy.deepcopy(healthy())
+    outage(f)
+    (line,) = judge(f, timing=False)
+    assert line.startswith(f"bridge: frame_age max {1000 * soak.OUTAGE_S + 1:.1f} ms, beyond the motor controllers'")
 
 
 def test_samples_never_seen_and_a_stage_with_no_samples_fail():
@@ -222,7 +233,8 @@ def test_a_60_s_soak_meets_every_target_but_the_timing_ones(capsys):
     """The same soak as `make soak`, for 60 s after the warm-up (each goal once: the one-time allocations of start-up
     and of the first plans stay out of the window, see bench.soak), held to the same targets but the 10 ms deadlines:
     those are speed targets on a shared machine (a fresh clone's run failed one with 3.6 % of the CPU time stolen by
-    the hypervisor), for `make soak`; here every stage is held to control's staleness guard, and the figures are
+    the hypervisor), for `make soak`; here every stage's p99 is held to control's staleness guard and its worst
+    sample to the motor controllers' watchdog timeout, and the figures are
     printed. No viewer: its memory takes minutes to level off (the README's soak paragraph)."""
     figures = soak.soak(SOAK_S, viewer="off")
     failures = judge(figures, timing=False)

@@ -1,10 +1,14 @@
 """The vcan suite (tests/vcan) from `make test`: in the QEMU VM of tools.vcan_vm when this kernel has no vcan.
 
-Budget: the suite takes 3.5-6 min (204-355 s measured over 11 runs on this shared host) in the VM under software
-emulation on 2 cores (6 tests; the VM itself boots in about 5 s), much less natively or with KVM; the VM is powered
-off after VM_TIMEOUT whatever happens.
+With KVM the whole suite runs in the VM. Under software emulation (TCG, this host and CI) Python runs about 12x
+slower and the guest keeps no real time, so its `realtime` tests cannot hold there (tests/vcan/conftest.py). Within
+the suite's time budget `make test` then runs the two that hold and that no test on the default bus can stand in
+for: the emulator and the bridge on SocketCAN (commands, the controllers' watchdog) and a vcan0 link taken down and
+up (the kernel's ENETDOWN). Measured under TCG on this 2-core host: those two about 100 s with the VM's boot; the
+whole suite 204-616 s, its closed loop alone 250-285 s and failing 1 of 2 runs on a busy host, the can-utils tests
+90 s. `make test-vcan` runs the whole suite.
 Where this kernel has vcan the suite has already run natively in this same session and this test skips; where neither
-native vcan nor the VM can run, it skips saying why.
+native vcan nor the VM can run, it skips saying why. The VM is powered off after VM_TIMEOUT whatever happens.
 """
 
 from __future__ import annotations
@@ -16,25 +20,40 @@ from pathlib import Path
 
 import pytest
 
-from tools.vcan_vm import native_vcan_problem, vm_problem
+from tools.vcan_vm import kvm_usable, native_vcan_problem, vm_problem
 
 ROOT = Path(__file__).resolve().parents[1]
-VM_TIMEOUT = 900.0  # [s]
+VM_TIMEOUT = 600.0  # [s]
 SUITE = ROOT / "tests" / "vcan"
+# What holds under software emulation and nothing else in `make test` covers (the module docstring).
+UNDER_EMULATION = [str(SUITE / "test_emulator_bridge.py"), str(SUITE / "test_link_fault.py"), "-m", "not realtime"]
+# No hypothesis plugin in the guest (tests/vcan use none): its import alone took 90 s of the VM's start under TCG.
+GUEST_PYTEST = ["-p", "no:cacheprovider", "-p", "no:hypothesispytest"]
+
+
+def selected(args: list[str]) -> list[str]:
+    """The test ids `args` select, collected here on the host (collection needs no vcan)."""
+    done = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return [line for line in done.stdout.splitlines() if "::" in line]
 
 
 @pytest.mark.e2e
-@pytest.mark.timeout(VM_TIMEOUT + 120)
+@pytest.mark.timeout(VM_TIMEOUT + 240)
 def test_the_vcan_suite_passes_in_the_vm(tmp_path):
     if native_vcan_problem() is None:
         pytest.skip("this kernel has vcan: tests/vcan ran natively in this session")
     problem = vm_problem()
     if problem is not None:
         pytest.skip(f"no native vcan and no VM: {problem}")
+    args = [str(SUITE)] if kvm_usable() else UNDER_EMULATION
+    expected = selected(args)
+    assert expected, args
     report = tmp_path / "vcan.xml"  # written by the guest, on the host's filesystem
     proc = subprocess.run(
         [sys.executable, "-m", "tools.vcan_vm", "--mode", "vm", "--timeout", str(VM_TIMEOUT), "--",
-         sys.executable, "-m", "pytest", str(SUITE), "-q", "-p", "no:cacheprovider", f"--junitxml={report}"],
+         sys.executable, "-m", "pytest", *args, "-q", *GUEST_PYTEST, f"--junitxml={report}"],
         cwd=ROOT, capture_output=True, text=True, timeout=VM_TIMEOUT + 60)
     output = proc.stdout[-6000:] + proc.stderr[-4000:]
     assert "running in a QEMU VM" in proc.stderr, output
@@ -44,6 +63,4 @@ def test_the_vcan_suite_passes_in_the_vm(tmp_path):
     assert suite is not None, output
     tests, skipped = int(suite.get("tests", 0)), int(suite.get("skipped", 0))
     failed = int(suite.get("failures", 0)) + int(suite.get("errors", 0))
-    expected = sum(1 for p in SUITE.glob("test_*.py") for line in p.read_text().splitlines()
-                   if line.startswith("def test_"))
-    assert (tests, skipped, failed) == (expected, 0, 0), output  # every vcan test ran, none skipped
+    assert (tests, skipped, failed) == (len(expected), 0, 0), output  # every selected test ran, none skipped

@@ -63,6 +63,7 @@ def test_job_script_keeps_environment_quoting_directory_and_command():
                                                                               "BAD-NAME": "z"})
     assert "export A='it'\"'\"'s'" in script and "PWD" not in script and "BAD-NAME" not in script
     assert "ip link add dev vcan0 type vcan && ip link set vcan0 up" in script
+    assert "export TRUNDLE_VCAN_VM_ACCEL=" in script  # tests/vcan skip their realtime tests under tcg
     assert f"cd {shlex.quote('/work/x y')}" in script
     assert script.rstrip().endswith(shlex.join(["python", "-c", "print('a b')"]))
 

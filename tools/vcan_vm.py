@@ -16,8 +16,9 @@ EAFNOSUPPORT). It is built from Debian packages, fetched once and cached under $
   initramfs in dependency order (read from each module's own `depends=`).
 - The initramfs's /init mounts the host's / over virtio-9p, mounts proc/sys/dev/devpts/shm/run inside it, raises
   the socket receive buffers to 4 MiB (a slow receiver otherwise drops frames), chroots and runs the job script:
-  the caller's environment and working directory, vcan0 and vcan1 created and up, then the command. Its exit code
-  goes back through the share; its stdout and stderr through two virtio consoles; then `poweroff -f`.
+  the caller's environment and working directory (plus TRUNDLE_VCAN_VM=1 and TRUNDLE_VCAN_VM_ACCEL, kvm or tcg),
+  vcan0 and vcan1 created and up, then the command. Its exit code goes back through the share; its stdout and
+  stderr through two virtio consoles; then `poweroff -f`.
 
 The command runs as root in the guest, on the host's files: what it writes is on the host. QEMU uses KVM when the
 CPU offers real hardware virtualisation (vmx/svm and a usable /dev/kvm), software emulation (TCG) otherwise, where
@@ -306,6 +307,7 @@ def _job_script(command: list[str], cwd: Path, env: dict[str, str]) -> str:
     lines += [f"export {k}={shlex.quote(v)}" for k, v in sorted(env.items())
               if k.isidentifier() and k not in ("PWD", "OLDPWD", "SHLVL", "_")]
     lines.append("export TRUNDLE_VCAN_VM=1")
+    lines.append(f"export TRUNDLE_VCAN_VM_ACCEL={'kvm' if kvm_usable() else 'tcg'}")  # tests/vcan: realtime
     if not sys.stdout.isatty():  # the guest's stdout is a console: no colour codes for a caller that pipes
         lines.append("export NO_COLOR=1 PY_COLORS=0 TERM=dumb")
     for c in CHANNELS:

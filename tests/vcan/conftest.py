@@ -7,6 +7,11 @@ natively or in the VM, whichever this host can). Elsewhere every test here is sk
 Rates are lowered for the whole suite (VCAN_RATES, a fifth of the default encoder rate) so that a software-emulated
 VM, where Python runs about 12x slower, keeps them; the posture gains are the chapter's. Timeouts allow for its slow
 process start (about 10 s for `import can, zenoh, numpy`).
+
+Tests marked `realtime` (the whole closed loop, the stream rates) hold only where the kernel keeps real time: natively
+or in a KVM VM. Under software emulation (TCG) they are skipped, saying so, unless TRUNDLE_VCAN_REALTIME=1: measured
+on this 2-core host, the closed loop to a goal took 250-285 s there and failed 1 of 2 runs on a busy host (odometry
+160 ms old), and the wheel states came unpaired at 42 Hz where 20 Hz was due.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from trundle.transport import open_session
 ROOT = Path(__file__).resolve().parents[2]
 PROBLEM = native_vcan_problem()
 IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
+# A guest under software emulation (tools.vcan_vm says which): no real time, see the module docstring.
+EMULATED = IN_VM and os.environ.get("TRUNDLE_VCAN_VM_ACCEL") == "tcg" and os.environ.get("TRUNDLE_VCAN_REALTIME") != "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # Rates: a fifth of the default encoder stream (20 Hz frames per axis, odometry and control at 20 Hz, the emulator's
 # physics at 200 Hz), the chapter's posture gains. The VM runs Python about 12x slower than this host, on two
@@ -67,14 +74,25 @@ VCAN_RATES = [
 ON_VCAN0 = ["--can-interface", "socketcan", "--can-channel", "vcan0"]
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "realtime: needs a kernel that keeps real time (native vcan or KVM), "
+                                       "skipped under software emulation (TCG)")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if PROBLEM is None:
-        return
-    skip = pytest.mark.skip(reason=f"needs vcan0/vcan1: {PROBLEM}. tests/test_vcan.py runs this suite in a VM "
-                                   "(tools.vcan_vm); `make test-vcan` runs it alone")
-    for item in items:
-        if Path(str(item.fspath)).parent == Path(__file__).parent:
+    here = [item for item in items if Path(str(item.fspath)).parent == Path(__file__).parent]
+    if PROBLEM is not None:
+        skip = pytest.mark.skip(reason=f"needs vcan0/vcan1: {PROBLEM}. tests/test_vcan.py runs this suite in a VM "
+                                       "(tools.vcan_vm); `make test-vcan` runs it alone")
+        for item in here:
             item.add_marker(skip)
+    elif EMULATED:
+        skip = pytest.mark.skip(reason="a realtime test, and this VM runs under software emulation (TCG), about 12x "
+                                       "slower than real time: it needs native vcan or KVM (TRUNDLE_VCAN_REALTIME=1 "
+                                       "runs it anyway)")
+        for item in here:
+            if item.get_closest_marker("realtime") is not None:
+                item.add_marker(skip)
 
 
 def settings(*extra: str) -> list[str]:

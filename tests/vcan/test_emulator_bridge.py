@@ -1,5 +1,6 @@
-"""The emulator and the bridge as separate processes on SocketCAN vcan0: encoder frames flow, wheel-speed commands
-produce motion, and the controllers' watchdog stops the wheels when commands stop."""
+"""The emulator and the bridge as separate processes on SocketCAN vcan0: encoder frames flow (at their rate where
+the kernel keeps real time), wheel-speed commands produce motion, and the controllers' watchdog stops the wheels
+when commands stop."""
 
 from __future__ import annotations
 
@@ -31,23 +32,30 @@ def mean_velocity(states: list) -> tuple[float, float]:
     return sum(s.velocity[0] for s in states) / n, sum(s.velocity[1] for s in states) / n
 
 
-def test_frames_flow_commands_move_the_wheels_and_the_watchdog_stops_them(session, procs: Procs):
+@pytest.mark.realtime
+def test_wheel_states_come_at_the_encoder_rate_one_per_pair_of_axis_frames(session, procs: Procs):
     wheels = Latest(session, topics.WHEEL_STATE)
     procs.start("emu")
-    bridge = procs.start("bridge")
-    bridge.wait_for("both axes in CLOSED_LOOP_CONTROL", START_TIMEOUT)
-
-    # encoder frames flow: wheel states at about the encoder rate, one per pair of axis frames. The emulator catches
-    # up with real time after a stall of the emulated CPUs by running several steps, and their frames, at once, so a
-    # window can see more than the nominal rate (up to 1.5x measured); never fewer than most of it, never twice it.
+    procs.start("bridge").wait_for("both axes in CLOSED_LOOP_CONTROL", START_TIMEOUT)
+    # Wheel states at about the encoder rate, one per pair of axis frames. The emulator catches up with real time
+    # after a stall by running several steps, and their frames, at once, so a window can see more than the nominal
+    # rate (up to 1.5x measured); never fewer than most of it, never twice it (twice: the axes' frames unpaired).
     # The window opens at the first wheel state this session receives, not at the bridge's log line: until Zenoh has
-    # matched this subscriber to the bridge's publisher (slow on the VM's emulated CPUs) the states pass it by, and a
-    # window opened earlier measured 0 Hz.
+    # matched this subscriber to the bridge's publisher the states pass it by, and a window opened earlier measured
+    # 0 Hz.
     wheels.wait(lambda s: True, START_TIMEOUT, "a first wheel state")
     t0 = time.monotonic()
     time.sleep(5.0)  # the measuring window
     rate = len(wheels.since(t0)) / (time.monotonic() - t0)
     assert 0.7 / ENCODER_PERIOD <= rate < 2.0 / ENCODER_PERIOD, f"wheel states at {rate:.1f} Hz"
+
+
+def test_frames_flow_commands_move_the_wheels_and_the_watchdog_stops_them(session, procs: Procs):
+    wheels = Latest(session, topics.WHEEL_STATE)
+    procs.start("emu")
+    bridge = procs.start("bridge")
+    bridge.wait_for("both axes in CLOSED_LOOP_CONTROL", START_TIMEOUT)
+    wheels.wait(lambda s: True, START_TIMEOUT, "a first wheel state")  # encoder frames flow, as wheel states
 
     # commands produce motion at the commanded speed
     command(session, 3.0, -2.0, seconds=4.0)

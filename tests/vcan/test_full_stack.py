@@ -20,6 +20,7 @@ GOAL = (0.6, 0.3, 0.5)
 pytestmark = pytest.mark.timeout(600)
 
 
+@pytest.mark.realtime
 def test_the_stack_reaches_a_goal_over_vcan0(tmp_path, procs: Procs):
     emu_endpoint = f"tcp/127.0.0.1:{free_port()}"
     with ground_truth_on(emu_endpoint) as truth:
