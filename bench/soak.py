@@ -8,7 +8,7 @@ settle time longer than the soak, so it never ends the run by itself; the soak s
 reads its recording. Per process it reports, and judges (`judge`, pure: the unit tests feed it made-up figures):
 
 - RSS (VmRSS of /proc/<pid>/status) at the start of the window and at its end: growth at most `RSS_GROWTH` (5 %).
-  The start is taken after a warm-up: one pass over every goal of the cycle, and at least `WARMUP_MIN_S` of driving.
+  The start is taken after a warm-up: at least `WARMUP_GOALS` goals (out and back) and `WARMUP_MIN_S` of driving.
   Measured, the first ~20 s of a stack allocate once (planning's first plan +27 MB, most of it the 16 MiB pool of
   shared memory Zenoh makes for a message above 3 kB, the recorder +21 MB, the viewer +25 MB, the launcher +22 MB),
   less than 1 MB per 20 s after that in most processes; a window started inside them would judge start-up, not a
@@ -96,6 +96,7 @@ OUTAGE_S = Config().odrive.watchdog_timeout  # [s]
 ASK_S = 1.0  # [s] between asks for latency samples, one component at a time: each every 4 s, inside a ring's 5 min
 SERIES_S = 10.0  # [s] between RSS and fd samples of the series
 WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (see the module docstring)
+WARMUP_GOALS = 2  # goals driven to before the window, at least: the first plans' allocations stay out of it
 GOAL_TIMEOUT = 60.0  # [s] for one goal
 SETTLE_S = Config().scenario.settle_time  # [s] arrived this long counts as reached, as `trundle run` judges it
 REACH_M = 0.05  # [m] ground truth within this of the goal once reached
@@ -627,8 +628,8 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
         started = time.monotonic()
         warmup: list[GoalResult] = []
         i = 0
-        log(f"soak: stack up on {run.endpoint}; warming up (each goal once, at least {WARMUP_MIN_S:.0f} s)")
-        while alive() and (i < len(GOALS) or time.monotonic() - started < WARMUP_MIN_S):
+        log(f"soak: stack up on {run.endpoint}; warming up (at least {WARMUP_GOALS} goals and {WARMUP_MIN_S:.0f} s)")
+        while alive() and (i < WARMUP_GOALS or time.monotonic() - started < WARMUP_MIN_S):
             warmup.append(driver.drive(GOALS[i % len(GOALS)], alive, lambda: None))
             i += 1
         warmup_s = time.monotonic() - started

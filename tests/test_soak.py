@@ -230,7 +230,7 @@ SOAK_S = 60.0
 @pytest.mark.e2e
 @pytest.mark.timeout(900)
 def test_a_60_s_soak_meets_every_target_but_the_timing_ones(capsys):
-    """The same soak as `make soak`, for 60 s after the warm-up (each goal once: the one-time allocations of start-up
+    """The soak of `make soak`, for 60 s after a warm-up (two goals and 20 s: the one-time allocations of start-up
     and of the first plans stay out of the window, see bench.soak), held to the same targets but the 10 ms deadlines:
     those are speed targets on a shared machine (a fresh clone's run failed one with 3.6 % of the CPU time stolen by
     the hypervisor), for `make soak`; here every stage's p99 is held to control's staleness guard and its worst
