@@ -138,11 +138,12 @@ def test_odometry_agrees_with_ground_truth(recorded):
 
 
 def test_mirrored_left_motor_is_a_config_change(tmp_path):
-    # A left motor mounted mirrored: the emulator's plant, the bridge's commands and odometry must all agree.
+    # A left motor mounted mirrored: the emulator's plant, the bridge's commands and odometry must all agree, on a
+    # goal that turns both ways on the way (the default run, with the viewer, is test_run_succeeds_and_leaves_files).
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.run(
         [sys.executable, "-m", "trundle", "run", "--zenoh", endpoint, "--out-dir", str(tmp_path),
-         "--set", "robot.left.direction=-1"],
+         "--goal", "0.8,0.4,-0.5", "--viewer", "off", "--set", "robot.left.direction=-1"],
         capture_output=True, text=True, timeout=180,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

@@ -2,11 +2,12 @@
 
 With KVM the whole suite runs in the VM. Under software emulation (TCG, this host and CI) Python runs about 12x
 slower and the guest keeps no real time, so its `realtime` tests cannot hold there (tests/vcan/conftest.py). Within
-the suite's time budget `make test` then runs the two that hold and that no test on the default bus can stand in
-for: the emulator and the bridge on SocketCAN (commands, the controllers' watchdog) and a vcan0 link taken down and
-up (the kernel's ENETDOWN). Measured under TCG on this 2-core host: those two about 100 s with the VM's boot; the
-whole suite 204-616 s, its closed loop alone 250-285 s and failing 1 of 2 runs on a busy host, the can-utils tests
-90 s. `make test-vcan` runs the whole suite.
+the suite's time budget `make test` then runs the one test that no test on the default bus can stand in for: a vcan0
+link taken down and up under the emulator and the bridge on SocketCAN (the kernel's ENETDOWN reported and survived,
+the watchdog-idled axes re-armed, commands moving the wheels again). Measured under TCG on this 2-core
+host: about 70 s with the VM's boot; the whole suite 204-616 s, its closed loop alone 250-285 s and failing 1 of 2
+runs on a busy host, the other emulator-and-bridge test 36 s, the can-utils tests 90 s. `make test-vcan` runs the
+whole suite.
 Where this kernel has vcan the suite has already run natively in this same session and this test skips; where neither
 native vcan nor the VM can run, it skips saying why. The VM is powered off after VM_TIMEOUT whatever happens.
 """
@@ -26,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 VM_TIMEOUT = 600.0  # [s]
 SUITE = ROOT / "tests" / "vcan"
 # What holds under software emulation and nothing else in `make test` covers (the module docstring).
-UNDER_EMULATION = [str(SUITE / "test_emulator_bridge.py"), str(SUITE / "test_link_fault.py"), "-m", "not realtime"]
+UNDER_EMULATION = [str(SUITE / "test_link_fault.py"), "-m", "not realtime"]
 # No hypothesis plugin in the guest (tests/vcan use none): its import alone took 90 s of the VM's start under TCG.
 GUEST_PYTEST = ["-p", "no:cacheprovider", "-p", "no:hypothesispytest"]
 
