@@ -18,7 +18,6 @@ from typing import Any
 from trundle import topics
 
 ROBOT_PROCESSES = ("firmware_emu", "bridge", "localization", "control", "launcher")  # each its own certificate
-ROBOT_SIDE = frozenset(ROBOT_PROCESSES)
 BASE_SIDE = frozenset({"planning", "user / launcher"})
 BOTH = frozenset({"every component"})
 
@@ -31,7 +30,7 @@ SHARED_MESSAGES = ["declare_subscriber", "declare_queryable", "query", "reply", 
 def side_of(topic: topics.Topic) -> frozenset[str]:
     """"robot", "base" or both: who publishes `topic`. ValueError for a publisher this table does not place, so a
     new topic cannot slip through unplaced."""
-    if topic.publisher in ROBOT_SIDE:
+    if topic.publisher in ROBOT_PROCESSES:
         return frozenset({"robot"})
     if topic.publisher in BASE_SIDE:
         return frozenset({"base"})
