@@ -159,6 +159,7 @@ class PlanningShell:
         self.core = PlanningCore(cfg, comp.counters)
         self.lock = threading.Lock()  # the core: the main thread, and Zenoh's threads answering trajectory queries
         self.wake = threading.Event()  # a goal, a reference path or a query is waiting for the main thread
+        comp.wake_on_stop(self.wake)  # or the process is stopping: it used to take up to 1 s to notice
         self.goals, self.reference_paths = Latest(), Latest()
         self.queries: queue.SimpleQueue[Any] = queue.SimpleQueue()
         for topic, holder in ((topics.GOAL_POSE, self.goals), (topics.REFERENCE_PATH, self.reference_paths)):

@@ -34,6 +34,21 @@ def test_a_signal_inside_the_stop_handler_does_not_reenter_it():
             signal.signal(sig, handler)
 
 
+def test_the_stop_signal_also_sets_the_events_main_threads_wait_on():
+    # planning's main thread waits on its own wake-up event (up to 1 s); without it being set on the signal, each
+    # stop of planning took 0.5-1.0 s
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stop, wakes = threading.Event(), [threading.Event(), threading.Event()]
+        stop_on_signals(stop, "test", wakes)
+        assert not any(w.is_set() for w in wakes)
+        signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)
+        assert stop.is_set() and all(w.is_set() for w in wakes)
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 def test_real_time_priority_is_set_by_the_real_time_commands_only(monkeypatch):
     import os
 

@@ -84,8 +84,9 @@ def setup_logging(level: str, name: str) -> None:
     logging.basicConfig(level=getattr(logging, level), format=f"%(asctime)s {name} %(levelname)s %(message)s")
 
 
-def stop_on_signals(stop: threading.Event, name: str) -> None:
-    """SIGINT and SIGTERM set `stop`, once.
+def stop_on_signals(stop: threading.Event, name: str, wakes: list[threading.Event] | None = None) -> None:
+    """SIGINT and SIGTERM set `stop`, once, and then each event of `wakes` (the ones a main thread waits on instead
+    of `stop`: it sees the stop at once, not when its wait times out).
 
     A second signal can arrive while the handler is inside Event.set() holding its lock (PR_SET_PDEATHSIG, Ctrl-C
     pressed twice); re-entering Event.set() there deadlocks the process, so later signals only see the flag.
@@ -98,6 +99,8 @@ def stop_on_signals(stop: threading.Event, name: str) -> None:
         signalled[0] = True
         log.info("%s: received %s, stopping", name, signal.Signals(signum).name)
         stop.set()
+        for wake in wakes or ():
+            wake.set()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)
@@ -148,7 +151,12 @@ class Component:
         self._realtime_done = False
         self.loops: list[FixedRate] = []
         self.stages: list[LatencyStats] = []
-        stop_on_signals(self.stop, name)
+        self._stop_wakes: list[threading.Event] = []
+        stop_on_signals(self.stop, name, self._stop_wakes)
+
+    def wake_on_stop(self, event: threading.Event) -> None:
+        """Set `event` too when the process is told to stop: for a main thread that waits on it, not on `stop`."""
+        self._stop_wakes.append(event)
 
     def key(self, topic: topics.Topic) -> str:
         return topics.robot_key(self.ns, topic)
