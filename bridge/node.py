@@ -336,6 +336,7 @@ def run(cfg: Config, _args: argparse.Namespace) -> int:
     comp.subscribe(topics.WHEEL_CMD, bridge.on_wheel_cmd, timed=True, decode=joint_command)
     code = 0
     try:
+        comp.await_subscribers()  # before the first frames: the bring-up's go to can/tx, and on into the log
         comp.go_realtime()  # from arming on, the axes' watchdogs need the zeros on time
         code = bridge.bring_up()
         if code == 0:

@@ -47,6 +47,31 @@ def test_rates_off_by_more_than_the_tolerance_are_refused_and_within_it_pass():
                                                                              DURATION))
 
 
+def test_rates_are_measured_in_the_frames_own_time_so_a_delivery_burst_does_not_inflate_them():
+    # measured on a host losing 30 % of its CPU to the hypervisor: the emulator's frames of a 0.5 s pause came in one
+    # burst inside the 2 s window (1054 frames: 125 Hz counted by arrival where 100 Hz was sent)
+    from trundle.odrive import protocol
+
+    def frames(node: Node, cmd: protocol.Cmd, n: int, period: float, **signals: float) -> None:
+        arb, data = protocol.encode(node.node_id, cmd, **signals)
+        for k in range(n):
+            node.add(protocol.decode(arb, data), 1000.0 + k * period)
+
+    burst = Node(0)
+    frames(burst, protocol.Cmd.HEARTBEAT, 25, 0.1, Axis_Error=0, Axis_State=1, Motor_Error_Flag=0,
+           Encoder_Error_Flag=0, Controller_Error_Flag=0, Trajectory_Done_Flag=1)  # 2.5 s of frames in a 2 s window
+    frames(burst, protocol.Cmd.GET_ENCODER_ESTIMATES, 251, 0.01, Pos_Estimate=0.0, Vel_Estimate=0.0)
+    assert burst.heartbeats == 25 and burst.rate("heartbeats", DURATION) == pytest.approx(10.0)
+    assert burst.rate("encoder_estimates", DURATION) == pytest.approx(100.0)
+    assert judge({0: burst, 1: healthy(1)}, Config(), DURATION) == []
+    slow = Node(0)
+    frames(slow, protocol.Cmd.HEARTBEAT, 13, 0.2, Axis_Error=0, Axis_State=1, Motor_Error_Flag=0,
+           Encoder_Error_Flag=0, Controller_Error_Flag=0, Trajectory_Done_Flag=1)  # 5 Hz, in its own time
+    frames(slow, protocol.Cmd.GET_ENCODER_ESTIMATES, 201, 0.01, Pos_Estimate=0.0, Vel_Estimate=0.0)
+    assert any("heartbeats at 5.0 Hz, configured 10 Hz" in p for p in judge({0: slow, 1: healthy(1)}, Config(),
+                                                                            DURATION))
+
+
 def test_errors_flags_and_unarmable_states_are_refused():
     faulted, flagged, calibrating = healthy(0), healthy(1), healthy(1)
     calibrating.axis_state = 4  # MOTOR_CALIBRATION on an ODrive, outside our subset

@@ -62,6 +62,18 @@ def random_payloads(rng: np.random.Generator, n: int) -> list[bytes]:
     return out
 
 
+def all_counted(seen: dict[str, dict[str, str]]) -> bool:
+    """Whether the diagnostics show every rejection the test expects (asserted one by one afterwards)."""
+    def n(name: str, key: str) -> int:
+        return int(seen.get(name, {}).get(key, 0))
+
+    return (n("bridge", "other_frames") > 10_000 and n("bridge", "error_frames") > 1000
+            and n("bridge", "bad_frame") + n("bridge", "rtr_frames") > 0
+            and n("firmware_emu", "rx_frames") > FRAMES * 0.9 and n("firmware_emu", "ignored_other_node") > 10_000
+            and n("firmware_emu", "bad_frames") + n("firmware_emu", "error_frames") > 1000
+            and all(n(name, "bad_payload") > 100 for name in ("bridge", "localization", "control", "planning")))
+
+
 def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_away(tmp_path):
     rng = np.random.default_rng(20261218)
     with running(tmp_path, "scenario.timeout=25") as run:
@@ -77,6 +89,10 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
         sub = run.session.declare_subscriber(topics.robot_key("robot", topics.DIAGNOSTICS), on_diag)
         bus = can.Bus(interface="zenoh", channel="vcan0", namespace="robot", endpoint=run.endpoint)
         try:
+            deadline = time.monotonic() + 30
+            while not bus.has_receivers:  # frames sent before the mesh knows the bus's subscribers reach no one
+                assert time.monotonic() < deadline, "nobody subscribes to the virtual bus"
+                time.sleep(0.01)  # polling Zenoh's matching status
             frames = random_frames(rng, FRAMES)
             for i in range(0, FRAMES, 200):  # one virtual-bus message per 200 frames, ~10,000 frames a second
                 send_frames(bus, frames[i:i + 200])
@@ -88,10 +104,17 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
                     time.sleep(0.01)  # paces the injection; not a synchronisation
         finally:
             bus.shutdown()
-        time.sleep(2.5)  # two rounds of the 1 Hz diagnostics after the last injection
+
+        def counted() -> dict[str, dict[str, str]]:
+            with lock:
+                return {name: dict(values) for name, values in diags.items()}
+
+        # the 1 Hz diagnostics bring the counters in; each process drains its backlog first on a loaded machine
+        deadline, seen = time.monotonic() + 60, counted()
+        while not all_counted(seen) and time.monotonic() < deadline:
+            time.sleep(0.2)  # polling the diagnostics the subscriber fills
+            seen = counted()
         sub.undeclare()
-        with lock:
-            seen = {name: dict(values) for name, values in diags.items()}
         code, output, summary = run.finish(stop=True)  # the counters are in: no need to wait for scenario.timeout
     assert summary["restarts"] == {}, output[-4000:]  # no process died
     assert "Traceback" not in output

@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from tests.test_e2e import free_port
-from trundle import msgs
+from trundle import msgs, topics
 from trundle.canbus import wire
 from trundle.config import ZenohConfig
 from trundle.transport import (
@@ -255,3 +255,36 @@ def test_an_inbox_nobody_drains_keeps_its_newest_samples_and_never_holds_up_the_
     finally:
         a.close()
         b.close()
+
+
+def test_a_component_waits_for_its_publishers_subscribers_before_it_is_ready(endpoint, caplog):
+    # zenoh.await_subscribers: what a process puts before the mesh has told it of a subscriber reaches no one, so
+    # `trundle run` has the stack's processes wait for the recorder's subscriptions before they publish
+    from trundle.component import Component
+    from trundle.config import load_config
+
+    cfg = load_config(None, [f"zenoh.endpoint={endpoint}", "zenoh.await_subscribers=0.3", "robot.namespace=aw"])
+    comp = Component("awaiting", cfg)
+    try:
+        pub = comp.publisher(topics.ODOM)
+        assert not pub.matched
+        with caplog.at_level("WARNING"):
+            assert comp.await_subscribers() is False  # nobody subscribes to aw/odom: bounded, and said
+        assert "no subscriber after 0.3 s for aw/odom" in caplog.text
+        assert comp.await_subscribers() is True  # once per process: the wait is spent
+    finally:
+        comp.close()
+    cfg = load_config(None, [f"zenoh.endpoint={endpoint}", "zenoh.await_subscribers=30", "robot.namespace=aw"])
+    listener = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        sub = listener.declare_subscriber("aw/**", lambda _s: None)  # a recorder's subscription
+        comp = Component("awaiting", cfg)
+        try:
+            pub = comp.publisher(topics.ODOM)
+            assert comp.await_subscribers() is True
+            assert pub.matched
+        finally:
+            comp.close()
+        sub.undeclare()
+    finally:
+        listener.close()

@@ -62,17 +62,34 @@ class Node:
     axis_state: int | None = None
     axis_error: int = 0
     flags: dict[str, int] = field(default_factory=dict)
+    # (first, last) frame timestamp [s] per counter above: the rate is measured in the frames' own time
+    spans: dict[str, tuple[float, float]] = field(default_factory=dict)
 
-    def add(self, decoded: protocol.Decoded) -> None:
+    def add(self, decoded: protocol.Decoded, stamp: float) -> None:
         s = decoded.signals
         if decoded.cmd == Cmd.HEARTBEAT:
-            self.heartbeats += 1
+            what = "heartbeats"
             self.axis_state, self.axis_error = int(s["Axis_State"]), int(s["Axis_Error"])
             self.flags = {name: int(s[name]) for name in FLAGS if name in s}
         elif decoded.cmd == Cmd.GET_ENCODER_ESTIMATES:
-            self.encoder_estimates += 1
+            what = "encoder_estimates"
         elif decoded.cmd == Cmd.GET_ENCODER_COUNT:
-            self.encoder_counts += 1
+            what = "encoder_counts"
+        else:
+            return
+        setattr(self, what, getattr(self, what) + 1)
+        first, _last = self.spans.get(what, (stamp, stamp))
+        self.spans[what] = (first, stamp)
+
+    def rate(self, what: str, duration: float) -> float:
+        """Frames per second of counter `what`: (n - 1) over the span of their timestamps, so that frames delivered
+        in a burst (the listener, or the bus, held up for a moment) count at the rate they were sent; n over the
+        listening window when there are too few, or no timestamps."""
+        n = getattr(self, what)
+        first, last = self.spans.get(what, (0.0, 0.0))
+        if n >= 3 and last > first:
+            return (n - 1) / (last - first)
+        return n / duration
 
 
 @dataclass
@@ -102,7 +119,7 @@ def judge(nodes: dict[int, Node], cfg: Config, duration: float) -> list[str]:
                             "bitrate, with axis.config.can.node_id set to it?")
             continue
         for what, (period, key) in expected.items():
-            rate, hz = getattr(node, what) / duration, 1.0 / period
+            rate, hz = node.rate(what, duration), 1.0 / period
             if abs(rate - hz) > RATE_TOLERANCE * hz:
                 problems.append(f"{who}: {what.replace('_', ' ')} at {rate:.1f} Hz, configured {hz:g} Hz ({key} = "
                                 f"{period:g} s); set the controller's CAN message rate to match")
@@ -135,7 +152,9 @@ def listen(bus: can.BusABC, duration: float) -> tuple[dict[int, Node], int, int]
             continue
         if decoded.is_rtr:
             continue
-        nodes.setdefault(decoded.node_id, Node(decoded.node_id)).add(decoded)
+        # the frame's own timestamp (the kernel's reception time on SocketCAN, the instant it describes on the
+        # virtual bus); the arrival time when the interface gives none
+        nodes.setdefault(decoded.node_id, Node(decoded.node_id)).add(decoded, frame.timestamp or time.time())
     return nodes, frames, undecodable
 
 
@@ -158,8 +177,8 @@ def print_report(report: Report, cfg: Config) -> None:
     for node_id in sorted({*report.nodes, *wheels}):
         node = report.nodes.get(node_id, Node(node_id))
         print(f"{node_id:>4}  {wheels.get(node_id, '-'):<6} {state_name(node.axis_state):<22} "
-              f"{error_names(node.axis_error):<28} {node.heartbeats / report.duration:>7.1f} Hz "
-              f"{node.encoder_estimates / report.duration:>6.1f} Hz")
+              f"{error_names(node.axis_error):<28} {node.rate('heartbeats', report.duration):>7.1f} Hz "
+              f"{node.rate('encoder_estimates', report.duration):>6.1f} Hz")
     if report.ok:
         print("ready to arm: both wheels' controllers answer at the configured rates, with no error")
     else:

@@ -92,6 +92,7 @@ LIVE_SLACK = 0.03  # [s] odometry within an encoder and a localization period pl
 LIVE_FOR = 0.5  # [s] it must stay live this long before the goal or reference goes out
 LIVE_TIMEOUT = 15.0  # [s] beyond this the run starts anyway, with a warning
 STOP_GRACE = 5.0  # [s] between SIGINT and SIGKILL
+AWAIT_RECORDER_S = 3.0  # [s] zenoh.await_subscribers of the run's processes when it records (unless --set)
 
 
 def _set_pdeathsig() -> None:
@@ -236,6 +237,12 @@ class Launcher:
         if not cfg.localization.state_file:  # a restarted localization goes on in the same odom frame
             cfg.localization.state_file = str(self.run_dir / "odometry.state")
             args.overrides.append(f"localization.state_file={json.dumps(cfg.localization.state_file)}")
+        user_set = any(o.split("=", 1)[0].strip() == "zenoh.await_subscribers" for o in args.overrides)
+        if "record" in cfg.launcher.components and not cfg.zenoh.await_subscribers and not user_set:
+            # the recorder is up before the stack starts: each process waits for its subscriptions before it
+            # publishes, so that the log holds every stream from its first message
+            cfg.zenoh.await_subscribers = AWAIT_RECORDER_S
+            args.overrides.insert(0, f"zenoh.await_subscribers={AWAIT_RECORDER_S:g}")
         (self.run_dir / "config.json").write_text(cfg.to_json())
         names = [n for n in LAUNCHED if n in cfg.launcher.components]
         if args.no_emulator and "emu" in names:

@@ -152,6 +152,7 @@ class Component:
         self.loops: list[FixedRate] = []
         self.stages: list[LatencyStats] = []
         self._stop_wakes: list[threading.Event] = []
+        self._await_s = cfg.zenoh.await_subscribers  # see await_subscribers
         stop_on_signals(self.stop, name, self._stop_wakes)
 
     def wake_on_stop(self, event: threading.Event) -> None:
@@ -232,9 +233,28 @@ class Component:
         return json.dumps({s.name: {"budget": s.budget if math.isfinite(s.budget) else None, "count": s.count,
                                     "overruns": s.overruns, "samples": s.samples(since)} for s in self.stages})
 
+    def await_subscribers(self) -> bool:
+        """Wait up to zenoh.await_subscribers until every publisher declared so far has a subscriber (`Publisher.
+        matched`): what is put before that reaches no one, so a recorder would miss the first messages. Once per
+        process; True when all are matched (or the wait is off)."""
+        timeout, self._await_s = self._await_s, 0.0
+        if timeout <= 0:
+            return True
+        deadline = time.monotonic() + timeout
+        while unmatched := [p.key for p in self._publishers if not p.matched]:
+            if time.monotonic() >= deadline:
+                log.warning("%s: no subscriber after %g s for %s (zenoh.await_subscribers): their first messages "
+                            "may be missing from a recording", self.name, timeout, ", ".join(unmatched))
+                return False
+            if self.stop.wait(0.005):  # polling Zenoh's matching status, at start only
+                return False
+        return True
+
     def ready(self) -> None:
         """Announce readiness: the launcher waits for this liveliness token. The effective config is then served on
-        `<namespace>/_config/<name>` (JSON), so a recorder joining later records every component's configuration."""
+        `<namespace>/_config/<name>` (JSON), so a recorder joining later records every component's configuration.
+        First the publishers are given their subscribers (`await_subscribers`)."""
+        self.await_subscribers()
         config_json = self.cfg.to_json()
         self._config_queryable = self.session.declare_queryable(
             config_key(self.ns, self.name), lambda query: query.reply(query.key_expr, config_json))

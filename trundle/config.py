@@ -47,6 +47,12 @@ class ZenohConfig:
     # a base's all "base" (the base profile's). "" = none.
     certs: str = ""
     identity: str = ""
+    # At start, wait up to this long [s] until every publisher of the process has a subscriber before it starts its
+    # work: a process joining the mesh learns the others' subscriptions only once gossip has connected it to them, and
+    # a put before that reaches no one (under load the bridge's first mirrored frames were missing from the log).
+    # `trundle run` sets it to 3 s for its processes when it runs a recorder (which subscribes to every key), unless
+    # you --set it, so the log holds each stream from its first message. 0 = do not wait.
+    await_subscribers: float = 0.0
 
 
 def endpoint_host(endpoint: str) -> str:
@@ -470,7 +476,8 @@ def validate(cfg: Config) -> None:
     for name, value in (("control.max_odometry_age", cfg.control.max_odometry_age),
                         ("localization.max_future_stamp", cfg.localization.max_future_stamp),
                         ("bridge.max_frame_lag", cfg.bridge.max_frame_lag),
-                        ("bridge.mirror_period", cfg.bridge.mirror_period)):
+                        ("bridge.mirror_period", cfg.bridge.mirror_period),
+                        ("zenoh.await_subscribers", cfg.zenoh.await_subscribers)):
         if not value >= 0:
             raise ConfigError(f"config '{name}' must be >= 0 (0 turns it off), got {value}")
     if not cfg.bridge.command_timeout < cfg.odrive.watchdog_timeout:

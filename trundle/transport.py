@@ -185,6 +185,11 @@ class Publisher:
         self._pub.put(payload)
         self.sent += 1
 
+    @property
+    def matched(self) -> bool:
+        """Whether a subscriber is known for this key (Zenoh's matching status): a put before that reaches no one."""
+        return bool(self._pub.matching_status.matching)
+
 
 def subscribe(
     session: zenoh.Session,
