@@ -58,6 +58,7 @@ def test_real_time_priority_is_set_by_the_real_time_commands_only(monkeypatch):
     calls: list[tuple[int, int, int]] = []
     monkeypatch.setattr(os, "sched_setscheduler", lambda pid, policy, param: calls.append(
         (pid, policy, param.sched_priority)))
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: None)  # never pin the test process itself
     monkeypatch.setattr(realtime, "threads", lambda: [])
     cfg = load_config(None, [])
     for command in ("record", "view", "planning", "run"):
@@ -79,9 +80,40 @@ def test_without_the_privilege_a_real_time_command_says_so_and_runs_normally(mon
         raise PermissionError(1, "Operation not permitted")
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: None)
     with caplog.at_level("WARNING"):
         assert realtime.apply(load_config(None, []), "control") is False
     assert "no real-time priority" in caplog.text and "ulimit -r 20" in caplog.text
+
+
+def test_the_real_time_path_is_pinned_to_one_cpu_by_default_and_the_rest_is_not(monkeypatch, caplog):
+    import os
+
+    from trundle import realtime
+    from trundle.config import load_config
+
+    assert realtime.pinned_cpus([-1], {0, 1, 2, 3}) == {3}
+    assert realtime.pinned_cpus([0, -1], {2, 5}) == {2, 5}
+    assert realtime.pinned_cpus([7], {0, 1}) == set()  # out of range: not pinned rather than refused at start
+    pinned: list[tuple[int, set[int]]] = []
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: pinned.append((pid, set(cpus))))
+    monkeypatch.setattr(realtime, "threads", lambda: [101, 102])  # Zenoh's threads, say
+    cfg = load_config(None, [])
+    for command in ("record", "view", "planning", "run"):
+        assert realtime.pin(cfg, command) == set()
+    assert pinned == []
+    assert realtime.pin(cfg, "bridge") == {1}
+    assert pinned == [(0, {1}), (101, {1}), (102, {1})]  # the process and every thread it has
+    assert realtime.pin(load_config(None, ["realtime.cpus=[]"]), "control") == set() and len(pinned) == 3
+
+    def refuse(*_args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    with caplog.at_level("WARNING"):
+        assert realtime.pin(cfg, "control") == set()
+    assert "not pinned to CPUs [1]" in caplog.text and "realtime.cpus = []" in caplog.text
 
 
 def test_a_list_with_a_negative_first_value_is_the_option_s_value_not_an_option():

@@ -5,7 +5,9 @@
 
 Listens (never sends) for --duration seconds (default 2 s, at least 10 heartbeat periods) and lists every CAN
 Simple node heard: its axis state and axis error from the last Heartbeat, the motor/encoder/controller error flags,
-and the rates of Heartbeat and Get_Encoder_Estimates. Then it checks what the stack needs:
+and the rates of Heartbeat and Get_Encoder_Estimates, in the frames' own time (`Node.rate`: a listener held up for a
+moment, by a loaded host, receives a burst, which counted by arrival looked 25 % fast). Then it checks what the stack
+needs:
 
 - both wheels' nodes (robot.left.node_id, robot.right.node_id) are heard;
 - each sends Heartbeats at 1 / odrive.heartbeat_period and Get_Encoder_Estimates at 1 / odrive.encoder_period, within

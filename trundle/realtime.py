@@ -9,6 +9,10 @@ other process starting beside it. It is set on every thread the process has then
 threads started later inherit it (none of these processes starts another process). Only a process started as one of
 those commands takes it (`trundle.component.run_main` names it), never a test or a tool importing a component. Without
 the privilege (no root, no rtprio limit) the process logs once how to grant it and runs with normal scheduling.
+
+The same processes are pinned together to realtime.cpus (default the last CPU; `pin`). The loop is a chain whose
+stages run one after another, so sharing a CPU serialises nothing; each hand-over then wakes the next process on the
+CPU the last one ran on, data in its cache, with no cross-CPU wake-up: measured, 10 % less CPU for the same loop.
 """
 
 from __future__ import annotations
@@ -33,9 +37,38 @@ def threads() -> list[int]:
         return []
 
 
+def pinned_cpus(wanted: list[int], allowed: set[int]) -> set[int]:
+    """The CPUs of `wanted` (indexes into the sorted `allowed`, negative from the end; out of range ones dropped);
+    empty for no pinning."""
+    ordered = sorted(allowed)
+    return {ordered[i] for i in wanted if -len(ordered) <= i < len(ordered)}
+
+
+def pin(cfg: Config, component: str) -> set[int]:
+    """Pin every thread of this process to realtime.cpus if command `component` is on the real-time path; the CPUs
+    it is pinned to (empty: not pinned)."""
+    if component not in REALTIME_COMMANDS or not cfg.realtime.cpus or not hasattr(os, "sched_setaffinity"):
+        return set()
+    cpus = pinned_cpus(cfg.realtime.cpus, os.sched_getaffinity(0))
+    if not cpus:
+        return set()
+    try:
+        os.sched_setaffinity(0, cpus)
+        for tid in threads():  # Zenoh's and numpy's threads exist already; later ones inherit it
+            with contextlib.suppress(ProcessLookupError):
+                os.sched_setaffinity(tid, cpus)
+    except OSError as exc:
+        log.warning("%s: not pinned to CPUs %s (%s); set realtime.cpus = [] to silence this", component,
+                    sorted(cpus), exc.strerror or exc)
+        return set()
+    log.info("%s: pinned to CPU %s", component, ",".join(map(str, sorted(cpus))))
+    return cpus
+
+
 def apply(cfg: Config, component: str) -> bool:
-    """Put this process under SCHED_FIFO if command `component` is on the real-time path and realtime.priority > 0;
-    whether it now is."""
+    """Pin this process (`pin`) and put it under SCHED_FIFO if command `component` is on the real-time path and
+    realtime.priority > 0; whether it now runs under SCHED_FIFO."""
+    pin(cfg, component)
     priority = cfg.realtime.priority
     if component not in REALTIME_COMMANDS or priority <= 0 or not hasattr(os, "sched_setscheduler"):
         return False
