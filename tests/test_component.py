@@ -86,7 +86,7 @@ def test_without_the_privilege_a_real_time_command_says_so_and_runs_normally(mon
     assert "no real-time priority" in caplog.text and "ulimit -r 20" in caplog.text
 
 
-def test_the_real_time_path_is_pinned_to_one_cpu_by_default_and_the_rest_is_not(monkeypatch, caplog):
+def test_realtime_cpus_pins_the_real_time_path_and_nothing_else(monkeypatch, caplog):
     import os
 
     from trundle import realtime
@@ -99,7 +99,8 @@ def test_the_real_time_path_is_pinned_to_one_cpu_by_default_and_the_rest_is_not(
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
     monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: pinned.append((pid, set(cpus))))
     monkeypatch.setattr(realtime, "threads", lambda: [101, 102])  # Zenoh's threads, say
-    cfg = load_config(None, [])
+    assert realtime.pin(load_config(None, []), "bridge") == set() and pinned == []  # off by default
+    cfg = load_config(None, ["realtime.cpus=[-1]"])
     for command in ("record", "view", "planning", "run"):
         assert realtime.pin(cfg, command) == set()
     assert pinned == []

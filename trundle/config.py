@@ -280,11 +280,13 @@ class RealtimeConfig:
     # The kernel keeps 5 % of each CPU for normal tasks (sched_rt_runtime_us). 0 = normal scheduling everywhere.
     priority: int = 20
     # The CPUs the processes on the real-time path are pinned to, together, when they take their priority: indexes
-    # into the CPUs the process may run on (os.sched_getaffinity), negative ones counting from the last. Sharing one
-    # CPU, each hand-over of the loop (emulator -> bridge -> localization -> control -> bridge) wakes a process on the
-    # CPU it ran on, with its data in that CPU's cache; spread over two, the same loop cost 10-15 % more CPU, and
-    # the processes run one after another anyway. The other CPUs are left to everything else. [] = no pinning.
-    cpus: list[int] = field(default_factory=lambda: [-1])
+    # into the CPUs the process may run on (os.sched_getaffinity), negative ones counting from the last; [] (the
+    # default) = not pinned. Sharing one CPU, each hand-over of the loop (emulator -> bridge -> localization ->
+    # control -> bridge) wakes a process on the CPU it ran on, with its data in that CPU's cache: 10 % less CPU,
+    # measured. But the loop then has nowhere else to go: on a virtual machine whose hypervisor takes that CPU away
+    # (steal), or with the emulator beside it flooded with frames, the whole loop stalls. For a dedicated on-board
+    # computer, [-1] (the last CPU) leaves the others to everything else.
+    cpus: list[int] = field(default_factory=list)
 
 
 @dataclass

@@ -10,9 +10,10 @@ threads started later inherit it (none of these processes starts another process
 those commands takes it (`trundle.component.run_main` names it), never a test or a tool importing a component. Without
 the privilege (no root, no rtprio limit) the process logs once how to grant it and runs with normal scheduling.
 
-The same processes are pinned together to realtime.cpus (default the last CPU; `pin`). The loop is a chain whose
-stages run one after another, so sharing a CPU serialises nothing; each hand-over then wakes the next process on the
-CPU the last one ran on, data in its cache, with no cross-CPU wake-up: measured, 10 % less CPU for the same loop.
+With realtime.cpus set (off by default) the same processes are pinned together to those CPUs (`pin`). The loop is a
+chain whose stages run one after another, so sharing a CPU serialises nothing; each hand-over then wakes the next
+process on the CPU the last one ran on, data in its cache: measured, 10 % less CPU for the same loop. Off by
+default, because the loop then cannot move: on a VM whose hypervisor steals that CPU it stalls whole.
 """
 
 from __future__ import annotations
