@@ -50,6 +50,8 @@ def test_tables_merge_key_by_key():
     ('launcher.components=["emu", "bridge", "localization"]', "the real-time loop runs on one computer"),
     ('launcher.components=["planning", "planner"]', "distinct names from"),
     ('zenoh.mode="router"', "zenoh.mode must be peer or client"),
+    ("zenoh.await_subscribers=-1", "'zenoh.await_subscribers' must be >= 0"),
+    ('realtime.cpus=["last"]', "realtime.cpus must be a list of CPU indexes"),
 ])
 def test_bad_values_are_refused_with_a_reason(override, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):

@@ -517,6 +517,9 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
+    if not all(type(c) is int for c in cfg.realtime.cpus):
+        raise ConfigError(f"realtime.cpus must be a list of CPU indexes (integers, negative from the last), e.g. [-1]; "
+                          f"got {cfg.realtime.cpus!r}")
     if not 0 <= cfg.realtime.priority <= 99:
         raise ConfigError(f"realtime.priority must be 0 (off) or a SCHED_FIFO priority 1..99, "
                           f"got {cfg.realtime.priority}")
