@@ -279,7 +279,7 @@ class RealtimeConfig:
     # Needs root or an rtprio limit (limits.conf, `ulimit -r`); without one a process says so once and runs normally.
     # The kernel keeps 5 % of each CPU for normal tasks (sched_rt_runtime_us). 0 = normal scheduling everywhere.
     priority: int = 20
-    # The CPUs the processes on the real-time path are pinned to, together, when they take their priority: indexes
+    # The CPUs the processes on the real-time path are pinned to, together, once ready (priority or not): indexes
     # into the CPUs the process may run on (os.sched_getaffinity), negative ones counting from the last; [] (the
     # default) = not pinned. Sharing one CPU, each hand-over of the loop (emulator -> bridge -> localization ->
     # control -> bridge) wakes a process on the CPU it ran on, with its data in that CPU's cache: 10 % less CPU,
