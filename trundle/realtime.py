@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+from collections.abc import Callable
 
 from trundle.config import Config
 
@@ -36,6 +37,15 @@ def threads() -> list[int]:
         return [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         return []
+
+
+def on_every_thread(call: Callable[[int], None]) -> None:
+    """`call(0)` for this process, then `call(tid)` for each of its threads that exist now (Zenoh's, numpy's BLAS
+    pool: all of the process, not just this thread); threads started later inherit what was set. OSError goes up."""
+    call(0)
+    for tid in threads():
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            call(tid)
 
 
 def pinned_cpus(wanted: list[int], allowed: set[int]) -> set[int]:
@@ -54,10 +64,7 @@ def pin(cfg: Config, component: str) -> set[int]:
     if not cpus:
         return set()
     try:
-        os.sched_setaffinity(0, cpus)
-        for tid in threads():  # Zenoh's and numpy's threads exist already; later ones inherit it
-            with contextlib.suppress(ProcessLookupError):
-                os.sched_setaffinity(tid, cpus)
+        on_every_thread(lambda tid: os.sched_setaffinity(tid, cpus))
     except OSError as exc:
         log.warning("%s: not pinned to CPUs %s (%s); set realtime.cpus = [] to silence this", component,
                     sorted(cpus), exc.strerror or exc)
@@ -74,10 +81,7 @@ def apply(cfg: Config, component: str) -> bool:
     if component not in REALTIME_COMMANDS or priority <= 0 or not hasattr(os, "sched_setscheduler"):
         return False
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        for tid in threads():  # those started at import (numpy's BLAS pool): all of the process, not just this one
-            with contextlib.suppress(ProcessLookupError):
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        on_every_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
     except OSError as exc:
         log.warning("%s: no real-time priority (SCHED_FIFO %d refused: %s); running with normal scheduling, so other "
                     "work on this computer can delay it. Run as root, or grant rtprio (`ulimit -r %d`, "
