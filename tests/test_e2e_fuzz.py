@@ -62,16 +62,20 @@ def random_payloads(rng: np.random.Generator, n: int) -> list[bytes]:
     return out
 
 
-def all_counted(seen: dict[str, dict[str, str]]) -> bool:
-    """Whether the diagnostics show every rejection the test expects (asserted one by one afterwards)."""
-    def n(name: str, key: str) -> int:
-        return int(seen.get(name, {}).get(key, 0))
+def shortfalls(seen: dict[str, dict[str, str]]) -> list[str]:
+    """What the diagnostics `seen` do not show yet of the rejections the fuzz must have caused (empty: all of it).
+    Polled until empty, then asserted."""
+    def n(name: str, *keys: str) -> int:
+        return sum(int(seen.get(name, {}).get(key, 0)) for key in keys)
 
-    return (n("bridge", "other_frames") > 10_000 and n("bridge", "error_frames") > 1000
-            and n("bridge", "bad_frame") + n("bridge", "rtr_frames") > 0
-            and n("firmware_emu", "rx_frames") > FRAMES * 0.9 and n("firmware_emu", "ignored_other_node") > 10_000
-            and n("firmware_emu", "bad_frames") + n("firmware_emu", "error_frames") > 1000
-            and all(n(name, "bad_payload") > 100 for name in ("bridge", "localization", "control", "planning")))
+    wanted = [("bridge", ("other_frames",), 10_000), ("bridge", ("error_frames",), 1000),
+              ("bridge", ("bad_frame", "rtr_frames"), 0),
+              ("firmware_emu", ("rx_frames",), FRAMES * 0.9), ("firmware_emu", ("ignored_other_node",), 10_000),
+              ("firmware_emu", ("bad_frames", "error_frames"), 1000),
+              # each counted the garbage on the keys it subscribes to
+              *((name, ("bad_payload",), 100) for name in ("bridge", "localization", "control", "planning"))]
+    return [f"{name} {'+'.join(keys)} = {n(name, *keys)}, not > {least:g}" for name, keys, least in wanted
+            if not n(name, *keys) > least]
 
 
 def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_away(tmp_path):
@@ -111,25 +115,20 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
 
         # the 1 Hz diagnostics bring the counters in; each process drains its backlog first on a loaded machine
         deadline, seen = time.monotonic() + 60, counted()
-        while not all_counted(seen) and time.monotonic() < deadline:
+        while shortfalls(seen) and time.monotonic() < deadline:
             time.sleep(0.2)  # polling the diagnostics the subscriber fills
             seen = counted()
         sub.undeclare()
         code, output, summary = run.finish(stop=True)  # the counters are in: no need to wait for scenario.timeout
     assert summary["restarts"] == {}, output[-4000:]  # no process died
     assert "Traceback" not in output
+    assert shortfalls(seen) == []
     bridge, emu = seen["bridge"], seen["firmware_emu"]
-    assert int(bridge.get("other_frames", 0)) > 10_000 and int(bridge.get("error_frames", 0)) > 1000
-    assert int(bridge.get("bad_frame", 0)) > 0 or int(bridge.get("rtr_frames", 0)) > 0
-    assert int(emu["rx_frames"]) > FRAMES * 0.9 and int(emu["ignored_other_node"]) > 10_000
-    assert int(emu["bad_frames"]) + int(emu["error_frames"]) > 1000
     bad = {name: int(values.get("bad_payload", 0)) for name, values in seen.items()}
-    for name in ("bridge", "localization", "control", "planning"):
-        assert bad.get(name, 0) > 100, (name, bad)  # each counted the garbage on the keys it subscribes to
     with run.lock:
         wheel_bound = MAX_ABS_INPUT_VEL * 2 * math.pi / CFG.robot.gear_ratio * CFG.robot.wheel_radius  # [m/s]
         peak = max(abs(v) for _at, _x, v, _w in run.truth)
     assert peak <= wheel_bound, peak
     print(f"FIGURES fuzz: bad payloads counted {bad}; bridge other/error/rtr frames {bridge.get('other_frames')}/"
-          f"{bridge.get('error_frames')}/{bridge.get('rtr_frames')}; emulator bad/ignored {emu['bad_frames']}/"
-          f"{emu['ignored_other_node']}; peak ground-truth speed {peak:.2f} m/s; exit {code}")
+          f"{bridge.get('error_frames')}/{bridge.get('rtr_frames')}; emulator bad/ignored {emu.get('bad_frames')}/"
+          f"{emu.get('ignored_other_node')}; peak ground-truth speed {peak:.2f} m/s; exit {code}")
