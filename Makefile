@@ -15,9 +15,13 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/trundle run $(ARGS)
 
-test: $(STAMP)
-	$(VENV)/bin/ruff check .
-	$(PY) -m pytest $(PYTEST_ARGS)
+# The VM the SocketCAN tests run in on a kernel without vcan (tools/vcan_vm.py: QEMU from apt and a Debian kernel,
+# cached) is fetched and built in the background while the venv installs: on a clean machine both are downloads.
+# tests/test_vcan.py waits for that build (a lock in the cache) instead of starting its own.
+test:
+	@$(PYTHON) -m tools.vcan_vm --build & vm=$$!; \
+	$(MAKE) --no-print-directory $(STAMP) && $(VENV)/bin/ruff check . && $(PY) -m pytest $(PYTEST_ARGS); \
+	rc=$$?; wait $$vm; exit $$rc
 
 # The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tools/vcan_vm.py says which);
 # under software emulation its realtime tests skip, saying why. No hypothesis plugin: slow to import in a VM.

@@ -3,6 +3,7 @@ and the choice between native vcan and the VM."""
 
 from __future__ import annotations
 
+import fcntl
 import lzma
 import shlex
 import shutil
@@ -101,6 +102,33 @@ def _cmdline(p: Path) -> str:
 
 @pytest.mark.e2e
 @pytest.mark.skipif(vcan_vm.vm_problem() is not None, reason=f"no VM here: {vcan_vm.vm_problem()}")
+def test_one_build_at_a_time_holds_the_cache_lock_and_auto_build_skips_where_vcan_is_native(tmp_path, monkeypatch,
+                                                                                             capsys):
+    # `make test` builds the VM in the background while the venv installs; the tests' own build() must then wait
+    # for it (the lock), not fetch the same packages a second time beside it
+    held: list[bool] = []
+
+    def fake_build(cache: Path) -> vcan_vm.Image:
+        with open(cache / ".lock", "w") as other:  # another open file: as another process would see the lock
+            try:
+                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held.append(False)
+            except BlockingIOError:
+                held.append(True)
+        return vcan_vm.Image(cache / "vmlinux", cache / "initramfs.cpio", "linux-image-test")
+
+    monkeypatch.setattr(vcan_vm, "_build", fake_build)
+    image = vcan_vm.build(tmp_path / "cache")
+    assert held == [True] and image.kernel == "linux-image-test"
+    with open(tmp_path / "cache" / ".lock", "w") as after:
+        fcntl.flock(after, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released once built: this must not raise
+
+    monkeypatch.setattr(vcan_vm, "native_vcan_problem", lambda: None)
+    monkeypatch.setattr(vcan_vm, "build", lambda cache=None: pytest.fail("built a VM where vcan is native"))
+    assert vcan_vm.main(["--build"]) == 0
+    assert "no VM needed" in capsys.readouterr().out
+
+
 def test_the_vm_returns_output_and_exit_code_and_has_vcan_up(tmp_path):
     marker = tmp_path / "written-by-the-guest"
     done = vm("--", "sh", "-c", f"cat /sys/class/net/vcan0/operstate /sys/class/net/vcan1/flags; echo err >&2; "

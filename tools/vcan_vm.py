@@ -2,7 +2,8 @@
 
     python -m tools.vcan_vm [--timeout S] [--mode auto|native|vm] -- COMMAND [ARG ...]
     python -m tools.vcan_vm --check          # say which mode would run, and why
-    python -m tools.vcan_vm --build          # fetch and build the VM only (cached)
+    python -m tools.vcan_vm --build          # fetch and build the VM only (cached; with --mode auto, the
+                                             # default, not where the kernel has vcan)
 
 The VM exists because CI's kernel, and this machine's, has no CAN at all (`socket(AF_CAN)` fails with
 EAFNOSUPPORT). It is built from Debian packages, fetched once and cached under $TRUNDLE_VM_CACHE (default
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import lzma
 import os
 import shlex
@@ -258,9 +260,19 @@ class Image:
 
 
 def build(cache: Path | None = None) -> Image:
-    """Fetch and build the VM (idempotent: nothing is done when the cache holds the current kernel's build)."""
-    ensure_host_packages()
+    """Fetch and build the VM (idempotent: nothing is done when the cache holds the current kernel's build).
+
+    One build at a time per cache (a lock file in it): `make test` starts one beside the venv's install, and the
+    tests' own call then waits for it instead of fetching the same packages again."""
     cache = cache or cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    with open(cache / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _build(cache)
+
+
+def _build(cache: Path) -> Image:
+    ensure_host_packages()
     package = kernel_package()
     out = cache / package
     image = Image(out / "vmlinux", out / "initramfs.cpio", package)
@@ -424,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="auto (default): native when this kernel has vcan, else the VM")
     parser.add_argument("--check", action="store_true", help="print the mode that would run and why; exit 0 if "
                         "any can")
-    parser.add_argument("--build", action="store_true", help="fetch and build the VM (cached), then exit")
+    parser.add_argument("--build", action="store_true", help="fetch and build the VM (cached), then exit; with "
+                        "--mode auto, nothing to do where this kernel has vcan")
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARG ...]")
     args = parser.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
@@ -437,11 +450,14 @@ def main(argv: list[str] | None = None) -> int:
             return VM_FAILED_EXIT
     if args.build:
         try:
+            if args.mode == "auto" and native_vcan_problem() is None:
+                print("vcan-vm: this kernel has vcan: no VM needed")
+                return 0
             image = build()
         except VmError as exc:
             print(f"vcan-vm: {exc}", file=sys.stderr)
             return VM_FAILED_EXIT
-        print(f"vcan-vm: {image.kernel}: {image.vmlinux}, {image.initramfs}")
+        print(f"vcan-vm: the VM is ready ({image.kernel}, in {image.vmlinux.parent})")
         return 0
     if not command:
         parser.error("give the command to run after --")
