@@ -257,6 +257,41 @@ def test_an_inbox_nobody_drains_keeps_its_newest_samples_and_never_holds_up_the_
         b.close()
 
 
+def test_inbox_each_takes_one_sample_from_the_queue_per_message_asked_for(endpoint):
+    """`Inbox.each` is lazy: a backlog stays in Zenoh's ring until the consumer asks for the next message, so a
+    consumer that keeps only what each message contributes never holds the backlog decoded (the viewer)."""
+    a = open_session(ZenohConfig(endpoint=endpoint))
+    b = open_session(ZenohConfig(endpoint=endpoint))
+    try:
+        inbox = Inbox(b, "t/each")
+        flagged = threading.Event()
+        flag = b.declare_subscriber("t/flag", direct(lambda _sample: flagged.set()))
+        pub = a.declare_publisher("t/each", congestion_control=zenoh.CongestionControl.BLOCK)
+        pub_flag = a.declare_publisher("t/flag", congestion_control=zenoh.CongestionControl.BLOCK)
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching or not pub_flag.matching_status.matching:
+            assert time.monotonic() < deadline, "the subscriptions never matched"
+            time.sleep(0.01)  # waiting for the subscriptions to reach the publisher's session
+        sent = [msgs.encode(msgs.twist_stamped(1.0 + k, "base_link", 0.1 * k, 0.0), msgs.TWIST_STAMPED)
+                for k in range(5)]
+        for payload in [*sent, b"not CDR"]:
+            pub.put(payload)
+        pub_flag.put(b"")  # one link, in order: once the flag is in, so are the six before it
+        assert flagged.wait(10), "the flag never arrived"
+        counters = Counter()
+        each = inbox.each(msgs.TWIST_STAMPED, counters)
+        assert next(each).twist.linear.x == 0.0
+        # the other five were left in the queue, undecoded: nothing was counted bad yet
+        assert counters.get("bad_payload") == 0
+        assert [s.payload.to_bytes() for s in inbox.drain()] == [*sent[1:], b"not CDR"]
+        assert list(each) == []
+        flag.undeclare()
+        inbox.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
 def test_a_component_waits_for_its_publishers_subscribers_before_it_is_ready(endpoint, caplog):
     # zenoh.await_subscribers: what a process puts before the mesh has told it of a subscriber reaches no one, so
     # `trundle run` has the stack's processes wait for the recorder's subscriptions before they publish

@@ -78,6 +78,51 @@ def test_trace_stays_bounded_on_a_long_run():
     np.testing.assert_allclose(np.hypot(pts[:, 0], pts[:, 1]), 1.0)  # only real samples, no invented points
 
 
+class StripLog:
+    """A stand-in RecordingStream for what ViewerLog draws: the newest line strip per entity (latest-at, as the
+    viewer shows it), cleared by rr.Clear, and how many points went out in all."""
+
+    def __init__(self) -> None:
+        self.strips: dict[str, np.ndarray] = {}
+        self.points_sent = 0
+
+    def log(self, path: str, archetype, static: bool = False) -> None:
+        if isinstance(archetype, rr.Clear):
+            self.strips.pop(path, None)
+        elif isinstance(archetype, rr.LineStrips2D):
+            pts = archetype.strips.as_arrow_array().flatten().flatten().to_numpy().reshape(-1, 2)
+            self.strips[path] = pts
+            self.points_sent += len(pts)
+
+    def __getattr__(self, name: str):
+        return lambda *args, **kwargs: None  # set_time, send_columns, ...
+
+
+def test_a_trace_is_drawn_whole_from_a_base_and_a_tail_and_costs_a_fraction_of_re_logging_it():
+    # each refresh logs only the tail (the points since the trace was last logged whole); together, base + tail are
+    # always exactly the trace, through downsamplings, for a fraction of the points a whole re-log would send
+    rec = StripLog()
+    vlog = viewer.ViewerLog(rec, Counter(), refresh_every=5)  # type: ignore[arg-type]
+    base, tail = viewer.GT_TRACE, f"{viewer.GT_TRACE}/{viewer.TRACE_TAIL}"
+    whole_relog = 0
+    for k in range(3500):  # 35 s at 100 Hz round a 1 m circle at 1.2 m/s: the trace downsamples twice
+        th = 0.012 * k
+        vlog.push(viewer.GROUND_TRUTH, msgs.odometry(T0 + 0.01 * k, "world", "base_link", math.cos(th),
+                                                     math.sin(th), th + math.pi / 2, 1.2, 1.2))
+        if k % 5 == 4:  # a 50 ms loop step; every fifth is a refresh
+            vlog.step()
+            if vlog._steps % vlog.refresh_every == 0:
+                whole_relog += len(vlog.gt_trace)
+                drawn = rec.strips[base] if tail not in rec.strips else np.vstack([rec.strips[base][:-1],
+                                                                                   rec.strips[tail]])
+                expected = vlog.gt_trace.points().astype(np.float32)  # Rerun keeps float32 positions
+                # the base ends at the latest point of its time, the tail starts at the last kept one before it
+                assert drawn[0].tolist() == expected[0].tolist() and drawn[-1].tolist() == expected[-1].tolist()
+                assert {tuple(p) for p in expected.tolist()} <= {tuple(p) for p in drawn.tolist()}
+    assert vlog.gt_trace.rebuilds >= 2
+    assert rec.points_sent < whole_relog / 4, (rec.points_sent, whole_relog)
+
+
 # ---- nearest-stamp pairing ----------------------------------------------------------------------------------------
 
 

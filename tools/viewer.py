@@ -1,14 +1,16 @@
 """Viewer process: logs the run into a Rerun recording (.rrd), optionally serving the web viewer on 127.0.0.1 only.
 
 Live, Zenoh queues the samples of each stream (`trundle.transport.Inbox`: nothing runs in Python per message on
-receive); the main loop (20 Hz) takes them, decodes them and does every Rerun call, so the SDK is driven from one
-thread. Time is the ``stamp`` timestamp timeline, taken from the message
-header stamps (the wall-clock ``log_time``/``log_tick`` timelines are switched off).
+receive); the main loop (20 Hz) takes them one at a time, decodes each and keeps only what it contributes, and does
+every Rerun call, so the SDK is driven from one thread and a backlog is never held decoded. Time is the ``stamp``
+timestamp timeline, taken from the message header stamps (the wall-clock ``log_time``/``log_tick`` timelines are
+switched off).
 
 What is logged (entity paths):
 
-* ``map/...`` (2D view, in the odometry frame ``odom``): the ground-truth and odometry traces as line strips (decimated,
-  bounded, refreshed at 4 Hz), the current poses as arrows, the planned goal as arrow + point, the planned path as a
+* ``map/...`` (2D view, in the odometry frame ``odom``): the ground-truth and odometry traces as line strips (decimated
+  and bounded; each logged whole now and then, and the points since then to its ``tail`` child at 4 Hz), the current
+  poses as arrows, the planned goal as arrow + point, the planned path as a
   line strip. Ground truth is in frame ``world``; frame ``odom`` is placed in it by the two start poses
   (``emulator.initial_pose``, ``localization.initial_pose``: `odom_origin`), so ground truth is shown and compared in
   ``odom``.
@@ -46,7 +48,7 @@ import subprocess
 import sys
 import threading
 import warnings
-from collections import deque
+from array import array
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,9 +78,14 @@ REFRESH_HZ = 4.0  # rate at which traces are re-logged and time series are sent 
 REFRESH_EVERY = max(1, round(LOOP_HZ / REFRESH_HZ))  # loop steps between refreshes
 TRACE_MIN_STEP = 0.005  # [m] trace points closer than this to the previous kept one are skipped
 TRACE_MAX_POINTS = 2000  # beyond this, the step doubles and the trace is downsampled with it
+TRACE_TAIL_POINTS = 200  # a trace is logged whole again once its tail (logged at each refresh) has this many points
+TRACE_TAIL = "tail"  # child entity of a trace: its points since it was last logged whole
 PAIR_MAX_DT = 0.05  # [s] odometry and ground truth further apart in stamp are not compared
 PAIR_HORIZON = 2.0  # [s] how long unmatched messages are kept waiting for a partner
-INBOX_MAXLEN = 20_000  # per stream; at 100 Hz that is minutes of backlog
+# Samples Zenoh keeps per stream until the loop takes them: 10 s of a 100 Hz stream, far beyond any pause of the
+# loop. Not more: a ring's slots are allocated at once and first touched as it wraps (`Inbox`); at 10,000 the
+# viewer's RSS rose 15 MB over the first three minutes of every run and was still rising after ten.
+INBOX_CAPACITY = 1000
 ARROW_LENGTH = 0.15  # [m]
 NS = 1_000_000_000
 
@@ -152,6 +159,7 @@ class Trace:
         self._kept: list[tuple[float, float]] = []
         self._latest: tuple[float, float] | None = None
         self.version = 0  # bumped by every add; a logger compares it to what it last logged
+        self.rebuilds = 0  # bumped by every downsampling: the kept points before it are no longer the same
 
     def add(self, x: float, y: float) -> None:
         if not (math.isfinite(x) and math.isfinite(y)):
@@ -162,6 +170,7 @@ class Trace:
             self._kept.append((x, y))
             while len(self._kept) > self.max_points:
                 self.min_step *= 2.0
+                self.rebuilds += 1
                 self._kept = [(float(px), float(py)) for px, py in downsample_trace(np.asarray(self._kept),
                                                                                    self.min_step)]
 
@@ -170,6 +179,18 @@ class Trace:
         if self._latest is not None and (not pts or pts[-1] != self._latest):
             pts.append(self._latest)
         return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+    def since(self, kept: int) -> np.ndarray:
+        """The polyline from kept point `kept - 1` (the last of an earlier `points()`) to the latest point: what was
+        added since, joined to what was drawn then. Valid while `rebuilds` is unchanged."""
+        pts = self._kept[max(kept - 1, 0):]
+        if self._latest is not None and (not pts or pts[-1] != self._latest):
+            pts = [*pts, self._latest]
+        return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+    @property
+    def kept(self) -> int:
+        return len(self._kept)
 
     def __len__(self) -> int:
         tail = self._latest is not None and (not self._kept or self._kept[-1] != self._latest)
@@ -317,7 +338,12 @@ def blueprint() -> rrb.Blueprint:
 
 
 class ViewerLog:
-    """Buffers decoded messages (any thread) and logs them to a RecordingStream (one thread, `step`)."""
+    """Takes decoded messages one at a time (`push`) and logs them to a RecordingStream (`step`), from one thread.
+
+    Each stream has a handler that keeps only what a message contributes: trace points, time-series samples (in
+    typed arrays, no Python object per sample), the newest pose, goal and path. The message itself is dropped at
+    once, so a backlog after a stall costs no memory here (`Inbox.each` keeps it in Zenoh's queue until then).
+    """
 
     def __init__(self, rec: rr.RecordingStream, counters: Counter, odom_origin: Pose2D | None = None,
                  refresh_every: int = REFRESH_EVERY, wheel_separation: float = 0.30) -> None:
@@ -331,42 +357,121 @@ class ViewerLog:
         # World pose of the odom frame's origin: ground truth (frame world) is shown and compared in odom through it.
         self.odom_origin = odom_origin if odom_origin is not None else Pose2D(0.0, 0.0, 0.0)
         self.refresh_every = max(1, int(refresh_every))
-        self._inbox: dict[str, deque[Any]] = {name: deque() for name in STREAMS}
-        self._inbox_lock = threading.Lock()
         self.gt_trace = Trace()
         self.odom_trace = Trace()
         self.pairer = NearestPairer(round(PAIR_MAX_DT * NS), round(PAIR_HORIZON * NS))
         self._logged_trace = {GT_TRACE: -1, ODOM_TRACE: -1}
         self._trace_stamp = {GT_TRACE: 0, ODOM_TRACE: 0}
+        self._trace_base: dict[str, tuple[int, int]] = {}  # trace path -> (rebuilds, kept points) when logged whole
         self._goal: tuple[float, float, float] | None = None
         self._path: np.ndarray | None = None
-        self._series: dict[str, tuple[list[int], list[float]]] = {}  # time series waiting for the next refresh
+        self._series: dict[str, tuple[array[int], array[float]]] = {}  # samples waiting for the next refresh
+        self._newest: dict[str, tuple[int, Pose2D]] = {}  # pose entity path -> newest (stamp, pose) since the step
+        self._goal_msg: Any = None  # the newest goal and path since the last step: only they are drawn
+        self._path_msg: Any = None
         self._steps = 0
+        self._handlers: dict[str, Callable[[Any], None]] = {
+            GROUND_TRUTH: self._on_ground_truth, ODOM: self._on_odom, GOAL: self._on_goal, PATH: self._on_path,
+            WHEEL_STATE: self._on_wheel_state, WHEEL_CMD: self._on_wheel_cmd, CMD_VEL: self._on_cmd_vel,
+            REFERENCE: self._on_reference, CONTROL_STATUS: self._on_control_status,
+            DIAGNOSTICS: self._on_diagnostics, MOTOR_STATUS: self._on_status_entries}
+        assert set(self._handlers) == set(STREAMS)
         self._static()
 
-    # -- callbacks (subscriber threads) --
-
     def push(self, stream: str, msg: Any) -> None:
-        q = self._inbox[stream]
-        with self._inbox_lock:
-            if len(q) >= INBOX_MAXLEN:
-                q.popleft()
-                self.counters.inc(f"{stream}_overflow")
-            q.append(msg)
+        """Take one decoded message of `stream` (one of `STREAMS`)."""
+        self._handlers[stream](msg)
 
-    def callback(self, stream: str) -> Callable[[Any], None]:
-        if stream not in self._inbox:
-            raise KeyError(stream)
-        return lambda msg: self.push(stream, msg)
+    # -- per-stream handlers --
 
-    def _drain(self, stream: str) -> list[Any]:
-        q = self._inbox[stream]
-        with self._inbox_lock:
-            items = list(q)
-            q.clear()
-        return items
+    def _add(self, path: str, t_ns: int, value: float) -> None:
+        series = self._series.get(path)
+        if series is None:
+            series = self._series[path] = (array("q"), array("d"))
+        series[0].append(t_ns)
+        series[1].append(value)
 
-    # -- main thread --
+    def _on_ground_truth(self, m: Any) -> None:
+        t = msgs.to_nanoseconds(m.header.stamp)
+        pose = Pose2D(*msgs.pose_xytheta(m.pose.pose)).relative_to(self.odom_origin)
+        self.gt_trace.add(pose.x, pose.y)
+        self._trace_stamp[GT_TRACE] = max(self._trace_stamp[GT_TRACE], t)
+        self.pairer.add_reference(t, pose)
+        self._newest[GT_POSE] = (t, pose)
+        self.counters.inc("ground_truth")
+
+    def _on_odom(self, m: Any) -> None:
+        t = msgs.to_nanoseconds(m.header.stamp)
+        pose = Pose2D(*msgs.pose_xytheta(m.pose.pose))
+        self.odom_trace.add(pose.x, pose.y)
+        self._trace_stamp[ODOM_TRACE] = max(self._trace_stamp[ODOM_TRACE], t)
+        self.pairer.add_query(t, pose)
+        self._add(TWIST_SERIES["v", "odom"], t, float(m.twist.twist.linear.x))
+        self._add(TWIST_SERIES["omega", "odom"], t, float(m.twist.twist.angular.z))
+        self._newest[ODOM_POSE] = (t, pose)
+        self.counters.inc("odom")
+
+    def _on_goal(self, m: Any) -> None:
+        self._goal_msg = m
+
+    def _on_path(self, m: Any) -> None:
+        self._path_msg = m
+
+    def _on_wheels(self, m: Any, kind: str, bad: str) -> None:
+        wheels = wheel_velocities(m)
+        if wheels is None:
+            self.counters.inc(bad)
+            return
+        t = msgs.to_nanoseconds(m.header.stamp)
+        self._add(WHEEL_SERIES["left", kind], t, wheels[0])
+        self._add(WHEEL_SERIES["right", kind], t, wheels[1])
+
+    def _on_wheel_state(self, m: Any) -> None:
+        self._on_wheels(m, "measured", "bad_wheel_state")
+
+    def _on_wheel_cmd(self, m: Any) -> None:
+        self._on_wheels(m, "commanded", "bad_wheel_cmd")
+
+    def _on_cmd_vel(self, m: Any) -> None:
+        t = msgs.to_nanoseconds(m.header.stamp)
+        self._add(TWIST_SERIES["v", "cmd"], t, float(m.twist.linear.x))
+        self._add(TWIST_SERIES["omega", "cmd"], t, float(m.twist.angular.z))
+
+    def _on_reference(self, m: Any) -> None:
+        t = msgs.to_nanoseconds(m.header.stamp)
+        pose = Pose2D(*msgs.pose_xytheta(m.pose.pose))
+        self.ref_trace.add(pose.x, pose.y)
+        self._trace_stamp[REF_TRACE] = max(self._trace_stamp.get(REF_TRACE, 0), t)
+        self._newest[REF_POSE] = (t, pose)
+
+    def _on_control_status(self, m: Any) -> None:
+        if not m.status:
+            return
+        t = msgs.to_nanoseconds(m.header.stamp)
+        values = msgs.diagnostic_values(m.status[0])
+        with contextlib.suppress(KeyError, ValueError):
+            self._add(TRACKING_ERROR, t, float(values["error"]))
+        state = m.status[0].message
+        if state != self._control_state:
+            level = "WARN" if state.startswith(("stale", "refused")) else "INFO"
+            self._text(t, f"control: {self._control_state or 'start'} -> {state}", level)
+            self._control_state = state
+
+    def _on_diagnostics(self, m: Any) -> None:
+        t = msgs.to_nanoseconds(m.header.stamp)
+        for st in m.status:
+            with contextlib.suppress(KeyError, ValueError):
+                self._add(f"{OVERRUNS}/{st.name}", t, float(msgs.diagnostic_values(st)["overruns"]))
+        self._on_status_entries(m)
+
+    def _on_status_entries(self, m: Any) -> None:
+        """Every entry at WARN or above goes to the text log (motor status, and diagnostics)."""
+        t = msgs.to_nanoseconds(m.header.stamp)
+        for st in m.status:
+            if st.level >= msgs.WARN:
+                self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
+
+    # -- logging --
 
     def _static(self) -> None:
         rec = self.rec
@@ -392,113 +497,33 @@ class ViewerLog:
         self.rec.set_time(TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
 
     def step(self, final: bool = False) -> None:
-        """Drain every buffer and log it; time series and traces go out every `refresh_every` steps.
+        """Log what the handlers kept since the last step: the pose errors now paired, the newest poses, goal and
+        path; time series and traces go out every `refresh_every` steps.
 
-        `final` also pairs whatever odometry still waits for ground truth and sends everything buffered.
+        `final` also pairs whatever odometry still waits for ground truth and sends everything kept.
         """
         self._steps += 1
         refresh = final or self._steps % self.refresh_every == 0
-        series = self._series
-
-        def add(path: str, t_ns: int, value: float) -> None:
-            ts, vs = series.setdefault(path, ([], []))
-            ts.append(t_ns)
-            vs.append(value)
-
-        last_gt: tuple[int, Pose2D] | None = None
-        for m in self._drain(GROUND_TRUTH):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            pose = Pose2D(*msgs.pose_xytheta(m.pose.pose)).relative_to(self.odom_origin)
-            self.gt_trace.add(pose.x, pose.y)
-            self._trace_stamp[GT_TRACE] = max(self._trace_stamp[GT_TRACE], t)
-            self.pairer.add_reference(t, pose)
-            last_gt = (t, pose)
-            self.counters.inc("ground_truth")
-
-        last_odom: tuple[int, Pose2D] | None = None
-        for m in self._drain(ODOM):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            pose = Pose2D(*msgs.pose_xytheta(m.pose.pose))
-            self.odom_trace.add(pose.x, pose.y)
-            self._trace_stamp[ODOM_TRACE] = max(self._trace_stamp[ODOM_TRACE], t)
-            self.pairer.add_query(t, pose)
-            add(TWIST_SERIES["v", "odom"], t, float(m.twist.twist.linear.x))
-            add(TWIST_SERIES["omega", "odom"], t, float(m.twist.twist.angular.z))
-            last_odom = (t, pose)
-            self.counters.inc("odom")
-
         for t, est, truth in self.pairer.pop_ready(final=final):
             pos_err, heading_err = pose_error(est, truth)
-            add(POS_ERROR, t, pos_err)
-            add(HEADING_ERROR, t, heading_err)
-
-        for topic, kind, bad in ((WHEEL_STATE, "measured", "bad_wheel_state"),
-                                 (WHEEL_CMD, "commanded", "bad_wheel_cmd")):
-            for m in self._drain(topic):
-                wheels = wheel_velocities(m)
-                if wheels is None:
-                    self.counters.inc(bad)
-                    continue
-                t = msgs.to_nanoseconds(m.header.stamp)
-                add(WHEEL_SERIES["left", kind], t, wheels[0])
-                add(WHEEL_SERIES["right", kind], t, wheels[1])
-
-        for m in self._drain(CMD_VEL):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            add(TWIST_SERIES["v", "cmd"], t, float(m.twist.linear.x))
-            add(TWIST_SERIES["omega", "cmd"], t, float(m.twist.angular.z))
-
-        last_ref: tuple[int, Pose2D] | None = None
-        for m in self._drain(REFERENCE):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            last_ref = (t, Pose2D(*msgs.pose_xytheta(m.pose.pose)))
-            self.ref_trace.add(last_ref[1].x, last_ref[1].y)
-            self._trace_stamp[REF_TRACE] = max(self._trace_stamp.get(REF_TRACE, 0), t)
-
-        for m in self._drain(CONTROL_STATUS):
-            if not m.status:
-                continue
-            t = msgs.to_nanoseconds(m.header.stamp)
-            values = msgs.diagnostic_values(m.status[0])
-            with contextlib.suppress(KeyError, ValueError):
-                add(TRACKING_ERROR, t, float(values["error"]))
-            state = m.status[0].message
-            if state != self._control_state:
-                level = "WARN" if state.startswith(("stale", "refused")) else "INFO"
-                self._text(t, f"control: {self._control_state or 'start'} -> {state}", level)
-                self._control_state = state
-
-        for m in self._drain(DIAGNOSTICS):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            for st in m.status:
-                with contextlib.suppress(KeyError, ValueError):
-                    add(f"{OVERRUNS}/{st.name}", t, float(msgs.diagnostic_values(st)["overruns"]))
-                if st.level >= msgs.WARN:
-                    self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
-
-        for m in self._drain(MOTOR_STATUS):
-            t = msgs.to_nanoseconds(m.header.stamp)
-            for st in m.status:
-                if st.level >= msgs.WARN:
-                    self._text(t, f"{st.name}: {st.message}", "ERROR" if st.level >= msgs.ERROR else "WARN")
-
+            self._add(POS_ERROR, t, pos_err)
+            self._add(HEADING_ERROR, t, heading_err)
         if refresh:
             self._send_series()
-
-        goals = self._drain(GOAL)
-        if goals:
-            self._log_goal(goals[-1])
-        paths = self._drain(PATH)
-        if paths:
-            self._log_path(paths[-1])
-
-        if last_gt is not None:
-            self._log_pose(GT_POSE, *last_gt, GREEN)
-            self._log_footprint(*last_gt)
-        if last_ref is not None:
-            self._log_pose(REF_POSE, *last_ref, BLUE)
-        if last_odom is not None:
-            self._log_pose(ODOM_POSE, *last_odom, ORANGE)
+        if self._goal_msg is not None:
+            self._log_goal(self._goal_msg)
+            self._goal_msg = None
+        if self._path_msg is not None:
+            self._log_path(self._path_msg)
+            self._path_msg = None
+        newest, self._newest = self._newest, {}
+        if GT_POSE in newest:
+            self._log_pose(GT_POSE, *newest[GT_POSE], GREEN)
+            self._log_footprint(*newest[GT_POSE])
+        if REF_POSE in newest:
+            self._log_pose(REF_POSE, *newest[REF_POSE], BLUE)
+        if ODOM_POSE in newest:
+            self._log_pose(ODOM_POSE, *newest[ODOM_POSE], ORANGE)
         if refresh:
             self._log_trace(GT_TRACE, self.gt_trace, GREEN)
             self._log_trace(ODOM_TRACE, self.odom_trace, ORANGE)
@@ -508,8 +533,8 @@ class ViewerLog:
         for path, (ts, vs) in self._series.items():
             self.rec.send_columns(
                 path,
-                indexes=[rr.TimeColumn(TIMELINE, timestamp=np.asarray(ts, dtype=np.int64).astype("datetime64[ns]"))],
-                columns=rr.Scalars.columns(scalars=np.asarray(vs, dtype=np.float64)),
+                indexes=[rr.TimeColumn(TIMELINE, timestamp=np.frombuffer(ts, dtype=np.int64).astype("datetime64[ns]"))],
+                columns=rr.Scalars.columns(scalars=np.frombuffer(vs, dtype=np.float64).copy()),
             )
         self._series = {}
 
@@ -530,14 +555,30 @@ class ViewerLog:
         self.rec.log(FOOTPRINT, rr.LineStrips2D([pts], colors=[GREEN], radii=0.004))
 
     def _log_trace(self, path: str, trace: Trace, color: tuple[int, int, int]) -> None:
+        """The trace as a base strip (`path`, the whole trace, logged again only after `TRACE_TAIL_POINTS` new
+        points or a downsampling) and a tail (`path/tail`, the points since the base, at every refresh).
+
+        Re-logging the whole trace at each refresh wrote up to 2000 points x 3 traces x 4 Hz: most of a live
+        run.rrd (11 MB a minute), and the churn that grew the viewer's memory for minutes."""
         if trace.version == self._logged_trace.get(path, -1):
             return
-        pts = trace.points()
-        if len(pts) < 2:
-            return
+        base = self._trace_base.get(path)
+        if base is None or base[0] != trace.rebuilds or trace.kept - base[1] >= TRACE_TAIL_POINTS:
+            pts = trace.points()
+            if len(pts) < 2:
+                return
+            self._at(self._trace_stamp[path])
+            self.rec.log(path, rr.LineStrips2D([pts], colors=[color], radii=0.005))
+            if base is not None:
+                self.rec.log(f"{path}/{TRACE_TAIL}", rr.Clear(recursive=False))
+            self._trace_base[path] = (trace.rebuilds, trace.kept)
+        else:
+            tail = trace.since(base[1])
+            if len(tail) < 2:
+                return
+            self._at(self._trace_stamp[path])
+            self.rec.log(f"{path}/{TRACE_TAIL}", rr.LineStrips2D([tail], colors=[color], radii=0.005))
         self._logged_trace[path] = trace.version
-        self._at(self._trace_stamp[path])
-        self.rec.log(path, rr.LineStrips2D([pts], colors=[color], radii=0.005))
 
     def _log_goal(self, m: Any) -> None:
         goal = msgs.pose_xytheta(m.pose)
@@ -692,8 +733,9 @@ FILE_STEP = 2000  # messages fed between two logging steps in file mode
 
 
 def take(inbox: Inbox, typename: str, stream: str, vlog: ViewerLog, counters: Counter) -> None:
-    """Decode what one live stream received since the last call into the ViewerLog; bad payloads counted."""
-    for msg in inbox.messages(typename, counters):
+    """Decode what one live stream received since the last call into the ViewerLog, one message at a time (so a
+    backlog is never held decoded); bad payloads counted."""
+    for msg in inbox.each(typename, counters):
         vlog.push(stream, msg)
 
 
@@ -800,7 +842,8 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
         vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose),
                          wheel_separation=cfg.robot.wheel_separation)
         # Zenoh queues what arrives until the loop takes it: nothing runs in Python per message on receive
-        inboxes = [(Inbox(comp.session, topics.sim_key(t, comp.ns) if t in topics.SIM_TOPICS else comp.key(t)),
+        inboxes = [(Inbox(comp.session, topics.sim_key(t, comp.ns) if t in topics.SIM_TOPICS else comp.key(t),
+                          capacity=INBOX_CAPACITY),
                     t.type, stream) for t, stream in STREAM_TOPICS.items()]
         for _inbox, typename, _stream in inboxes:
             msgs.prepare(typename)

@@ -20,7 +20,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import zenoh
@@ -252,7 +252,9 @@ class Inbox:
     holds up Zenoh. (A full FIFO channel blocks the session's receive thread, and with it every link of the
     process: the soak found the launcher's diagnostics queue full after 2.5 minutes, every real-time process then
     stalling 40-70 ms every 14 s on its link to the launcher, and no new session able to join.) Size it for the
-    longest pause of the draining loop.
+    longest pause of the draining loop, and no larger: the ring's `capacity` slots (about 170 bytes each) are
+    allocated at once and first touched as it wraps, so RSS rises by up to capacity x 170 B over capacity / rate
+    seconds (a slow stream's ring keeps a process's RSS rising for minutes).
     """
 
     def __init__(self, session: zenoh.Session, key: str, capacity: int = 10_000) -> None:
@@ -272,7 +274,22 @@ class Inbox:
 
     def messages(self, typename: str, counters: Counter) -> list[Any]:
         """`drain`, decoded as `typename`; bad payloads are left out, logged and counted (`decode_sample`)."""
-        return [m for s in self.drain() if (m := decode_sample(s, typename, counters)) is not None]
+        return list(self.each(typename, counters))
+
+    def each(self, typename: str, counters: Counter, limit: int = 100_000) -> Iterator[Any]:
+        """`messages` one at a time: a sample is taken from the queue and decoded only when the next is asked for.
+
+        A consumer that keeps only what each message contributes then holds one decoded message at a time, however
+        long the backlog: the backlog stays in Zenoh's ring as raw samples. (Drained and decoded at once, a backlog
+        raises the process's memory to its high-water mark for good: the viewer's RSS grew 2.8 MB after an 8 s
+        stall, and crept up by 8 % over a 10-minute soak as its longest stall grew.)"""
+        recv = self._sub.try_recv
+        for _ in range(limit):
+            sample = recv()
+            if sample is None:
+                return
+            if (m := decode_sample(sample, typename, counters)) is not None:
+                yield m
 
     def undeclare(self) -> None:
         self._sub.undeclare()
