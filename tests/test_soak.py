@@ -235,8 +235,9 @@ def test_a_60_s_soak_meets_every_target_but_the_timing_ones(capsys):
     those are speed targets on a shared machine (a fresh clone's run failed one with 3.6 % of the CPU time stolen by
     the hypervisor), for `make soak`; here every stage's p99 is held to control's staleness guard and its worst
     sample to the motor controllers' watchdog timeout, and the figures are
-    printed. No viewer: its memory takes minutes to level off (the README's soak paragraph)."""
-    figures = soak.soak(SOAK_S, viewer="off")
+    printed. With the live viewer, as `make soak` and `trundle run` have it: its memory levels off within the
+    warm-up (it took minutes while its inboxes' rings were 10,000 samples deep: the README's soak paragraph)."""
+    figures = soak.soak(SOAK_S)
     failures = judge(figures, timing=False)
     with capsys.disabled():
         print("\nFIGURES " + soak.table(figures, failures))
