@@ -4,8 +4,8 @@ a busy core. Medians of RUNS runs with their spread, against baselines measured 
 - Sensing to actuation: each Set_Input_Vel's arrival at the emulator minus the stamp it carries, the instant of the
   encoder sample it was computed from (`firmware_emu` command_age; matched causally, frame by frame). Baseline: five
   bare one-way Zenoh hops (bench.hop: emulator -> bridge -> localization -> control -> bridge -> emulator), measured
-  between two processes at the stack's rate. Targets: quiet p50 <= 1.5x the hops' summed p50, p99 <= 5 ms; with one
-  busy core p99 <= 10 ms.
+  between two processes at the stack's rate right before each quiet run, the ratio taken run by run. Targets: quiet
+  p50 <= 1.5x the hops' summed p50, p99 <= 5 ms; with one busy core p99 <= 10 ms.
 - CPU [% of one core] and RSS per process over a window of steady driving (from /proc). Targets: the five stack
   processes <= 30 % in total, with recorder, viewer and launcher <= 60 %; each <= 100 MB, the viewer <= 250 MB.
 - Timing: encoder frame interval jitter p99 <= 1 ms (from the emulator's output lateness), zero dropped steps, odometry
@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import statistics
 from typing import Any
 
 from bench import hop
@@ -57,15 +56,24 @@ def figures(w: Window) -> dict[str, Any]:
     }
 
 
-def run_series(label: str, n_hogs: int) -> list[dict[str, Any]]:
+def run_series(label: str, n_hogs: int, hop_endpoint: str | None = None) -> list[dict[str, Any]]:
+    """RUNS stack runs; with `hop_endpoint`, each right after its own baseline (bare hops, same conditions): this
+    host's speed drifts by half within minutes (a bench's CPU figures went from 16 to 28 % between two runs with no
+    steal), so a ratio to a baseline measured minutes earlier judged the drift, not the stack."""
     out = []
     for i in range(RUNS):
+        base = summary(hop.measure(hop_endpoint, 100.0, WINDOW)) if hop_endpoint is not None else None
         with hogs(n_hogs), StackRun() as stack:
             w = stack.measure(WINDOW)
             out.append(figures(w))
         f = out[-1]
+        paired = ""
+        if base is not None:
+            f["hop"] = base
+            f["ratio_to_hops"] = f["sensing_to_actuation"]["p50"] / (HOPS * base["p50"])
+            paired = f" ({f['ratio_to_hops']:.2f}x {HOPS} bare hops of p50 {ms(base['p50']).strip()} ms just before)"
         print(f"  {label} run {i + 1}: sensing->actuation p50 {ms(f['sensing_to_actuation']['p50'])} ms "
-              f"p99 {ms(f['sensing_to_actuation']['p99'])} ms; CPU stack {f['cpu_stack']:.1f} %, all "
+              f"p99 {ms(f['sensing_to_actuation']['p99'])} ms{paired}; CPU stack {f['cpu_stack']:.1f} %, all "
               f"{f['cpu_all']:.1f} %", flush=True)
     return out
 
@@ -86,12 +94,10 @@ def verdict(ok: bool) -> str:
 
 
 def main() -> int:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    hops = [summary(hop.measure(endpoint, 100.0, WINDOW)) for _ in range(RUNS)]
-    hop_p50 = statistics.median(h["p50"] for h in hops)
-    print(f"baseline: bare one-way Zenoh hop at 100 Hz, p50 {ms(hop_p50)} ms (runs: "
-          + ", ".join(ms(h["p50"]).strip() for h in hops) + f"); {HOPS} hops: {ms(HOPS * hop_p50)} ms", flush=True)
-    quiet = run_series("quiet", 0)
+    print(f"baseline: bare one-way Zenoh hops at 100 Hz between two processes, measured before each quiet run; "
+          f"the stack's path is {HOPS} of them", flush=True)
+    quiet = run_series("quiet", 0, f"tcp/127.0.0.1:{free_port()}")
+    hops = [f["hop"] for f in quiet]
     busy = run_series("one busy core", 1)
     failed = 0
 
@@ -107,10 +113,12 @@ def main() -> int:
     print(f"\nmedian of {RUNS} runs [min .. max], {WINDOW:g} s windows of steady driving")
     s2a_q = med(quiet, "sensing_to_actuation", "p50")
     line("sensing->actuation p50, quiet", s2a_q, None)
-    ratio = s2a_q[0] / (HOPS * hop_p50)
-    ok = ratio <= 1.5
+    ratio = med(quiet, "ratio_to_hops")  # each run against its own baseline
+    ok = ratio[0] <= 1.5
     failed += not ok
-    print(f"  {'  ratio to 5 bare hops (p50)':<44} {ratio:8.2f} x  target <= 1.5 x: {verdict(ok)}")
+    print(f"  {'  ratio to 5 bare hops (p50), run by run':<44} {ratio[0]:8.2f} x  [{ratio[1]:.2f} .. {ratio[2]:.2f}]"
+          f"  target <= 1.5 x: {verdict(ok)}")
+    line("bare one-way hop p50", med(quiet, "hop", "p50"), None)
     line("sensing->actuation p99, quiet", med(quiet, "sensing_to_actuation", "p99"), 5.0)
     line("sensing->actuation p99, one busy core", med(busy, "sensing_to_actuation", "p99"), 10.0)
     line("encoder frame interval jitter p99", med(quiet, "jitter", "p99"), 1.0)
