@@ -257,7 +257,7 @@ class Inbox:
     seconds (a slow stream's ring keeps a process's RSS rising for minutes).
     """
 
-    def __init__(self, session: zenoh.Session, key: str, capacity: int = 10_000) -> None:
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 1000) -> None:
         self.key = key
         self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
 
@@ -281,8 +281,8 @@ class Inbox:
 
         A consumer that keeps only what each message contributes then holds one decoded message at a time, however
         long the backlog: the backlog stays in Zenoh's ring as raw samples. (Drained and decoded at once, a backlog
-        raises the process's memory to its high-water mark for good: the viewer's RSS grew 2.8 MB after an 8 s
-        stall, and crept up by 8 % over a 10-minute soak as its longest stall grew.)"""
+        raises the process's memory to a high-water mark for good: the viewer's RSS rose 2.8 MB after an 8 s
+        stall.)"""
         recv = self._sub.try_recv
         for _ in range(limit):
             sample = recv()
