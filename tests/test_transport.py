@@ -222,6 +222,14 @@ def test_a_frames_handler_takes_what_recv_has_not_yet_then_every_batch_in_order(
         bus.shutdown()
 
 
+def wait_matched(*pubs: zenoh.Publisher, timeout: float = 10.0) -> None:
+    """Until every publisher's session has been told of a subscriber: a put before that reaches no one."""
+    deadline = time.monotonic() + timeout
+    while not all(p.matching_status.matching for p in pubs):
+        assert time.monotonic() < deadline, "the subscriptions never matched"
+        time.sleep(0.01)  # waiting for the subscriptions to reach the publisher's session
+
+
 def test_an_inbox_nobody_drains_keeps_its_newest_samples_and_never_holds_up_the_session(endpoint):
     """A tool's Inbox that is not drained (a stalled loop) must not block the session's receive thread: the same
     session keeps receiving on its other subscriptions, and the inbox holds the newest `capacity` samples."""
@@ -240,10 +248,7 @@ def test_an_inbox_nobody_drains_keeps_its_newest_samples_and_never_holds_up_the_
         other = b.declare_subscriber("t/other", direct(on_other))
         pub_inbox = a.declare_publisher("t/inbox", congestion_control=zenoh.CongestionControl.BLOCK)
         pub_other = a.declare_publisher("t/other", congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + 10
-        while not pub_inbox.matching_status.matching or not pub_other.matching_status.matching:
-            assert time.monotonic() < deadline, "the subscriptions never matched"
-            time.sleep(0.01)  # waiting for the subscriptions to reach the publisher's session
+        wait_matched(pub_inbox, pub_other)
         for k in range(500):
             pub_inbox.put(f"{k}".encode())
         for k in range(50):
@@ -268,10 +273,7 @@ def test_inbox_each_takes_one_sample_from_the_queue_per_message_asked_for(endpoi
         flag = b.declare_subscriber("t/flag", direct(lambda _sample: flagged.set()))
         pub = a.declare_publisher("t/each", congestion_control=zenoh.CongestionControl.BLOCK)
         pub_flag = a.declare_publisher("t/flag", congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + 10
-        while not pub.matching_status.matching or not pub_flag.matching_status.matching:
-            assert time.monotonic() < deadline, "the subscriptions never matched"
-            time.sleep(0.01)  # waiting for the subscriptions to reach the publisher's session
+        wait_matched(pub, pub_flag)
         sent = [msgs.encode(msgs.twist_stamped(1.0 + k, "base_link", 0.1 * k, 0.0), msgs.TWIST_STAMPED)
                 for k in range(5)]
         for payload in [*sent, b"not CDR"]:
