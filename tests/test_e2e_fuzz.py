@@ -80,7 +80,9 @@ def shortfalls(seen: dict[str, dict[str, str]]) -> list[str]:
 
 def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_away(tmp_path):
     rng = np.random.default_rng(20261218)
-    with running(tmp_path, "scenario.timeout=25") as run:
+    # the run lasts until the test stops it (run.finish): a fresh clone at 14 % steal began the injection after
+    # the goal was reached and the launcher had ended the run, and every frame went to no one
+    with running(tmp_path, "scenario.timeout=600", "scenario.settle_time=600") as run:
         diags: dict[str, dict[str, str]] = {}
         lock = threading.Lock()
 
