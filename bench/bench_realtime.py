@@ -10,6 +10,8 @@ a busy core. Medians of RUNS runs with their spread, against baselines measured 
   processes <= 30 % in total, with recorder, viewer and launcher <= 60 %; each <= 100 MB, the viewer <= 250 MB.
 - Timing: encoder frame interval jitter p99 <= 1 ms (from the emulator's output lateness), zero dropped steps, odometry
   out <= 1 ms after its ticks came in and wheel commands <= 1 ms after their odometry (p99).
+- Each run also shows the CPU time the hypervisor stole over its window (/proc/stat; 0 on bare metal), so that on
+  a VM a run's outliers in latency and CPU can be read against what the host took away.
 
 `python -m bench realtime` runs it; RUNS and WINDOW can be set in the environment (TRUNDLE_BENCH_RUNS, ..._WINDOW).
 The JSON of every figure goes to runs/bench/realtime.json.
@@ -53,6 +55,7 @@ def figures(w: Window) -> dict[str, Any]:
         "ticks_to_odom": w.latency("localization", "ticks_to_odom"),
         "odom_to_command": w.latency("control", "odom_to_command"),
         "stages": {c: {s: summary(v) for s, v in st.items()} for c, st in w.stages.items()},
+        "steal_pct": 100.0 * w.steal / (w.seconds * (os.cpu_count() or 1)),  # [% of the machine]
     }
 
 
@@ -74,7 +77,7 @@ def run_series(label: str, n_hogs: int, hop_endpoint: str | None = None) -> list
             paired = f" ({f['ratio_to_hops']:.2f}x {HOPS} bare hops of p50 {ms(base['p50']).strip()} ms just before)"
         print(f"  {label} run {i + 1}: sensing->actuation p50 {ms(f['sensing_to_actuation']['p50'])} ms "
               f"p99 {ms(f['sensing_to_actuation']['p99'])} ms{paired}; CPU stack {f['cpu_stack']:.1f} %, all "
-              f"{f['cpu_all']:.1f} %", flush=True)
+              f"{f['cpu_all']:.1f} %; steal {f['steal_pct']:.1f} % of the machine", flush=True)
     return out
 
 
@@ -119,6 +122,7 @@ def main() -> int:
     print(f"  {'  ratio to 5 bare hops (p50), run by run':<44} {ratio[0]:8.2f} x  [{ratio[1]:.2f} .. {ratio[2]:.2f}]"
           f"  target <= 1.5 x: {verdict(ok)}")
     line("bare one-way hop p50", med(quiet, "hop", "p50"), None)
+    line("CPU steal by the hypervisor, quiet runs", med(quiet, "steal_pct"), None, "%", 1.0)
     line("sensing->actuation p99, quiet", med(quiet, "sensing_to_actuation", "p99"), 5.0)
     line("sensing->actuation p99, one busy core", med(busy, "sensing_to_actuation", "p99"), 10.0)
     line("encoder frame interval jitter p99", med(quiet, "jitter", "p99"), 1.0)

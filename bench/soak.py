@@ -24,7 +24,8 @@ reads its recording. Per process it reports, and judges (`judge`, pure: the unit
   loop's sensing-to-actuation) is not the stage's own deadline: its samples above MISS_S are shown, and its p99 must
   be at most MISS_S (`AGE_STAGES`). The overruns of each stage's own budget (its
   period) are shown beside them, and the misses are grouped into bursts (one process late alone, or the whole loop
-  at once: a stall of the computer; the CPU time the hypervisor stole over the window is shown). The recorder and
+  at once: a stall of the computer). The CPU time the hypervisor stole is shown over the window and around each
+  burst (`StealSampler`, every 20 ms), beside how often any stretch of a burst's length lost some. The recorder and
   the viewer have no latency stages, only a loop whose skipped deadlines (`missed_deadlines` in their diagnostics)
   are shown; planning and the launcher report nothing (n/a). These are speed targets: the 60 s soak in `make test`
   shows them and holds every stage's p99 only to `STALL_S`, control's staleness guard, and its worst sample to
@@ -58,7 +59,8 @@ import sys
 import threading
 import time
 from array import array
-from collections.abc import Callable
+from bisect import bisect_left, bisect_right
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,7 +69,7 @@ import numpy as np
 import zenoh
 from mcap.reader import make_reader
 
-from bench.stack import CLK_TCK, PAGE, StackRun, processes
+from bench.stack import CLK_TCK, PAGE, StackRun, cpu_steal, processes, steal_ticks
 from stack.core.geometry import Pose2D, wrap_angle
 from tools.launcher import RESEND_AFTER, recordings
 from tools.log_columns import read_columns
@@ -593,16 +595,55 @@ def bursts(misses: list[tuple[str, str, float, float]], gap: float = 0.1) -> lis
     return out
 
 
+class StealSampler:
+    """The hypervisor's steal (/proc/stat), sampled every `period` on a thread of the soak, so that each burst of
+    misses can be set against what the host took from this VM's CPUs around it, and against how often any stretch of
+    the same length lost CPU time to it (`steal_baseline`): misses that come with steal far more often than chance
+    are the host's pauses, which no code in the guest can prevent; misses without it are the stack's own."""
+
+    def __init__(self, period: float = 0.02) -> None:
+        self.period = period
+        self.times, self.ticks = array("d"), array("q")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="steal", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while True:
+            self.times.append(time.time())
+            self.ticks.append(steal_ticks())
+            if self._stop.wait(self.period):
+                return
+
+
+def steal_within(times: Sequence[float], ticks: Sequence[int], t0: float, t1: float) -> int:
+    """[clock ticks] stolen from the last sample at or before t0 to the first at or after t1 (so a pause between
+    two samples is never missed; the stretch grows by up to a sampling period at each end)."""
+    if not times:
+        return 0
+    i = max(bisect_right(times, t0) - 1, 0)
+    j = min(bisect_left(times, t1), len(times) - 1)
+    return ticks[j] - ticks[i] if j > i else 0
+
+
+def steal_baseline(times: Sequence[float], ticks: Sequence[int], span: float, lo: float, hi: float) -> float:
+    """The fraction of the back-to-back stretches of `span` [s] tiling [lo, hi] that lost any CPU time to steal."""
+    n = int((hi - lo) // span) if span > 0 else 0
+    if n == 0:
+        return math.nan
+    return sum(steal_within(times, ticks, lo + k * span, lo + (k + 1) * span) > 0 for k in range(n)) / n
+
+
 def own_ticks() -> int:
     """CPU time of this process so far [clock ticks]."""
     t = os.times()
     return round((t.user + t.system) * CLK_TCK)
-
-
-def cpu_steal() -> float:
-    """[s] of CPU time the hypervisor took from this machine's CPUs so far (/proc/stat; 0 on bare metal)."""
-    with open("/proc/stat") as f:
-        return int(f.readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 
 
 def delta(start: dict[str, dict[str, str]], end: dict[str, dict[str, str]], name: str, key: str) -> int | None:
@@ -633,6 +674,8 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
             warmup.append(driver.drive(GOALS[i % len(GOALS)], alive, lambda: None))
             i += 1
         warmup_s = time.monotonic() - started
+        steal = StealSampler()
+        steal.start()
         t0, steal0, m0, own0 = time.time(), cpu_steal(), machine(run.endpoint), own_ticks()
         first = snapshot(run.endpoint)
         stats = Stats(run.session, t0)
@@ -661,6 +704,7 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
                 + (f"reached in {g.seconds:.1f} s, {1000 * g.position_error_m:.1f} mm off" if g.reached
                    else f"NOT reached ({g.state})"))
         t1, steal1, m1, own1 = time.time(), cpu_steal(), machine(run.endpoint), own_ticks()  # the window's end
+        steal.stop()
         stats.ask_all()
         last = snapshot(run.endpoint)
         series.append({"t": round(t1 - t0, 1), "other_rt": m1[2], **{n: x.row() for n, x in last.items()}})
@@ -716,8 +760,15 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
         "soak_pct": round(100.0 * (own1 - own0) / CLK_TCK / (t1 - t0), 1),
         "other_rt_processes": sorted({pid for row in series for pid in row.get("other_rt", [])}),
     }
-    info["miss_bursts"] = [{**b, "t": round(b["t"] - t0, 3), "end": round(b["end"] - t0, 3)}
-                           for b in bursts([(c, s, at, ms) for c, s, at, ms in misses])]
+    grouped = bursts([(c, s, at, ms) for c, s, at, ms in misses])
+    for b in grouped:  # a burst spans from the start of its worst delay to its last late sample
+        b["steal_ticks"] = steal_within(steal.times, steal.ticks, b["t"] - b["worst_ms"] / 1000, b["end"])
+    spans = sorted(b["end"] - b["t"] + b["worst_ms"] / 1000 for b in grouped)
+    if spans:
+        span = spans[len(spans) // 2]
+        info["steal_baseline"] = {"span_s": round(span, 4),
+                                  "fraction": steal_baseline(steal.times, steal.ticks, span, t0, t1)}
+    info["miss_bursts"] = [{**b, "t": round(b["t"] - t0, 3), "end": round(b["end"] - t0, 3)} for b in grouped]
     return Figures(t1 - t0, warmup_s, procs, loss, goals, warmup, launcher_summary.get("restarts", {}), orphans,
                    [n for n in expected if n not in first], [(c, s, round(at - t0, 3), ms) for c, s, at, ms in misses],
                    info, series)
@@ -756,6 +807,17 @@ def table(f: Figures, failures: list[str]) -> str:
         whole = sum(1 for x in b if len(x["components"]) >= 3)
         lines.append(f"  samples above 10 ms: {len(f.misses_seen)} in {len(b)} bursts, {whole} of them late in three "
                      f"or more processes at once; CPU steal {f.info.get('cpu_steal_s', 0):.2f} s over the window")
+        base = f.info.get("steal_baseline")
+        if base is not None:
+            with_steal = sum(1 for x in b if x.get("steal_ticks", 0) > 0)
+            lines.append(f"  bursts that came with steal: {with_steal} of {len(b)}; of all the window's stretches "
+                         f"of {1000 * base['span_s']:.0f} ms (a burst's median span), {100 * base['fraction']:.0f} % "
+                         f"did")
+            judged = [x for x in b if any(w.split(".")[1] not in AGE_STAGES for w in x["where"])]
+            if judged:
+                lines.append("  bursts with a compute stage late: " + ", ".join(
+                    f"{x['t']:.1f} s ({'+'.join(x['components'])}; "
+                    f"{1000 * x.get('steal_ticks', 0) / CLK_TCK:.0f} ms of steal)" for x in judged))
     m = f.info.get("machine")
     if m:
         lines.append(f"  the computer: {m['cpus']:.0f} CPUs {m['busy_pct']:.0f} % busy; the stack took "

@@ -70,6 +70,17 @@ def processes(marker: str) -> dict[int, Proc]:
     return out
 
 
+def steal_ticks() -> int:
+    """[clock ticks] of CPU time the hypervisor took from this machine's CPUs so far (/proc/stat; 0 on bare metal)."""
+    with open("/proc/stat") as f:
+        return int(f.readline().split()[8])
+
+
+def cpu_steal() -> float:
+    """[s] of CPU time the hypervisor took from this machine's CPUs so far."""
+    return steal_ticks() / CLK_TCK
+
+
 @dataclass
 class Window:
     """What a stack did over a measuring window."""
@@ -79,6 +90,7 @@ class Window:
     rss: dict[str, int]  # [bytes] at the end of the window
     stages: dict[str, dict[str, list[float]]] = field(default_factory=dict)  # component -> stage -> latencies [s]
     overruns: dict[str, dict[str, int]] = field(default_factory=dict)
+    steal: float = 0.0  # [s] of CPU time the hypervisor took from all CPUs over the window: what no stack controls
 
     def total(self, names: tuple[str, ...] | None = None) -> float:
         return sum(v for k, v in self.cpu.items() if names is None or k in names)
@@ -129,16 +141,16 @@ class StackRun:
     def measure(self, seconds: float, settle: float = 3.0) -> Window:
         """CPU and memory per process, and every stage's latency, over `seconds` after `settle` of driving."""
         time.sleep(settle)  # start-up transients (the first plan, the viewer's first refresh) stay out of the window
-        before, t0, wall0 = processes(self.endpoint), time.monotonic(), time.time()
+        before, t0, wall0, steal0 = processes(self.endpoint), time.monotonic(), time.time(), cpu_steal()
         time.sleep(seconds)
-        after, dt = processes(self.endpoint), time.monotonic() - t0
+        after, dt, steal = processes(self.endpoint), time.monotonic() - t0, cpu_steal() - steal0
         cpu: dict[str, float] = {}
         rss: dict[str, int] = {}
         for pid, p in after.items():
             if pid in before:
                 cpu[p.name] = cpu.get(p.name, 0.0) + (p.ticks - before[pid].ticks) / CLK_TCK / dt * 100.0
                 rss[p.name] = max(rss.get(p.name, 0), p.rss)
-        window = Window(dt, cpu, rss)
+        window = Window(dt, cpu, rss, steal=steal)
         for component, stages in self.stats(wall0).items():
             window.stages[component] = {s: [lat for t, lat in d["samples"] if t <= wall0 + dt]
                                         for s, d in stages.items()}

@@ -244,3 +244,28 @@ def test_a_60_s_soak_meets_every_target_but_the_timing_ones(capsys):
     assert processes_mentioning(figures.info["endpoint"]) == []  # nothing of the stack left behind
     assert figures.duration_s >= SOAK_S and len(figures.goals) >= 4
     assert failures == [], "\n".join(failures)
+
+
+def test_steal_is_taken_over_the_samples_that_bracket_a_stretch_and_its_baseline_over_the_window():
+    times = [0.00, 0.02, 0.04, 0.06, 0.08, 0.10]
+    ticks = [5, 5, 7, 7, 7, 9]  # 2 ticks stolen between 0.02 and 0.04 s, 2 between 0.08 and 0.10 s
+    assert soak.steal_within(times, ticks, 0.025, 0.035) == 2  # a stretch inside one sampling period still sees it
+    assert soak.steal_within(times, ticks, 0.04, 0.08) == 0
+    assert soak.steal_within(times, ticks, -1.0, 9.0) == 4  # clamped to the samples there are
+    assert soak.steal_within([], [], 0.0, 1.0) == 0
+    # stretches of 20 ms from 0: [0, .02] none, [.02, .04] 2, [.04, .06] none, [.06, .08] none, [.08, .10] 2
+    assert soak.steal_baseline(times, ticks, 0.02, 0.0, 0.1) == pytest.approx(2 / 5)
+    assert math.isnan(soak.steal_baseline(times, ticks, 0.5, 0.0, 0.1))
+
+
+def test_the_steal_sampler_samples_until_stopped():
+    sampler = soak.StealSampler(period=0.001)
+    sampler.start()
+    while len(sampler.times) < 3:
+        sampler._stop.wait(0.001)  # polling for its first samples
+    sampler.stop()
+    n = len(sampler.times)
+    assert n == len(sampler.ticks) >= 3
+    assert list(sampler.times) == sorted(sampler.times)
+    assert all(b >= a for a, b in zip(sampler.ticks, sampler.ticks[1:], strict=False))
+    assert not sampler._thread.is_alive()

@@ -28,7 +28,10 @@ log = logging.getLogger("log")
 
 
 class McapSink:
-    """Owns the MCAP writer: lazily registers one schema per type and one channel per key."""
+    """Owns the MCAP writer: lazily registers one schema per type and one channel per key.
+
+    The writer keeps an index entry per chunk (about 1.3 kB) for the summary it writes on close, and a chunk ends
+    every FLUSH_PERIOD: memory grows with the length of a recording, about 4 MB an hour, not with its rate."""
 
     def __init__(self, path: Path, metadata: dict[str, dict[str, str]]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
