@@ -22,7 +22,7 @@ import time
 from bench.stack import CLK_TCK, ROOT, free_port, processes
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
-from trundle.latency import summary
+from trundle.latency import summary, unpack
 from trundle.odrive import protocol
 from trundle.odrive.protocol import Cmd
 from trundle.transport import Counter, alive_key, open_session, subscribe
@@ -77,7 +77,7 @@ def through_bridge(endpoint: str) -> tuple[int, int, float, dict[str, float], fl
             ages: list[float] = []
             for reply in session.get(f"robot/_stats/bridge?since={time.time() - dt - 5}", timeout=10.0):
                 if reply.ok is not None:
-                    ages = [lat for _t, lat in json.loads(reply.ok.payload.to_string())["frame_age"]["samples"]]
+                    ages = [lat for _t, lat in unpack(json.loads(reply.ok.payload.to_string())["frame_age"])]
             quiet = time.monotonic()
             while time.monotonic() - quiet < 1.5:  # until the mirror has been quiet for 1.5 s
                 with lock:

@@ -77,7 +77,7 @@ from tools.mcap_log import iter_decoded
 from trundle import msgs, topics
 from trundle.canbus import wire
 from trundle.config import Config
-from trundle.latency import summary
+from trundle.latency import summary, unpack
 from trundle.transport import Counter, Newest, Publisher, stats_key, zenoh_config
 
 DEFAULT_DURATION = 600.0  # [s] of the measuring window
@@ -339,7 +339,7 @@ class StageTally:
         self.misses: list[tuple[float, float]] = []
 
     def take(self, d: dict[str, Any]) -> None:
-        new = [(at, lat) for at, lat in d["samples"] if at > self.cursor]
+        new = [(at, lat) for at, lat in unpack(d) if at > self.cursor]
         for at, lat in new:
             self.latencies.append(lat)
             if self.stamps is not None:
@@ -368,10 +368,11 @@ STAMPED = {("control", "command_age"), ("firmware_emu", "command_age")}
 class Stats:
     """The latency samples of the components with stages, from `since` on, asked of one component at a time (`ask`).
 
-    A component answers on its Zenoh thread, which also carries everything it sends, and building the answer takes
-    it milliseconds (the JSON of the samples, a pass over the whole ring); asked all at once (a wildcard), the four
-    real-time processes were busy together on two cores and the loop's messages came 11-14 ms late at every ask
-    (measured). One at a time, each every `ASK_S` * 4, holds up one hop by a few milliseconds at most."""
+    A component answers on its Zenoh thread, which also carries everything it sends. When building the answer took
+    milliseconds (a pass over the whole ring, then the JSON of each sample) and all four real-time processes were
+    asked at once (a wildcard), they were busy together on two cores and the loop's messages came 11-14 ms late at
+    every ask (measured). The samples are now packed (`LatencyStats.packed`, about 0.1 ms), and asked one at a time,
+    each every `ASK_S` * 4: measured, the emulator's output lateness right after an ask is as away from asks."""
 
     def __init__(self, session: Any, since: float) -> None:
         self.session = session

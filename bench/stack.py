@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from trundle.config import ZenohConfig
-from trundle.latency import summary
+from trundle.latency import summary, unpack
 from trundle.transport import STATS_PREFIX, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,7 +152,7 @@ class StackRun:
                 rss[p.name] = max(rss.get(p.name, 0), p.rss)
         window = Window(dt, cpu, rss, steal=steal)
         for component, stages in self.stats(wall0).items():
-            window.stages[component] = {s: [lat for t, lat in d["samples"] if t <= wall0 + dt]
+            window.stages[component] = {s: [lat for t, lat in unpack(d) if t <= wall0 + dt]
                                         for s, d in stages.items()}
             window.overruns[component] = {s: int(d["overruns"]) for s, d in stages.items()}
         return window

@@ -7,7 +7,7 @@ import tracemalloc
 
 import pytest
 
-from trundle.latency import LatencyStats, percentile, summary
+from trundle.latency import LatencyStats, percentile, summary, unpack
 
 
 def test_the_ring_keeps_the_newest_samples_in_order_and_counts_what_it_dropped():
@@ -58,3 +58,15 @@ def test_asking_for_the_last_second_does_not_walk_the_whole_ring_and_misses_noth
     tail = stats.samples(since)
     assert tail == [s for s in kept if s[0] > since] and len(tail) == 100  # 2401..2499, and 2400 added late
     assert stats.samples(1e12) == [] and stats.samples(-1e12) == kept
+
+
+@pytest.mark.parametrize(("since", "expected"), [(-math.inf, 1000), (10.0 + 0.01 * 1800.5, 700),
+                                                 (10.0 + 0.01 * 2400.5, 100), (1e12, 0)])
+def test_the_packed_samples_a_stats_query_answers_with_read_back_exactly_as_the_samples(since, expected):
+    stats = LatencyStats("stage", capacity=1000)
+    for k in range(2500):  # wrapped (the kept range crosses the ring's end), a pair out of order every 100 samples
+        stats.add(0.001 * (k % 7) + 1e-9 * k, at=10.0 + 0.01 * k + (0.015 if k % 100 == 0 else 0.0))
+    packed = stats.packed(since)
+    assert set(packed) == {"at", "latency"} and all(isinstance(v, str) for v in packed.values())  # JSON-ready
+    assert unpack(packed) == stats.samples(since)  # bit for bit: float64 both ways
+    assert len(unpack(packed)) == expected  # k > since, and the late k = 1800 or 2400 too

@@ -3,6 +3,7 @@ measures with, and a 60 s soak of the whole stack held to the same targets as th
 
 from __future__ import annotations
 
+import base64
 import copy
 import math
 
@@ -177,14 +178,21 @@ def test_a_restart_a_missing_process_and_an_orphan_fail():
     assert "processes left after the stack stopped: [4242]" in lines
 
 
+def answer(count: int, overruns: int, samples: list[tuple[float, float]]) -> dict:
+    """One stage of a stats answer as a component sends it (`LatencyStats.packed`: base64 of float64 arrays)."""
+    def packed(values: tuple[float, ...]) -> str:
+        return base64.b64encode(np.asarray(values, dtype="<f8").tobytes()).decode()
+    at, latency = zip(*samples, strict=True)
+    return {"count": count, "overruns": overruns, "at": packed(at), "latency": packed(latency)}
+
+
 def test_a_stage_tally_counts_its_window_and_the_samples_its_ring_dropped():
     t = StageTally(since=100.0, keep_stamps=True)
     # first answer: two samples before the window, two in it; the component counted 10 so far
-    t.take({"count": 10, "overruns": 1, "samples": [[99.0, 0.001], [99.5, 0.001], [100.5, 0.002], [101.0, 0.012]]})
+    t.take(answer(10, 1, [(99.0, 0.001), (99.5, 0.001), (100.5, 0.002), (101.0, 0.012)]))
     # next answer overlaps the first (asked from a second before the newest taken) and 6 more were counted, of which
     # only 4 are still kept: 2 never seen
-    t.take({"count": 16, "overruns": 2, "samples": [[101.0, 0.012], [103.0, 0.001], [103.5, 0.001], [104.0, 0.001],
-                                                    [104.5, 0.02]]})
+    t.take(answer(16, 2, [(101.0, 0.012), (103.0, 0.001), (103.5, 0.001), (104.0, 0.001), (104.5, 0.02)]))
     f = t.figures()
     assert (f.n, f.over, f.overruns, f.evicted) == (6, 2, 1, 2)
     assert f.max_ms == pytest.approx(20.0)

@@ -229,9 +229,10 @@ class Component:
         return stats
 
     def stats_json(self, since: float = float("-inf")) -> str:
-        """Every stage's kept latency samples after wall time `since`: {stage: {budget, count, overruns, samples}}."""
+        """Every stage's kept latency samples after wall time `since`: {stage: {budget, count, overruns, at,
+        latency}}, the samples packed (`LatencyStats.packed`; `trundle.latency.unpack` reads them)."""
         return json.dumps({s.name: {"budget": s.budget if math.isfinite(s.budget) else None, "count": s.count,
-                                    "overruns": s.overruns, "samples": s.samples(since)} for s in self.stages})
+                                    "overruns": s.overruns, **s.packed(since)} for s in self.stages})
 
     def await_subscribers(self) -> bool:
         """Wait up to zenoh.await_subscribers until every publisher declared so far has a subscriber (`Publisher.

@@ -3,12 +3,14 @@
 A stage records one sample per input it handles: how long after a reference instant it was done (its own compute
 since the input arrived, or the age of the measurement it acted on). Samples are kept in a bounded ring with the wall
 time they were taken at, so diagnostics can summarise the last second and a benchmark can ask a running process for
-every sample of a window (`Component` serves them on `<namespace>/_stats/<component>` as JSON). A sample above the
-stage's budget (its period, by default) is an overrun: the stage finished after its next input was due.
+every sample of a window (`Component` serves them on `<namespace>/_stats/<component>` as JSON, the samples packed as
+float64 arrays: `packed`, read back with `unpack`). A sample above the stage's budget (its period, by default) is an
+overrun: the stage finished after its next input was due.
 """
 
 from __future__ import annotations
 
+import base64
 import bisect
 import math
 import threading
@@ -16,8 +18,16 @@ import time
 from array import array
 from typing import Any
 
+import numpy as np
+
 DEFAULT_CAPACITY = 30_000  # samples kept per stage: 5 min at 100 Hz
 REORDER_SLACK = 64  # samples before the bisection point still looked at (added out of time order by threads)
+
+
+def unpack(d: dict[str, Any]) -> list[tuple[float, float]]:
+    """(wall time, latency) pairs of one stage of a stats answer (`LatencyStats.packed`), oldest first."""
+    at, latency = (np.frombuffer(base64.b64decode(d[k]), dtype="<f8") for k in ("at", "latency"))
+    return list(zip(at.tolist(), latency.tolist(), strict=True))
 
 
 def percentile(sorted_values: list[float], q: float) -> float:
@@ -70,19 +80,35 @@ class LatencyStats:
         return max(0, self.count - self.capacity)
 
     def samples(self, since: float = -math.inf) -> list[tuple[float, float]]:
-        """(wall time, latency) of the samples taken after `since` that are still kept, oldest first.
+        """(wall time, latency) of the samples taken after `since` that are still kept, oldest first."""
+        at, latency = self._since(since)
+        return [sample for sample in zip(at, latency, strict=True) if sample[0] > since]
+
+    def packed(self, since: float = -math.inf) -> dict[str, str]:
+        """The samples of `samples(since)` as {"at": ..., "latency": ...}, each base64 of little-endian float64: what
+        a stats query is answered with, on the Zenoh thread that also carries the process's loop. Measured, the JSON
+        of each float took 1.3 ms for 4 s of two stages and held the emulator's next frame up to 3.5 ms after each
+        ask (p99 3.0 against 0.8 ms away from asks); this takes a fraction of that. `unpack` reads it."""
+        at, latency = (np.frombuffer(a, dtype=np.float64) for a in self._since(since))
+        keep = at > since
+        return {"at": base64.b64encode(at[keep].astype("<f8").tobytes()).decode(),
+                "latency": base64.b64encode(latency[keep].astype("<f8").tobytes()).decode()}
+
+    def _since(self, since: float) -> tuple[array[float], array[float]]:
+        """Copies of the kept ring from about `since` on, oldest first (a few older ones included: filter them).
 
         Found by bisection (the ring is in the order the samples were taken, which is their time order up to the few
-        that threads add at once), so asking for the last second costs that second, not the whole ring: a stats
-        query is answered on the Zenoh thread that also carries the process's loop."""
+        that threads add at once), so asking for the last second costs that second, not the whole ring."""
         with self._lock:
             n, cap = min(self.count, self.capacity), self.capacity
             first = (self.count - n) % cap  # the oldest kept
             at, latency = self._at, self._latency
             j = bisect.bisect_right(range(n), since, key=lambda k: at[(first + k) % cap])
             j = max(0, j - REORDER_SLACK)  # samples added by two threads at once may be out of order by a few
-            out = [(at[i], latency[i]) for i in ((first + k) % cap for k in range(j, n))]
-        return [sample for sample in out if sample[0] > since]
+            start, end = (first + j) % cap, (first + j) % cap + n - j
+            if end <= cap:
+                return at[start:end], latency[start:end]
+            return at[start:] + at[:end - cap], latency[start:] + latency[:end - cap]
 
     def recent(self, seconds: float = 1.0) -> dict[str, float]:
         """summary() of the last `seconds` of samples."""

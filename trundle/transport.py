@@ -34,7 +34,7 @@ _bad_payloads = LogBudget(log)  # one line per malformed payload, up to a budget
 
 ALIVE_PREFIX = "_alive"
 CONFIG_PREFIX = "_config"  # <namespace>/_config/<component>: a queryable answering the component's config as JSON
-STATS_PREFIX = "_stats"  # <namespace>/_stats/<component>: a queryable answering its latency samples as JSON
+STATS_PREFIX = "_stats"  # <namespace>/_stats/<component>: a queryable answering its latency samples (JSON, packed)
 
 
 TX_QUEUE_BATCHES = 16  # data queue per link, in 64 kB batches (Zenoh's default: 2), see zenoh_config
