@@ -155,6 +155,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="trundle-bench-router-") as tmp:
         one = Deployment(["robot"], Path(tmp) / "one")
         try:
+            # at rest after start-up, as the two robots below, and before the baseline's hops pass through it
+            cpu1, rss1 = one.router_load(WINDOW)
             hops = [summary(hop.measure(f"tcp/127.0.0.1:{free_port()}", 100.0, WINDOW / 2, one.router_ep))
                     for _ in range(RUNS)]
             hop_p50 = statistics.median(h["p50"] for h in hops)
@@ -164,13 +166,14 @@ def main() -> int:
             m, lo, hi = median_spread(motion)
             print(f"goal to motion, through the router and back: {1000 * m:.1f} ms [{1000 * lo:.1f} .. "
                   f"{1000 * hi:.1f}], {m / hop_p50:.0f} x the bare hop (planning and control's period are in it)")
-            cpu1, rss1 = one.router_load(WINDOW)
         finally:
             one.close()
         loss = recording_loss(Path(tmp) / "one" / "robot.mcap", "robot")
         sent, kept = sum(s for s, _ in loss.values()), sum(r for _, r in loss.values())
-        print(f"recording at the base: {kept} of {sent} robot messages ({100 * (1 - kept / max(sent, 1)):.3f} % "
-              "lost)")
+        worst = max((abs(s - r) for s, r in loss.values()), default=0)
+        print(f"recording at the base: {kept} robot messages recorded, {sent} sent by the robot processes' own counts; "
+              f"per topic off by at most {worst} (counts are read between two diagnostics: a message put while they "
+              f"were read lands on either side)")
         for topic, (s, r) in sorted(loss.items()):
             print(f"  {topic:<28} sent {s:>6}  recorded {r:>6}")
         two = Deployment(["r1", "r2"], Path(tmp) / "two")
