@@ -64,6 +64,7 @@ def test_asking_for_the_last_second_does_not_walk_the_whole_ring_and_misses_noth
                                                  (10.0 + 0.01 * 2400.5, 100), (1e12, 0)])
 def test_the_packed_samples_a_stats_query_answers_with_read_back_exactly_as_the_samples(since, expected):
     stats = LatencyStats("stage", capacity=1000)
+    assert unpack(stats.packed(since)) == []  # nothing taken yet
     for k in range(2500):  # wrapped (the kept range crosses the ring's end), a pair out of order every 100 samples
         stats.add(0.001 * (k % 7) + 1e-9 * k, at=10.0 + 0.01 * k + (0.015 if k % 100 == 0 else 0.0))
     packed = stats.packed(since)
