@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tools import certs
 from tools.router import router_config
 from trundle import acl, topics

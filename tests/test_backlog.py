@@ -14,7 +14,7 @@ import pytest
 from bridge.backlog import PLAUSIBLE_LAG, lag, newest_per_id
 from bridge.core import CAUGHT_UP_AFTER, BridgeCore, Note
 from bridge.node import Bridge
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from trundle import msgs
 from trundle.component import Component
 from trundle.config import load_config

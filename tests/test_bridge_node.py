@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 
 
 def trundle(*args: str) -> list[str]:

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tools.can_check import Node, judge
 from trundle.config import Config
 from trundle.odrive.protocol import AxisError, AxisState

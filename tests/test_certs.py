@@ -15,7 +15,7 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tools import certs
 from tools.router import router_config
 from trundle.transport import tls_config, zenoh_config

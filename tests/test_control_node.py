@@ -27,7 +27,7 @@ from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D
 from stack.core.reference import RefSample
 from stack.core.speed_limiter import SpeedLimits, limit
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from trundle import msgs, topics
 from trundle.config import ControlConfig, RobotConfig, ZenohConfig
 from trundle.transport import Counter, Publisher, alive_key, encoding_for, open_session, subscribe

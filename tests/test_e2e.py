@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -18,32 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
+from tests.support.logs import read_mcap
+from tests.support.procs import free_port, processes_mentioning
 from tools import viewer
 from trundle import topics
 
 pytestmark = pytest.mark.e2e
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def processes_mentioning(text: str) -> list[int]:
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmdline:
-            pids.append(int(entry.name))
-    return pids
 
 
 def yaw(q) -> float:
@@ -80,15 +59,6 @@ def test_run_succeeds_and_leaves_files(run_result):
     closed = viewer.closed_stats(run_dirs[0] / "run.rrd")
     assert closed is not None and closed["pose_pairs"] > 100, closed
     assert "write_footer" not in (run_dirs[0] / "logs" / "view.log").read_text()  # the expected warning silenced
-
-
-def read_mcap(path: Path):
-    by_topic: dict[str, list] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, message, decoded in reader.iter_decoded_messages():
-            by_topic.setdefault(channel.topic, []).append((message, decoded))
-    return by_topic
 
 
 @pytest.fixture(scope="module")

@@ -38,7 +38,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from bench.stack import hogs
 from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
-from tests.test_e2e import free_port, processes_mentioning
+from tests.support.procs import free_port, processes_mentioning
 from tools import resim
 from tools.mcap_log import read_metadata
 from tools.scenarios import load_run

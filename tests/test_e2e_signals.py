@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from tests.test_e2e import free_port, processes_mentioning
+from tests.support.procs import free_port, processes_mentioning
 
 pytestmark = pytest.mark.e2e
 

@@ -34,7 +34,7 @@ import pytest
 from mcap.reader import make_reader
 
 from bench.stack import hogs
-from tests.test_e2e import free_port, processes_mentioning
+from tests.support.procs import free_port, processes_mentioning
 from trundle import msgs, topics
 from trundle.config import Config, ZenohConfig
 from trundle.odrive import protocol

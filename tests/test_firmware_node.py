@@ -4,20 +4,18 @@ from __future__ import annotations
 
 import queue
 import signal
-import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
 
 import can
 import pytest
 
 from firmware_emu import node
+from tests.support.procs import Lines, free_port
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
 from trundle.odrive import protocol
@@ -25,12 +23,6 @@ from trundle.odrive.protocol import Cmd
 from trundle.transport import open_session
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_help_describes_the_emulator(capsys: pytest.CaptureFixture[str]) -> None:
@@ -44,53 +36,6 @@ def test_help_describes_the_emulator(capsys: pytest.CaptureFixture[str]) -> None
 
 def test_bad_config_exits_2() -> None:
     assert node.main(["--set", "emulator.rate_hz=-5"]) == 2
-
-
-class Lines:
-    """Collects a process's stderr lines in a thread, so the test can wait for one with a timeout (and learns at once
-    when the process has exited instead)."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.q: queue.Queue[str | None] = queue.Queue()
-        self.seen: list[str] = []
-        self.ended = False
-        assert proc.stderr is not None
-        self._t = threading.Thread(target=self._pump, args=(proc.stderr,), daemon=True)
-        self._t.start()
-
-    def _pump(self, stream: IO[str]) -> None:
-        for line in stream:
-            self.q.put(line)
-        self.q.put(None)  # the process closed its stderr: it has exited
-
-    def wait_for(self, text: str, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        while not self.ended and (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self.q.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                self.ended = True
-                break
-            self.seen.append(line)
-            if text in line:
-                return line
-        why = "before the process exited" if self.ended else f"within {timeout:g} s"
-        raise AssertionError(f"{text!r} not logged {why}; got:\n{''.join(self.seen)[-4000:]}")
-
-    def text(self) -> str:
-        """Everything logged so far."""
-        while not self.q.empty():
-            line = self.q.get_nowait()
-            if line is not None:
-                self.seen.append(line)
-        return "".join(self.seen)
-
-    def rest(self) -> str:
-        """Everything logged, once the process has exited."""
-        self._t.join(timeout=5)
-        return self.text()
 
 
 def heartbeat_of(bus: can.BusABC, node_id: int, timeout: float,

@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tools import log_cli
 from tools.mcap_log import FLUSH_PERIOD, McapSink
 from trundle import cli, msgs

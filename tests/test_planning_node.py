@@ -13,7 +13,7 @@ import time
 import pytest
 
 from stack.control import planned_from
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
 from trundle.transport import Counter, alive_key, encoding_for, open_session, subscribe

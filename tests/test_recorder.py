@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from trundle import msgs
 from trundle.config import ZenohConfig
 from trundle.transport import Counter, Publisher, alive_key, config_key, open_session, subscribe

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import can
 import pytest
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tools.recorder import McapSink
 from tools.replay import play
 from trundle import msgs

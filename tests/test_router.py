@@ -16,8 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.test_e2e import free_port, processes_mentioning
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port, processes_mentioning
 from tools.router import router_config
 from trundle.config import ConfigError, load_config
 from trundle.transport import zenoh_config

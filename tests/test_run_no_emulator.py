@@ -25,8 +25,7 @@ from typing import Any
 import can
 import pytest
 
-from tests.test_e2e import free_port, processes_mentioning
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port, processes_mentioning
 from tests.test_watchdog_proof import HeartbeatLog, idle_after
 from tools.mcap_log import read_decoded
 from trundle import msgs, topics

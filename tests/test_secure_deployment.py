@@ -18,8 +18,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.test_e2e import free_port, processes_mentioning
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port, processes_mentioning
 from tools import certs, viewer
 from tools.mcap_log import read_metadata
 from trundle import msgs, topics

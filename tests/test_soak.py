@@ -12,7 +12,7 @@ import pytest
 
 from bench import soak
 from bench.soak import Figures, GoalResult, Loss, ProcessFigures, StageFigures, StageTally, judge
-from tests.test_e2e import processes_mentioning
+from tests.support.procs import processes_mentioning
 
 MB = 2**20
 

@@ -12,7 +12,7 @@ import can
 import pytest
 import zenoh
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from trundle import msgs, topics
 from trundle.canbus import wire
 from trundle.config import ZenohConfig

@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 
 from stack.core.geometry import Pose2D
-from tests import hosts
-from tests.test_e2e import read_mcap
-from tests.test_firmware_node import Lines
+from tests.support import hosts
+from tests.support.logs import read_mcap
+from tests.support.procs import Lines
 from tools.mcap_log import read_metadata, sent_and_recorded
 from trundle import msgs, topics
 

@@ -18,8 +18,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D
-from tests.test_e2e import free_port
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port
 from tests.test_router import listening_addresses
 from tools import viewer
 from trundle import msgs, topics

@@ -20,8 +20,7 @@ import pytest
 
 from firmware_emu.axis import Axis
 from firmware_emu.watchdog import Watchdog
-from tests.test_e2e import free_port
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port
 from tools import watchdog_proof
 from tools.watchdog_proof import (
     CLEAR_PERIODS,

@@ -30,8 +30,7 @@ from typing import Any
 import pytest
 
 from stack.core.controllers import CONTROLLERS
-from tests.test_e2e import free_port
-from tests.test_firmware_node import Lines
+from tests.support.procs import Lines, free_port
 from tools.vcan_vm import native_vcan_problem
 from trundle import msgs, topics
 from trundle.config import ZenohConfig

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from tests.test_e2e import free_port
+from tests.support.procs import free_port
 from tests.test_run_no_emulator import assert_at, ground_truth_on
 from tests.vcan.conftest import ON_VCAN0, ROOT, START_TIMEOUT, Procs, settings
 
