@@ -762,9 +762,12 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
         "other_rt_processes": sorted({pid for row in series for pid in row.get("other_rt", [])}),
     }
     grouped = bursts([(c, s, at, ms) for c, s, at, ms in misses])
+    spans = []
     for b in grouped:  # a burst spans from the start of its worst delay to its last late sample
-        b["steal_ticks"] = steal_within(steal.times, steal.ticks, b["t"] - b["worst_ms"] / 1000, b["end"])
-    spans = sorted(b["end"] - b["t"] + b["worst_ms"] / 1000 for b in grouped)
+        began = b["t"] - b["worst_ms"] / 1000
+        b["steal_ticks"] = steal_within(steal.times, steal.ticks, began, b["end"])
+        spans.append(b["end"] - began)
+    spans.sort()
     if spans:
         span = spans[len(spans) // 2]
         info["steal_baseline"] = {"span_s": round(span, 4),

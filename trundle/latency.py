@@ -105,7 +105,8 @@ class LatencyStats:
             at, latency = self._at, self._latency
             j = bisect.bisect_right(range(n), since, key=lambda k: at[(first + k) % cap])
             j = max(0, j - REORDER_SLACK)  # samples added by two threads at once may be out of order by a few
-            start, end = (first + j) % cap, (first + j) % cap + n - j
+            start = (first + j) % cap
+            end = start + n - j
             if end <= cap:
                 return at[start:end], latency[start:end]
             return at[start:] + at[:end - cap], latency[start:] + latency[:end - cap]
