@@ -89,7 +89,7 @@ def test_every_registry_controller_has_a_core_law_here_and_says_what_it_needs():
 
 
 def test_default_gains_are_the_figures_gains_11_14_to_11_20():
-    """The registry's defaults are the gains of Figs. 11.14-11.17, 11.19, 11.20 (the table of the module docstring)."""
+    """The registry's defaults are the gains of Figs. 11.14-11.17, 11.19, 11.20 (docs/control.md#controllers)."""
     figures = {
         "approx_linearization": {"zeta": 0.7, "a": 1.0, "v_bar": 0.05},  # Fig. 11.14
         "nonlinear": {"zeta": 0.7, "a": 1.0, "k2": 1.0},  # Fig. 11.15

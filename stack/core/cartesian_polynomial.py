@@ -1,19 +1,8 @@
 """Path planning with cubic Cartesian polynomials (section 11.5.3), using the flat outputs (11.45)-(11.47).
 
-x(s) = s^3 x_f - (s-1)^3 x_i + alpha_x s^2 (s-1) + beta_x s (s-1)^2, same for y, s in [0, 1], with boundary conditions
-x'(0) = k_i cos(theta_i), x'(1) = k_f cos(theta_f) (and sin for y), k_i, k_f nonzero and of the same sign. Then
-alpha = [k_f cos(theta_f) - 3 x_f, k_f sin(theta_f) - 3 y_f],
-beta = [k_i cos(theta_i) + 3 x_i, k_i sin(theta_i) + 3 y_i]
-(the chapter writes them for k_i = k_f = k; with x'(0) = -3 x_i + beta_x and x'(1) = 3 x_f + alpha_x they hold for any
-k_i, k_f). Orientation and geometric inputs come from `stack.core.flat_outputs`: theta(s) = Atan2(y', x') + k pi
-(11.45) (k = 1 backward, i.e. k_i < 0), v~(s) = +-sqrt(x'^2 + y'^2) (11.46) with v~(0) = k_i, v~(1) = k_f, and
-w~ = (y'' x' - x'' y') / (x'^2 + y'^2) (11.47).
-
-In general the path has no motion inversion. In special cases (x', y') vanishes at some s (e.g. a straight-line goal
-with k much larger than the distance: forward, back, forward again): the exact stationary points are inserted in the
-samples and treated as cusps by continuity (flat_outputs). An odd number of such reversals would make the robot arrive
-with the other kind of motion, i.e. with orientation theta_f + pi, which no same-sign k_i, k_f can fix (e.g. a pure
-reorientation by pi, or theta_f = theta_i + pi with the goal on the start's sagittal axis): that is refused.
+x(s) = s^3 x_f - (s-1)^3 x_i + alpha_x s^2 (s-1) + beta_x s (s-1)^2, the same for y, s in [0, 1], v~(0) = k_i,
+v~(1) = k_f of one sign; stationary points become cusps, and an odd number of motion inversions is refused.
+Derivation: docs/planning.md#cartesian-polynomial
 """
 
 from __future__ import annotations

@@ -1,19 +1,8 @@
 """Cartesian regulation of the unicycle (11.78)(11.79), section 11.6.2: drive the robot to a position, any heading.
 
-For a goal at the origin the chapter's law is
-
-v = -k1 (x cos(theta) + y sin(theta))          (11.78)
-omega = k2 (Atan2(y, x) - theta + pi)          (11.79)
-
-with k1, k2 > 0: v is proportional to the projection of the Cartesian error e_p = -[x, y] on the sagittal axis, omega
-to the pointing error (the angle from the heading to e_p), here wrapped to (-pi, pi] so the robot turns the short
-way. V = (x^2 + y^2) / 2 gives V' = -k1 (x cos(theta) + y sin(theta))^2 and, via Barbalat, e_p -> 0 from any start;
-the final heading depends on the approach direction. The robot ends in forward motion after at most one motion
-inversion (Fig. 11.19).
-
-Any goal position is handled by expressing the robot position relative to it; the law is invariant under rotations,
-so the goal's orientation (if any) is irrelevant and ignored. Exactly at the goal Atan2(0, 0) is undefined: the
-regulator then commands zero (v in (11.78) is zero there anyway).
+v from the position error projected on the sagittal axis, omega from the pointing error (wrapped): e_p -> 0 from any
+start, with at most one motion inversion (Fig. 11.19); the command is zero exactly at the goal.
+Derivation: docs/control.md#cartesian-regulation
 """
 
 from __future__ import annotations

@@ -1,21 +1,8 @@
 """The chapter's simulation cases (spec notes, "The chapter's simulation cases"), one `Case` each, and their verdicts.
 
-A case fixes everything a run needs: the start pose, the controller and its gains, the reference trajectory (built-in
-shape or planner output) or the goal, the velocity bounds and the duration. `simulate_case` runs it in pure simulation
-(`stack.core.simulate`: RK4 of (11.13) at 1 kHz, controller zero-order held at 50 Hz, saturated by
-`stack.core.speed_limiter` like on the robot); `evaluate` turns any sampled run, pure or recorded through the whole
-stack, into the same `CaseRun` (error against the case's reference, inputs), and `CaseRun.metrics` into the table row
-(final and peak error, time to converge within 5 cm, peak |v| and |w|).
-
-The chapter gives no start poses, no speed for the square and no goals for the planning figures; the ones chosen here
-are stated per case. Two families of bounds:
-- planning cases (Figs. 11.5-11.10, 11.12) use the default robot's bounds, 0.5 m/s, 2 rad/s, 10 rad/s at the wheel,
-  and are tracked with the nonlinear controller (11.71)(11.72) from the planned start; the timing law (11.53)-(11.55)
-  plans at PLAN_HEADROOM (90 %) of them, as the planning process does, so the controller keeps room for feedback
-  (Fig. 11.12 takes w_max = 0.5 rad/s, so the Reeds-Shepp radius v_max / w_max is 1 m);
-- control cases (Figs. 11.14-11.20) need the chapter's speeds (1 m/s on the circle and the square, up to ~5 rad/s at
-  the square's corners with b = 0.2): they run on the "chapter robot", bounds 2 m/s, 8 rad/s, 50 rad/s at the wheel,
-  loose enough that saturation only acts in the first transient.
+`simulate_case` runs a case in pure simulation, `evaluate` turns any run into a `CaseRun` and its metrics. Planning
+cases use the default robot's bounds, control cases (Figs. 11.14-11.20) the looser ones of the "chapter robot".
+Derivation: docs/control.md#cases
 """
 
 from __future__ import annotations
@@ -43,7 +30,7 @@ Array = NDArray[np.float64]
 CONVERGED = 0.05  # [m] "time to converge within 5 cm" of the table
 DEFAULT_DRIVE = DiffDrive(0.05, 0.30)  # the default robot's r and d (trundle.config.RobotConfig)
 ROBOT_LIMITS = SpeedLimits(0.5, 2.0, 10.0)  # the default robot's bounds [m/s, rad/s, rad/s at the wheel]
-CHAPTER_LIMITS = SpeedLimits(2.0, 8.0, 50.0)  # the chapter's control cases, see the module docstring
+CHAPTER_LIMITS = SpeedLimits(2.0, 8.0, 50.0)  # the chapter's control cases, see docs/control.md#cases
 PLAN_HEADROOM = 0.9  # planning cases plan at this fraction of their bounds (the planning process's default headroom)
 REGULATION_TOLERANCE = Tolerances(1e-3, math.radians(0.1))  # arrival inside the figures' 1 cm / 1 degree verdicts
 TRACK_SETTLE = 20.0  # [s] circle and eight: below 1 cm from then on (issue's bound; the chapter shows convergence)

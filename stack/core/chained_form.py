@@ -1,14 +1,8 @@
 """(2,3) chained form of the unicycle: coordinate changes (11.23) and (11.52), input change (11.24), with inverses.
 
-z1 = theta, z2 = x cos(theta) + y sin(theta), z3 = x sin(theta) - y cos(theta)        (11.23)
-z1 = theta - theta_f, z2 = (x - x_i) cos(theta) + (y - y_i) sin(theta),
-                      z3 = (x - x_i) sin(theta) - (y - y_i) cos(theta)                (11.52)
-v = v2 + z3 v1, omega = v1   so that   z1' = v1, z2' = v2, z3' = z2 v1                 (11.24)
-
-(11.52) is (11.23) written in a frame with its origin at the start position (x_i, y_i) and its angle measured from the
-goal heading theta_f; the input change (11.24) is the same for both (differentiate (11.52): z2' = v - z3 omega,
-z3' = z2 omega). `ChainedOrigin(0, 0, 0)` gives back (11.23). The inverses keep the angle unwrapped
-(theta = z1 + theta_f), so a path planned in z stays continuous in theta.
+(11.52) is (11.23) in a frame at the start position with its angle from the goal heading; `ChainedOrigin(0, 0, 0)`
+gives back (11.23). The inverses keep the angle unwrapped, so a path planned in z stays continuous in theta.
+Derivation: docs/kinematics.md#chained-form
 """
 
 from __future__ import annotations

@@ -1,26 +1,8 @@
 """Path planning via the (2,3) chained form (section 11.5.3): z1 linear, z3 cubic, q(s) back through (11.23)/(11.52).
 
-With s in [0, 1], z_i and z_f the chained coordinates of the start and goal poses:
-
-z1(s) = z1,f s - (s - 1) z1,i                                            (z1' = z1,f - z1,i = Delta, constant)
-z3(s) = s^3 z3,f - (s - 1)^3 z3,i + alpha_3 s^2 (s - 1) + beta_3 s (s - 1)^2
-alpha_3 = z2,f Delta - 3 z3,f,  beta_3 = z2,i Delta + 3 z3,i
-
-which follow from the boundary conditions z3'(0) / z1'(0) = z2,i and z3'(1) / z1'(1) = z2,f (z3'(0) = -3 z3,i + beta_3,
-z3'(1) = 3 z3,f + alpha_3). Then z2 = z3' / z1', the geometric inputs of the chained form are v~1 = z1' = Delta,
-v~2 = z2' = z3'' / Delta, and those of the unicycle follow from (11.24): v~ = v~2 + z3 v~1, w~ = v~1; the path q(s)
-from the inverse of (11.23) or (11.52). Since (2,3) has z1 linear and z3 cubic with the same four boundary
-conditions, this path is the one of the parameterized inputs (11.48)-(11.51) too, with s rescaled by |Delta|.
-
-The coordinate change is (11.52) by default (the chapter recommends it: a pure reorientation becomes a rotation on
-the spot, and the size of the manoeuvre does not depend on where the robot is) or (11.23) on request. The goal heading
-is taken as theta_i + wrap(theta_f - theta_i) (the shorter turn) unless `shortest_turn=False`.
-
-The scheme needs Delta != 0. The singular case theta_i = theta_f (|Delta| < `min_turn`) is handled in either of the
-two ways of the chapter (Figs. 11.9): `singular="via_point"` plans q_i -> q_v -> q_f through a via point q_v with
-theta_v != theta_i (an automatic one unless given), and s runs over [0, 2]; `singular="full_turn"` replaces theta_f
-with theta_f + 2 pi, and the robot makes a complete turn on the way. The path is continuous at a via point, the
-geometric inputs in general are not (two separate plans).
+The geometric inputs follow from (11.24), and the path is the one of the parameterized inputs (11.48)-(11.51). The
+singular case theta_i = theta_f is planned through a via point or with a full turn (Figs. 11.9).
+Derivation: docs/planning.md#chained-planner
 """
 
 from __future__ import annotations

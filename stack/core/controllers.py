@@ -1,22 +1,8 @@
 """The controllers of section 11.6 behind one interface, chosen by name with gains from the config.
 
-Every controller answers `update(pose, reference, goal) -> Command`: the measured pose, the reference sample (tracking
-controllers) or the goal pose (regulation controllers), and returns the body twist with the error it acted on. The
-control process and the report's pure simulation both drive the controllers through this one function, so what runs
-on the robot is what the figures show.
-
-| name                  | needs     | equations                             | default gains (the figures')            |
-|-----------------------|-----------|---------------------------------------|-----------------------------------------|
-| approx_linearization  | reference | (11.62)(11.63)(11.66)(11.67), (11.69) | zeta 0.7, a 1.0, v_bar 0.05 (11.14)     |
-| nonlinear             | reference | (11.62)(11.63)(11.71)(11.72)          | zeta 0.7, a 1.0, k2 1.0 (11.15)         |
-| io_linearization      | reference | (11.74)-(11.77) on point B            | b 0.75, k1 2.0, k2 2.0 (11.16, 11.17)   |
-| cartesian             | goal      | (11.78)(11.79)                        | k1 1.0, k2 3.0 (11.19)                  |
-| posture               | goal      | (11.80)-(11.82)                       | k1 1.0, k2 2.5, k3 3.0 (11.20)          |
-
-The error each reports is the one its figure plots: the Cartesian error |p_d - p| for the two tracking laws, the
-error of point B |y_d - B| for the input/output linearization (the reference is B's trajectory), and the distance to
-the goal for the regulators (plus the heading error for posture regulation). Regulators report `arrived` inside the
-position (and heading) tolerance, with the hysteresis of `PostureRegulator`.
+`update(pose, reference, goal) -> Command` for approx_linearization, nonlinear, io_linearization (tracking), cartesian
+and posture (regulation), with the figures' gains by default; the control process and the pure simulation share it.
+Derivation: docs/control.md#controllers
 """
 
 from __future__ import annotations
@@ -41,7 +27,7 @@ class ControllerError(PlanningError):
 
 class Command(NamedTuple):
     twist: Twist2D  # before saturation (stack.core.speed_limiter keeps the curvature)
-    error: float  # the error norm the controller acts on [m], see the module docstring
+    error: float  # the error norm the controller acts on [m], see docs/control.md#controllers
     heading_error: float  # |theta_d - theta| or |theta_goal - theta| [rad]; 0 where the law ignores heading
     arrived: bool  # regulators: inside tolerance; tracking controllers: always False
 

@@ -1,7 +1,8 @@
 """Differential-drive kinematics (11.14) and its inverse: wheel angular speeds <-> unicycle inputs (v, omega).
 
-v = r (omega_R + omega_L) / 2, omega = r (omega_R - omega_L) / d (11.14);
-inverse omega_R = (v + omega d / 2) / r, omega_L = (v - omega d / 2) / r.
+v = r (omega_R + omega_L) / 2, omega = r (omega_R - omega_L) / d (11.14); inverted for the wheel commands, integrated
+over an interval for odometry's increments.
+Derivation: docs/kinematics.md#diff-drive
 """
 
 from __future__ import annotations

@@ -1,22 +1,8 @@
 """Flat outputs of the unicycle (section 11.5.2): orientation and geometric inputs from a Cartesian path.
 
-Given a Cartesian path (x(s), y(s)) and its derivatives (primes are d/ds):
-
-theta(s) = Atan2(y'(s), x'(s)) + k pi,  k = 0 forward, k = 1 backward                  (11.45)
-v~(s) = +-sqrt(x'(s)^2 + y'(s)^2)  (+ forward, - backward)                             (11.46)
-w~(s) = (y''(s) x'(s) - x''(s) y'(s)) / (x'(s)^2 + y'(s)^2)                              (11.47)
-
-so that x' = v~ cos(theta), y' = v~ sin(theta), theta' = w~ (11.42) and the pure rolling constraint
-x' sin(theta) - y' cos(theta) = 0 (11.40) holds at every point.
-
-Where x' = y' = 0 at an isolated s (a cusp: the Cartesian direction of motion reverses), (11.45) does not define the
-orientation; it is taken by continuity, as the limit from the left, and v~ = 0 there. The orientation does not jump
-by pi across a cusp: the motion type flips instead (k goes 0 <-> 1 after the cusp, v~ changes sign), so theta stays
-continuous and the rolling constraint holds on both sides. A path with x' = y' = 0 identically (a point) has no
-orientation at all and is refused.
-
-`PlanningError` lives here, at the bottom of the planners' import chain (flat outputs <- cubic Cartesian planner), and
-is re-exported by `stack.core.cartesian_polynomial`; it is one and the same class for every planner.
+theta (11.45), v~ (11.46) and w~ (11.47), so that (11.42) and the rolling constraint (11.40) hold; at a cusp
+(x' = y' = 0) theta is taken by continuity and v~ changes sign. `PlanningError`, one class for every planner, is here.
+Derivation: docs/planning.md#flat-outputs
 """
 
 from __future__ import annotations
@@ -30,6 +16,7 @@ from stack.core.geometry import wrap_angles
 from stack.core.trajectory import GeometricPath
 
 Array = NDArray[np.float64]
+Third = tuple[Array, Array]  # the third derivatives (x''', y''') at the samples
 
 #: A sample is stationary (x' = y' = 0) when its speed |(x', y')| is at most this fraction of the path's peak speed.
 STATIONARY_TOL = 1e-9
@@ -78,6 +65,74 @@ def _fill_from_left(values: Array, valid: NDArray[np.bool_]) -> Array:
     return values[idx]
 
 
+def _checked_samples(s: ArrayLike, x: ArrayLike, y: ArrayLike, dx: ArrayLike, dy: ArrayLike, ddx: ArrayLike,
+                     ddy: ArrayLike, dddx: ArrayLike | None, dddy: ArrayLike | None
+                     ) -> tuple[list[Array], Third | None]:
+    """The samples as float arrays, (s, x, y, x', y', x'', y''), and the third derivatives if both are given; raises
+    PlanningError unless they are finite 1-D arrays of one length >= 2 with s strictly increasing."""
+    arrays = [np.asarray(a, dtype=np.float64) for a in (s, x, y, dx, dy, ddx, ddy)]
+    third = None if dddx is None or dddy is None else \
+        tuple(np.broadcast_to(np.asarray(a, dtype=np.float64), arrays[0].shape) for a in (dddx, dddy))
+    s = arrays[0]
+    n = s.shape[0]
+    if s.ndim != 1 or n < 2 or any(a.shape != s.shape for a in arrays):
+        raise PlanningError("flat outputs need at least two samples and 1-D arrays of equal length")
+    if not all(np.isfinite(a).all() for a in arrays) or (third is not None and not np.isfinite(third).all()):
+        raise PlanningError("flat outputs need finite samples")
+    if not (np.diff(s) > 0.0).all():
+        raise PlanningError("the path parameter s must be strictly increasing")
+    return arrays, third
+
+
+def _moving(speed: Array) -> NDArray[np.bool_]:
+    """The samples that are not stationary (speed above STATIONARY_TOL of the peak); refuses a path that is a point."""
+    peak = float(speed.max())
+    if not peak > 0.0:
+        raise PlanningError("the Cartesian path degenerates to a point (x' = y' = 0 everywhere): its orientation "
+                            "and steering input are undefined (section 11.5.2)")
+    return speed > STATIONARY_TOL * peak
+
+
+def _at_stationary(phi: Array, w: Array, moving: NDArray[np.bool_], ddx: Array, ddy: Array, third: Third | None
+                   ) -> tuple[Array, Array]:
+    """Atan2(y', x') and w~ with their values at the stationary samples taken by continuity (see `flat_path`)."""
+    stationary = ~moving
+    acc2 = ddx * ddx + ddy * ddy
+    acc_peak = float(acc2.max())
+    turning = stationary & (acc2 > (STATIONARY_TOL**2) * acc_peak) if acc_peak > 0.0 else np.zeros(len(phi), bool)
+    # limit from the left of Atan2(y', x') at a simple zero of (x', y'): the direction of -(x'', y'')
+    left = np.arctan2(-ddy + 0.0, -ddx + 0.0)
+    left[0] = math.atan2(ddy[0] + 0.0, ddx[0] + 0.0)  # the first sample has no left: limit from the right
+    phi = np.where(moving, phi, np.where(turning, left, np.nan))
+    phi = _fill_from_left(phi, ~np.isnan(phi))
+    w_valid = moving.copy()
+    if third is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w_lim = (ddx * third[1] - ddy * third[0]) / (2.0 * acc2)
+        w = np.where(turning, w_lim, w)
+        w_valid |= turning
+    w = _fill_from_left(np.where(w_valid, w, 0.0), w_valid)
+    return phi, w
+
+
+def _continuous_orientation(s: Array, phi: Array, w: Array, k: int, stationary: NDArray[np.bool_],
+                            infer_cusps: bool) -> Array:
+    """theta = phi + k pi made continuous along s (see `flat_path`)."""
+    # continuity: theta_j - theta_{j-1} = (11.47) integrated by the trapezoid rule, up to less than half the step P;
+    # P = pi where the motion may reverse (across stationary samples, or anywhere when inferring cusps), else 2 pi
+    base = phi + k * math.pi
+    if k and base[0] > math.pi:
+        base = base - 2.0 * math.pi  # start in (-pi, pi]: Atan2(-y', -x')
+    ds = np.diff(s)
+    predicted = 0.5 * (w[1:] + w[:-1]) * ds
+    step = np.full(len(s) - 1, math.pi if infer_cusps else 2.0 * math.pi)
+    if not infer_cusps:
+        step[stationary[1:] | stationary[:-1]] = math.pi
+    jump = np.diff(base) - predicted
+    correction = -step * np.round(jump / step)
+    return base + np.concatenate(([0.0], np.cumsum(correction)))
+
+
 def flat_path(s: ArrayLike, x: ArrayLike, y: ArrayLike, dx: ArrayLike, dy: ArrayLike, ddx: ArrayLike,
               ddy: ArrayLike, k: int = 0, *, dddx: ArrayLike | None = None, dddy: ArrayLike | None = None,
               infer_cusps: bool = True) -> GeometricPath:
@@ -101,61 +156,16 @@ def flat_path(s: ArrayLike, x: ArrayLike, y: ArrayLike, dx: ArrayLike, dy: Array
     (x' = y' = 0 at every sample): then neither theta nor w~ can be reconstructed (section 11.5.2).
     """
     _check_k(k)
-    arrays = [np.asarray(a, dtype=np.float64) for a in (s, x, y, dx, dy, ddx, ddy)]
-    third = None if dddx is None or dddy is None else \
-        tuple(np.broadcast_to(np.asarray(a, dtype=np.float64), arrays[0].shape) for a in (dddx, dddy))
-    s, x, y, dx, dy, ddx, ddy = arrays
-    n = s.shape[0]
-    if s.ndim != 1 or n < 2 or any(a.shape != s.shape for a in arrays):
-        raise PlanningError("flat outputs need at least two samples and 1-D arrays of equal length")
-    if not all(np.isfinite(a).all() for a in arrays) or (third is not None and not np.isfinite(third).all()):
-        raise PlanningError("flat outputs need finite samples")
-    if not (np.diff(s) > 0.0).all():
-        raise PlanningError("the path parameter s must be strictly increasing")
-
+    (s, x, y, dx, dy, ddx, ddy), third = _checked_samples(s, x, y, dx, dy, ddx, ddy, dddx, dddy)
     speed2 = dx * dx + dy * dy
     speed = np.sqrt(speed2)
-    peak = float(speed.max())
-    if not peak > 0.0:
-        raise PlanningError("the Cartesian path degenerates to a point (x' = y' = 0 everywhere): its orientation "
-                            "and steering input are undefined (section 11.5.2)")
-    moving = speed > STATIONARY_TOL * peak
-    stationary = ~moving
-
+    moving = _moving(speed)
     phi = np.arctan2(dy + 0.0, dx + 0.0)  # (11.45) with k = 0, in (-pi, pi]
     with np.errstate(divide="ignore", invalid="ignore"):
         w = (ddy * dx - ddx * dy) / speed2  # (11.47)
-    if stationary.any():
-        acc2 = ddx * ddx + ddy * ddy
-        acc_peak = float(acc2.max())
-        turning = stationary & (acc2 > (STATIONARY_TOL**2) * acc_peak) if acc_peak > 0.0 else np.zeros(n, bool)
-        # limit from the left of Atan2(y', x') at a simple zero of (x', y'): the direction of -(x'', y'')
-        left = np.arctan2(-ddy + 0.0, -ddx + 0.0)
-        left[0] = math.atan2(ddy[0] + 0.0, ddx[0] + 0.0)  # the first sample has no left: limit from the right
-        phi = np.where(moving, phi, np.where(turning, left, np.nan))
-        phi = _fill_from_left(phi, ~np.isnan(phi))
-        w_valid = moving.copy()
-        if third is not None:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                w_lim = (ddx * third[1] - ddy * third[0]) / (2.0 * acc2)
-            w = np.where(turning, w_lim, w)
-            w_valid |= turning
-        w = _fill_from_left(np.where(w_valid, w, 0.0), w_valid)
-
-    # continuity: theta_j - theta_{j-1} = (11.47) integrated by the trapezoid rule, up to less than half the step P;
-    # P = pi where the motion may reverse (across stationary samples, or anywhere when inferring cusps), else 2 pi
-    base = phi + k * math.pi
-    if k and base[0] > math.pi:
-        base = base - 2.0 * math.pi  # start in (-pi, pi]: Atan2(-y', -x')
-    ds = np.diff(s)
-    predicted = 0.5 * (w[1:] + w[:-1]) * ds
-    step = np.full(n - 1, math.pi if infer_cusps else 2.0 * math.pi)
-    if not infer_cusps:
-        step[stationary[1:] | stationary[:-1]] = math.pi
-    jump = np.diff(base) - predicted
-    correction = -step * np.round(jump / step)
-    theta = base + np.concatenate(([0.0], np.cumsum(correction)))
-
+    if not moving.all():
+        phi, w = _at_stationary(phi, w, moving, ddx, ddy, third)
+    theta = _continuous_orientation(s, phi, w, k, ~moving, infer_cusps)
     # (11.46): the sign of v~ is + where theta is the forward direction of the tangent, - where it is the backward one
     forward = dx * np.cos(theta) + dy * np.sin(theta) >= 0.0
     v = np.where(moving, np.where(forward, speed, -speed), 0.0)

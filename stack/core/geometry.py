@@ -1,4 +1,8 @@
-"""Planar poses and twists (REP-103: x forward, y left, theta counter-clockwise) and the one angle-wrapping helper."""
+"""Planar poses and twists (REP-103: x forward, y left, theta counter-clockwise) and the one angle-wrapping helper.
+
+`Twist2D` holds the unicycle inputs (v, omega) of (11.13); every angle is wrapped to (-pi, pi] by `wrap_angle`.
+Derivation: docs/kinematics.md#geometry
+"""
 
 from __future__ import annotations
 

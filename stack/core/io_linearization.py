@@ -1,23 +1,8 @@
 """Trajectory tracking by input/output linearization of the unicycle (11.74)-(11.77), section 11.6.1.
 
-The outputs are the Cartesian coordinates of a point B on the sagittal axis at signed distance b from the contact
-point (B ahead for b > 0, behind for b < 0):
-
-y1 = x + b cos(theta),  y2 = y + b sin(theta).
-
-Their derivatives are [y1', y2'] = T(theta) [v, omega] with T = [[cos, -b sin], [sin, b cos]] (11.74), det T = b, so
-for b != 0 the input transformation
-
-v = cos(theta) u1 + sin(theta) u2,  omega = (-sin(theta) u1 + cos(theta) u2) / b
-
-gives y1' = u1, y2' = u2, theta' = (u2 cos(theta) - u1 sin(theta)) / b (11.75). The linear laws
-
-u1 = y1d' + k1 (y1d - y1) (11.76),  u2 = y2d' + k2 (y2d - y2) (11.77),  k1, k2 > 0,
-
-make each Cartesian component of B's error decay exponentially, decoupled; the orientation is not controlled.
-Because only B's velocity is prescribed, B's reference may have corners (a broken line such as the square of
-Figs. 11.16/11.17): at a corner u jumps, the controller just keeps tracking, and the robot turns on the move instead of
-stopping to reorient. The price is omega ~ |u| / |b| at the corners, growing as b -> 0, where T becomes singular.
+Point B at signed distance b on the sagittal axis: T(theta) of (11.74) is invertible for b != 0, giving (11.75) and
+the decoupled linear laws (11.76), (11.77); B's reference may have corners, at the price of omega ~ |u| / |b|.
+Derivation: docs/control.md#io-linearization
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
-"""Odometric localization (section 11.7 of the chapter, restated in the spec notes).
+"""Odometric localization (section 11.7 of the chapter, restated in the spec notes): the pose from the wheel encoders.
 
-Over each interval the inputs are taken constant; the increments ds = v_k T_s and dtheta = omega_k T_s come straight
-from wheel rotations through (11.14), so odometry never needs the sampling time itself.
-- Euler: x += ds cos(theta_k), y += ds sin(theta_k), theta += dtheta.
-- Second-order Runge-Kutta: cos/sin at theta_k + dtheta / 2.
-- Exact: x += (ds/dtheta)(sin(theta_k+1) - sin(theta_k)), y -= (ds/dtheta)(cos(theta_k+1) - cos(theta_k)).
-  Written as ds * sinc(dtheta/2) at the mid angle, which is the same identity and has no division blow-up as
-  dtheta -> 0: it goes smoothly to Runge-Kutta.
+The increments ds = v_k T_s, dtheta = omega_k T_s come straight from the wheel rotations through (11.14); Euler,
+second-order Runge-Kutta or exact integration (written with sinc(dtheta/2): smooth as dtheta -> 0).
+Derivation: docs/kinematics.md#odometry
 """
 
 from __future__ import annotations

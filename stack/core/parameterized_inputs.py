@@ -1,36 +1,8 @@
 """Planning via parameterized inputs on the (2,n) chained form (section 11.5.3, (11.48)-(11.51)), and for the unicycle.
 
-Geometric (2,n) chained form (primes are d/ds):  z1' = v~1, z2' = v~2, z3' = z2 v~1, ..., zn' = z(n-1) v~1.
-Inputs (11.48), (11.49):  v~1 = sgn(Delta),  v~2 = c_0 f_0(s) + ... + c_{n-2} f_{n-2}(s),  s in [0, |Delta|],
-with Delta = z1,f - z1,i. Three classes of basis functions f_j on [0, L], L = |Delta|:
-
-- "polynomial"          f_j = s^j, the chapter's (11.49);
-- "sinusoidal"          f_j = cos(j pi s / L)  (f_0 = 1), a truncated cosine series;
-- "piecewise_constant"  f_j = 1 on [j L / (n-1), (j+1) L / (n-1)), else 0 (the last piece closed at s = L).
-
-The chapter names the last two only as alternatives "in place of (11.48), (11.49)"; here v~1 is kept as (11.48) and
-only v~2 changes class, so that z(s_f) stays linear in the n-1 coefficients (deviation, stated).
-
-Closed-form integration. With v~1 = sigma = sgn(Delta) constant, z1(s) = z1,i + sigma s and, for k = 2..n,
-
-    z_k(s) = sum_{m=2..k} z_{m,i} (sigma s)^(k-m) / (k-m)!  +  sigma^(k-2) sum_j c_j F_j^(k-1)(s),
-
-where F_j^p(s) = int_0^s (s - t)^(p-1) / (p-1)! f_j(t) dt is the p-fold integral of f_j from 0 (exact formulas below).
-Imposing z(s_f) = z_f gives the linear system (11.50), D(Delta) c = d(z_i, z_f, Delta), with
-
-    D[k-2, j] = sigma^(k-2) F_j^(k-1)(|Delta|),  d[k-2] = z_{k,f} - z_{k,i} - sum_{m=2..k-1} z_{m,i} Delta^(k-m)/(k-m)!.
-
-For n = 3 and the polynomial class this is (11.51) exactly: D = [[|Delta|, Delta^2/2], [sgn(Delta) Delta^2/2,
-Delta^3/6]], d = [z2,f - z2,i, z3,f - z3,i - z2,i Delta]. D(Delta) is invertible for every class when Delta != 0:
-D c = 0 means the function v~2 is orthogonal on [0, L] to every polynomial of degree <= n-2, which needs at least n-1
-sign changes, while a polynomial of degree n-2, a cosine polynomial of degree n-2 (a polynomial in cos(pi s / L),
-which is monotonic in s) and an (n-1)-piece step function each have at most n-2. Delta = 0 is refused (PlanningError).
-
-Unicycle (n = 3): the endpoints are mapped with (11.23) (z1 = theta) or (11.52) (z1 = theta - theta_f, origin of
-(z2, z3) at the start position, recommended by the chapter), and the path back with the inverse coordinate change and
-the inverse input change (11.24): v~ = v~2 + z3 v~1, w~ = v~1 (the transforms are those of `chained_form`). The goal
-heading is theta_i + wrap(theta_f - theta_i) (the shorter turn) unless shortest_turn=False, which keeps theta_f as
-given, so that theta_f + 2 pi gets round the singular case theta_i = theta_f, as the chapter suggests.
+Three classes of v~2 (polynomial, sinusoidal, piecewise constant), z(s) integrated in closed form, the coefficients
+from the linear system (11.50) ((11.51) for n = 3); the unicycle through (11.23) or (11.52) and (11.24).
+Derivation: docs/planning.md#parameterized-inputs
 """
 
 from __future__ import annotations
@@ -169,7 +141,7 @@ class ChainedInputPlan:
         return np.full_like(s, self.sign), v2
 
     def state(self, s: ArrayLike) -> Array:
-        """z(s), shape (n,) + shape(s), integrated in closed form (see the module docstring)."""
+        """z(s), shape (n,) + shape(s), integrated in closed form (docs/planning.md#parameterized-inputs)."""
         s = np.asarray(s, dtype=np.float64)
         sigma, length, n = self.sign, self.s_f, self.n
         z = np.empty((n, *s.shape))

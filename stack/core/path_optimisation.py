@@ -1,38 +1,8 @@
 """Over-parameterised optimisation of the cubic Cartesian path (section 11.5.5): choose k_i, k_f.
 
-The cubic of section 11.5.3 (see `cartesian_polynomial`) has two free parameters k_i, k_f (nonzero, same sign,
-v~(0) = k_i, v~(1) = k_f). Its position is affine in them:
-    x(s) = s^3 x_f - (s-1)^3 x_i + alpha_x s^2 (s-1) + beta_x s (s-1)^2,  alpha_x = k_f cos(theta_f) - 3 x_f,
-    beta_x = k_i cos(theta_i) + 3 x_i  (same for y),
-so a whole batch of (k_i, k_f) is evaluated at once with numpy. Two costs of the chapter:
-
-- "max_min_clearance": maximise the minimum, over dense samples s_m (uniform in [0, 1]), of the signed distance from
-  the (point) robot to the nearest obstacle, minus `robot_radius`. Obstacles are `Circle` and `Polygon` (convex or
-  not; the signed distance is the distance to the boundary, negative inside, zero on it).
-- "min_max_curvature": minimise max_m |kappa(s_m)|, kappa = w~ / v~ from (11.46), (11.47):
-  |kappa| = |x' y'' - y' x''| / (x'^2 + y'^2)^(3/2). With obstacles, only members whose clearance exceeds
-  `min_clearance` count (the others cost +inf).
-
-Search, numpy only and derivative-free: a log-spaced grid over k_i, k_f in [k_lo, k_hi] (both > 0, or both < 0 with
-`backward=True`), then a compass (pattern) search with diagonal moves in (log|k_i|, log|k_f|) from the best few local
-minima of the grid (`pattern_search`). Along a curved valley or a ridge of the max/min the compass directions only
-advance in small zig-zags; a start that keeps moving at a small step therefore also tries extrapolations of its own
-progress (`extrapolate`). The search only accepts improvements, so the result is never worse than the best grid point.
-
-A query costs a few dozen numpy calls per batch of candidates whatever the batch size, so the work is arranged in few,
-large batches: each call of the cost also evaluates the candidates of the next two halved steps (`lookahead`: the
-iterations that fail then cost nothing more), positions and derivatives are one matrix product per batch, and
-signed distances run over whole batches. Work is saved where it cannot change a decision: a candidate's clearance
-stops being computed once it is known to be worse than the point it would replace (obstacle by obstacle), a polygon's
-distance is only computed at the samples that a disc around it cannot rule out (for a convex polygon, by one matrix
-product for all its edges), and for "min_max_curvature" the collision check is only made for candidates whose
-curvature would be accepted. The reported curvature is computed as the cubic planner computes it.
-
-When no member of the family is collision-free (best sampled clearance <= `min_clearance`, default 0), or the start or
-goal position already is, `NoCollisionFreePath` (a PlanningError) is raised: its message says so and gives the best
-clearance found and where. As the chapter notes, the result is optimal only within the cubic family. Clearance is
-checked at the samples only: between two samples it can be lower by about half their spacing (the signed distance is
-1-Lipschitz), which `OptimisedCubic.clearance_lower_bound` accounts for.
+Maximise the minimum clearance to circles and polygons, or minimise max |kappa| from (11.46), (11.47), over the cubic
+family evaluated in numpy batches: a log-spaced grid, then a pattern search; `NoCollisionFreePath` if no member clears.
+Derivation: docs/planning.md#path-optimisation
 """
 
 from __future__ import annotations
@@ -261,6 +231,11 @@ class ObstacleSet:
         """`path_clearance` of the paths with coordinates x, y, both of shape (paths, samples)."""
         return self._clearance(x, y, None if floor is None else np.asarray(floor, dtype=np.float64), True)
 
+    def paths_clear(self, x: Array, y: Array, floor: float) -> NDArray[np.bool_]:
+        """Whether each path's clearance exceeds `floor`, x and y of shape (paths, samples). Cheaper than comparing
+        `path_clearance_xy`: a path's exact minimum is not needed once it is known to be above the floor."""
+        return self._clearance(x, y, np.asarray(floor, dtype=np.float64), False) > floor
+
     def _clearance(self, x: Array, y: Array, floor: Array | None, exact: bool) -> Array:
         """`path_clearance_xy`; without `exact`, a path above its floor may get any value above it."""
         n_paths = x.shape[0]
@@ -318,6 +293,7 @@ def signed_distance(obstacle: Obstacle, x: ArrayLike, y: ArrayLike) -> Array:
 
 # extrapolations x + m (x - x_1), m = 1, 2, 4, of the last move and x + m (x - x_2), m = 1, 2, of the last two
 _REACH = ((1.0, 2.0, 4.0), (1.0, 2.0))
+_N_EXTRA = sum(len(r) for r in _REACH)  # extrapolations per stretching start
 
 
 @lru_cache(maxsize=8)
@@ -328,6 +304,131 @@ def _directions(dim: int, diagonals: bool) -> Array:
     directions = np.concatenate([eye, -eye, corners]) if dim > 1 and diagonals else np.concatenate([eye, -eye])
     directions.setflags(write=False)
     return directions
+
+
+_Extrapolated = dict[int, tuple[float, list[float]]]  # per row of `active`: its best extrapolation's value and point
+
+
+class _PatternSearch:
+    """`pattern_search` in progress: the few starts' bookkeeping in plain Python; numpy builds and evaluates each call's
+    batch. Every list is per start."""
+
+    def __init__(self, f: Callable[..., Array], x: Array, value: list[float], step: float, lo: Array, hi: Array,
+                 tol: float, max_iter: int, diagonals: bool, bounded: bool, extrapolate: bool, lookahead: int) -> None:
+        self.f, self.lo, self.hi, self.tol, self.max_iter = f, lo, hi, tol, max_iter
+        self.bounded, self.extrapolate, self.lookahead = bounded, extrapolate, lookahead
+        n_starts, dim = x.shape
+        self.directions = _directions(dim, diagonals)
+        self.low, self.high = np.broadcast_to(lo, (dim,)).tolist(), np.broadcast_to(hi, (dim,)).tolist()
+        self.position = x.tolist()
+        self.value = value
+        self.steps = [float(step)] * n_starts
+        self.iterations = [0] * n_starts
+        self.streak = [0] * n_starts  # moves since the last failure
+        self.back = [(p, p) for p in self.position]  # positions one and two moves back
+        self.quarter = 0.25 * float(step)
+
+    def active(self) -> list[int]:
+        """The starts whose step is still >= tol and that have iterations left."""
+        return [i for i in range(len(self.steps)) if self.steps[i] >= self.tol and self.iterations[i] < self.max_iter]
+
+    def call(self, active: list[int]) -> int:
+        """The next iterations of the active starts (one, or more with `lookahead`) in one call of f; returns the
+        number of points evaluated."""
+        counts, candidates = self._neighbours(active)
+        stretch, extra = self._extrapolations(active)
+        values = self._evaluate(candidates, extra, active, stretch, counts)
+        best, best_value, extras = self._best_moves(values, len(candidates), stretch, extra)
+        self._advance(active, counts, candidates, best, best_value, extras)
+        return len(values)
+
+    def best(self) -> tuple[Array, float]:
+        i = min(range(len(self.value)), key=self.value.__getitem__)
+        return np.array(self.position[i]), float(self.value[i])
+
+    def _neighbours(self, active: list[int]) -> tuple[list[int], Array]:
+        """Per active start, the number of iterations this call covers (its current step, then halved ones down to tol
+        while iterations are left), and every row's neighbours, clipped to the box: shape (rows, directions, dim)."""
+        counts, centres, sizes = [], [], []
+        for i in active:
+            n, h = 1, self.steps[i]
+            centres.append(self.position[i])
+            sizes.append(h)
+            while n <= self.lookahead and n < self.max_iter - self.iterations[i] and h * 0.5 >= self.tol:
+                n, h = n + 1, h * 0.5
+                centres.append(self.position[i])
+                sizes.append(h)
+            counts.append(n)
+        candidates = np.array(centres)[:, None, :] + np.array(sizes)[:, None, None] * self.directions
+        if any(self.position[i][d] - self.steps[i] < self.low[d] or self.position[i][d] + self.steps[i] > self.high[d]
+               for i in active for d in range(len(self.low))):  # else every neighbour is inside the box
+            np.maximum(candidates, self.lo, out=candidates)  # clipped to the box, as np.clip
+            np.minimum(candidates, self.hi, out=candidates)
+        return counts, candidates
+
+    def _extrapolations(self, active: list[int]) -> tuple[list[int], list[list[float]]]:
+        """The rows of `active` that have moved twice in a row at a step <= 1/4 of the first one (with `extrapolate`),
+        and their `_N_EXTRA` extrapolations each, clipped to the box (a handful of points: plain Python)."""
+        if not self.extrapolate:
+            return [], []
+        stretch = [j for j, i in enumerate(active) if self.streak[i] >= 2 and self.steps[i] <= self.quarter]
+        extra: list[list[float]] = []
+        for j in stretch:
+            i = active[j]
+            extra += [[min(max(c + m * (c - b), self.low[d]), self.high[d])
+                       for d, (c, b) in enumerate(zip(self.position[i], past, strict=True))]
+                      for past, reach in zip(self.back[i], _REACH, strict=True) for m in reach]
+        return stretch, extra
+
+    def _evaluate(self, candidates: Array, extra: list[list[float]], active: list[int], stretch: list[int],
+                  counts: list[int]) -> Array:
+        """f at the neighbours, then the extrapolations; when `bounded`, with the value of each point's start."""
+        batch = candidates.reshape(-1, candidates.shape[-1])
+        if extra:
+            batch = np.concatenate([batch, np.array(extra)])
+        if not self.bounded:
+            return np.asarray(self.f(batch), dtype=np.float64)
+        per_start = [self.value[i] for i in active] + [self.value[active[j]] for j in stretch]
+        width = [n * len(self.directions) for n in counts] + [_N_EXTRA] * len(stretch)
+        return np.asarray(self.f(batch, np.repeat(per_start, width)), dtype=np.float64)
+
+    def _best_moves(self, values: Array, n_rows: int, stretch: list[int], extra: list[list[float]]
+                    ) -> tuple[list[int], list[float], _Extrapolated]:
+        """Per row of neighbours its best direction and value; per stretching row of `active` its best extrapolation."""
+        n_dir = len(self.directions)
+        best = values[:n_rows * n_dir].reshape(n_rows, n_dir).argmin(axis=1).tolist()
+        listed = values.tolist()
+        best_value = [listed[r * n_dir + b] for r, b in enumerate(best)]
+        extras: _Extrapolated = {}
+        if extra:
+            tried = listed[n_rows * n_dir:]
+            for r, j in enumerate(stretch):
+                mine = tried[r * _N_EXTRA:(r + 1) * _N_EXTRA]
+                v = min(mine)
+                extras[j] = (v, extra[r * _N_EXTRA + mine.index(v)])
+        return best, best_value, extras
+
+    def _advance(self, active: list[int], counts: list[int], candidates: Array, best: list[int],
+                 best_value: list[float], extras: _Extrapolated) -> None:
+        """Per active start, the iterations this call covers, in order, until a move: to the best candidate if it is
+        strictly better, else the step halves."""
+        row = 0
+        for j, i in enumerate(active):
+            for level in range(counts[j]):
+                self.iterations[i] += 1
+                r = row + level
+                v, here = best_value[r], None
+                if level == 0 and j in extras and extras[j][0] < v:  # the neighbours first on ties
+                    v, here = extras[j]
+                if v < self.value[i]:
+                    self.back[i] = (self.position[i], self.back[i][0])
+                    self.position[i] = candidates[r, best[r]].tolist() if here is None else here
+                    self.value[i] = v
+                    self.streak[i] += 1
+                    break
+                self.steps[i] *= 0.5
+                self.streak[i] = 0
+            row += counts[j]
 
 
 def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: ArrayLike, upper: ArrayLike,
@@ -361,89 +462,16 @@ def pattern_search(f: Callable[..., Array], x0: ArrayLike, step: float, lower: A
     """
     lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     x = np.clip(np.atleast_2d(np.asarray(x0, dtype=np.float64)), lo, hi)
-    n_starts, dim = x.shape
-    directions = _directions(dim, diagonals)
-    n_dir = len(directions)
-    n_extra = sum(len(r) for r in _REACH)
-    low, high = np.broadcast_to(lo, (dim,)).tolist(), np.broadcast_to(hi, (dim,)).tolist()
+    n_starts = len(x)
     evaluations = 0 if values0 is not None else n_starts
-    # the few starts' bookkeeping in plain Python; numpy builds and evaluates each call's batch
     if values0 is None:
         values0 = f(x, np.full(n_starts, np.inf)) if bounded else f(x)
     value = np.asarray(values0, dtype=np.float64).reshape(n_starts).tolist()
-    position = x.tolist()
-    steps = [float(step)] * n_starts
-    iterations = [0] * n_starts
-    streak = [0] * n_starts  # moves since the last failure
-    back = [(p, p) for p in position]  # positions one and two moves back
-    quarter = 0.25 * float(step)
-    while True:
-        active = [i for i in range(n_starts) if steps[i] >= tol and iterations[i] < max_iter]
-        if not active:
-            break
-        # the steps of this call, per active start: its current one, then halved ones (down to tol, max_iter)
-        counts, centres, sizes = [], [], []
-        for i in active:
-            n, h = 1, steps[i]
-            centres.append(position[i])
-            sizes.append(h)
-            while n <= lookahead and n < max_iter - iterations[i] and h * 0.5 >= tol:
-                n, h = n + 1, h * 0.5
-                centres.append(position[i])
-                sizes.append(h)
-            counts.append(n)
-        candidates = np.array(centres)[:, None, :] + np.array(sizes)[:, None, None] * directions
-        if any(position[i][d] - steps[i] < low[d] or position[i][d] + steps[i] > high[d] for i in active
-               for d in range(dim)):  # else every neighbour is inside the box
-            np.maximum(candidates, lo, out=candidates)  # clipped to the box, as np.clip
-            np.minimum(candidates, hi, out=candidates)
-        batch = candidates.reshape(-1, dim)
-        n_rows = len(candidates)
-        stretch = [j for j, i in enumerate(active) if streak[i] >= 2 and steps[i] <= quarter] if extrapolate else []
-        extra: list[list[float]] = []
-        for j in stretch:  # a handful of points: plain Python, clipped to the box
-            i = active[j]
-            extra += [[min(max(c + m * (c - b), low[d]), high[d]) for d, (c, b) in enumerate(zip(position[i], past,
-                                                                                                 strict=True))]
-                      for past, reach in zip(back[i], _REACH, strict=True) for m in reach]
-        if extra:
-            batch = np.concatenate([batch, np.array(extra)])
-        if bounded:
-            per_start = [value[i] for i in active] + [value[active[j]] for j in stretch]
-            width = [n * n_dir for n in counts] + [n_extra] * len(stretch)
-            values = np.asarray(f(batch, np.repeat(per_start, width)), dtype=np.float64)
-        else:
-            values = np.asarray(f(batch), dtype=np.float64)
-        evaluations += len(values)
-        best = values[:n_rows * n_dir].reshape(n_rows, n_dir).argmin(axis=1).tolist()
-        listed = values.tolist()
-        best_value = [listed[r * n_dir + b] for r, b in enumerate(best)]
-        extras: dict[int, tuple[float, list[float]]] = {}  # per row of `active`: its best extrapolation
-        if extra:
-            tried = listed[n_rows * n_dir:]
-            for r, j in enumerate(stretch):
-                mine = tried[r * n_extra:(r + 1) * n_extra]
-                v = min(mine)
-                extras[j] = (v, extra[r * n_extra + mine.index(v)])
-        row = 0
-        for j, i in enumerate(active):
-            for level in range(counts[j]):  # the iterations this call covers, in order, until a move
-                iterations[i] += 1
-                r = row + level
-                v, here = best_value[r], None
-                if level == 0 and j in extras and extras[j][0] < v:  # the neighbours first on ties
-                    v, here = extras[j]
-                if v < value[i]:
-                    back[i] = (position[i], back[i][0])
-                    position[i] = candidates[r, best[r]].tolist() if here is None else here
-                    value[i] = v
-                    streak[i] += 1
-                    break
-                steps[i] *= 0.5
-                streak[i] = 0
-            row += counts[j]
-    i = min(range(n_starts), key=value.__getitem__)
-    return np.array(position[i]), float(value[i]), evaluations
+    search = _PatternSearch(f, x, value, step, lo, hi, tol, max_iter, diagonals, bounded, extrapolate, lookahead)
+    while active := search.active():
+        evaluations += search.call(active)
+    best, best_value = search.best()
+    return best, best_value, evaluations
 
 
 @lru_cache(maxsize=16)
@@ -501,7 +529,16 @@ class CubicFamily:
         rows[:, 1:] = k
         return rows
 
-    def _positions(self, rows: Array) -> tuple[Array, Array]:
+    @staticmethod
+    def log_rows(u: Array, backward: bool = False) -> Array:
+        """`rows` of the members at u = (log|k_i|, log|k_f|), shape (B, 2): k = exp(u), negative when `backward`."""
+        k = np.exp(u)
+        if backward:
+            np.negative(k, out=k)
+        return CubicFamily.rows(k)
+
+    def positions_of_rows(self, rows: Array) -> tuple[Array, Array]:
+        """`positions` of the members given by their `rows` (built once by a caller that needs them again)."""
         xy = rows @ self._pos
         return xy[:, :self.samples], xy[:, self.samples:]
 
@@ -512,7 +549,7 @@ class CubicFamily:
 
     def positions(self, k: Array) -> tuple[Array, Array]:
         """(x, y), each of shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
-        return self._positions(self.rows(k))
+        return self.positions_of_rows(self.rows(k))
 
     def points(self, k: Array) -> NDArray[np.complex128]:
         """x + i y, shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
@@ -523,8 +560,9 @@ class CubicFamily:
         """(x', y', x'', y''), each of shape (B, samples), for k of shape (B, 2) = signed (k_i, k_f)."""
         return self._derivatives(self.rows(k))
 
-    def _max_curvature(self, rows: Array) -> Array:
-        """`max_curvature` of the members `rows` (see `rows`), with numpy's division warnings left to the caller."""
+    def max_curvature_of_rows(self, rows: Array) -> Array:
+        """`max_curvature` of the members given by their `rows`, faster, with numpy's division warnings left to the
+        caller."""
         vx, vy, ax, ay = self._derivatives(rows)
         cross = vx * ay
         cross -= vy * ax
@@ -541,7 +579,7 @@ class CubicFamily:
         """max over the samples of |kappa| = |x' y'' - y' x''| / (x'^2 + y'^2)^(3/2), shape (B,); inf at a cusp.
 
         Computed as `plan_cubic(...).geometric_inputs` computes |w~ / v~| (11.46), (11.47), operation for operation;
-        the search uses the faster `_max_curvature` of the same value.
+        the search uses the faster `max_curvature_of_rows` of the same value.
         """
         k = np.asarray(k, dtype=np.float64).reshape(-1, 2)
         k_i, k_f = k[:, :1], k[:, 1:]
@@ -603,6 +641,169 @@ def _local_minima(cost: Array, count: int) -> NDArray[np.intp]:
     return np.array(sorted(flat, key=values.__getitem__)[:count], dtype=np.intp)  # a stable sort
 
 
+@dataclass(frozen=True)
+class _CubicCost:
+    """The cost `pattern_search` minimises over u = (log|k_i|, log|k_f|): -clearance or max |kappa| of the members."""
+
+    family: CubicFamily
+    field: ObstacleSet
+    objective: Objective
+    backward: bool
+    robot_radius: float
+    floor: float  # min_clearance + robot_radius: the floor on the raw signed distance
+
+    def members(self, u: Array) -> Array:
+        return self.family.log_rows(u, self.backward)
+
+    def signed_k(self, u: Array) -> tuple[float, float]:
+        """(k_i, k_f) of the member at u, shape (2,)."""
+        rows = self.members(u[None, :])
+        return float(rows[0, 1]), float(rows[0, 2])
+
+    def clearance(self, u: Array) -> Array:
+        return self.field.path_clearance_xy(*self.family.positions_of_rows(self.members(u))) - self.robot_radius
+
+    def __call__(self, u: Array, bound: Array | None = None) -> Array:
+        """The cost at the points u, shape (B, 2); with `bound` (see `pattern_search`), any value >= bound where the
+        cost is."""
+        if self.objective == "max_min_clearance":
+            return self._negative_clearance(u, bound)
+        return self._curvature(u, bound)
+
+    def _negative_clearance(self, u: Array, bound: Array | None) -> Array:
+        # only -clearance < bound matters, i.e. clearance > -bound: prune paths once they are below
+        x, y = self.family.positions_of_rows(self.members(u))
+        floor = None if bound is None else self.robot_radius - bound
+        return self.robot_radius - self.field.path_clearance_xy(x, y, floor)
+
+    def _curvature(self, u: Array, bound: Array | None) -> Array:
+        """max |kappa|, +inf for the members that do not clear the floor."""
+        rows = self.members(u)
+        kappa = self.family.max_curvature_of_rows(rows)
+        if len(self.field):
+            # collision check (the expensive part) only where the curvature could be accepted
+            check = np.flatnonzero(kappa < bound) if bound is not None else np.arange(len(kappa))
+            if len(check):
+                ok = self.field.paths_clear(*self.family.positions_of_rows(rows[check]), self.floor)
+                kappa[check[~ok]] = np.inf
+            if bound is not None:
+                kappa[kappa >= bound] = np.inf
+        return kappa
+
+
+def _checked_request(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle], objective: Objective,
+                     k_range: tuple[float, float] | None, grid: int, min_clearance: float, robot_radius: float
+                     ) -> tuple[ObstacleSet, float, float]:
+    """The obstacles packed and the k range (k_lo, k_hi) of a valid request; raises for a bad one."""
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    if not all(math.isfinite(v) for v in (*start, *goal, min_clearance, robot_radius)) or robot_radius < 0:
+        raise PlanningError(f"non-finite start, goal or min_clearance, or a bad robot_radius: {start}, {goal}, "
+                            f"{min_clearance}, {robot_radius}")
+    field = ObstacleSet(obstacles)
+    if objective == "max_min_clearance" and not len(field):
+        raise PlanningError("max_min_clearance needs at least one obstacle")
+    k_lo, k_hi = default_k_range(start, goal) if k_range is None else k_range
+    if not (math.isfinite(k_lo) and math.isfinite(k_hi) and 0 < k_lo < k_hi):
+        raise PlanningError(f"k_range must be 0 < k_lo < k_hi (magnitudes; use backward=True for k < 0), got {k_range}")
+    if grid < 2:
+        raise ValueError("grid needs at least two values per axis")
+    return field, k_lo, k_hi
+
+
+def _check_ends(field: ObstacleSet, start: Pose2D, goal: Pose2D, min_clearance: float, robot_radius: float) -> None:
+    """Raise NoCollisionFreePath if the start or goal position is within min_clearance of an obstacle: every member
+    of the family goes through both, so none can clear it."""
+    ends = field.each(np.array([start.x, goal.x]), np.array([start.y, goal.y])) - robot_radius
+    for name, row in (("start", ends[0]), ("goal", ends[1])):
+        j = int(np.argmin(row))
+        if row[j] <= min_clearance:
+            raise NoCollisionFreePath(
+                f"no collision-free member of the cubic family exists: the {name} position is inside or within "
+                f"{min_clearance} m of obstacle {j} ({field.obstacles[j]}), clearance {row[j]:.6g} m",
+                float(row[j]), None)
+
+
+def _log_grid(lo: float, hi: float, grid: int) -> Array:
+    """The grid x grid points (log|k_i|, log|k_f|) of [lo, hi]^2, shape (grid^2, 2), log|k_i| varying slowest."""
+    axis = np.arange(grid, dtype=np.float64) * ((hi - lo) / (grid - 1))  # np.linspace(lo, hi, grid), operation for
+    axis += lo  # operation, without its overhead
+    axis[-1] = hi
+    cells = np.empty((grid, grid, 2))
+    cells[:, :, 0] = axis[:, None]
+    cells[:, :, 1] = axis[None, :]
+    return cells.reshape(-1, 2)
+
+
+def _minimise(cost: _CubicCost, U: Array, lo: float, hi: float, grid: int, starts: int, tol: float, diagonals: bool
+              ) -> tuple[Array, float, int]:
+    """The best point of the grid U (`_log_grid(lo, hi, grid)`), improved by a pattern search from the grid's `starts`
+    best local minima; its cost and the number of members evaluated."""
+    grid_cost = cost(U)
+    evaluations = len(U)
+    best_u, best_cost = U[int(np.argmin(grid_cost))], float(np.min(grid_cost))
+    if math.isfinite(best_cost):
+        first = _local_minima(grid_cost.reshape(grid, grid), max(1, starts))
+        u, fu, n_eval = pattern_search(cost, U[first], (hi - lo) / (grid - 1), [lo, lo], [hi, hi], tol,
+                                       diagonals=diagonals, bounded=bool(len(cost.field)), extrapolate=True,
+                                       lookahead=2, values0=grid_cost[first])
+        evaluations += n_eval
+        if fu < best_cost:
+            best_u, best_cost = u, fu
+    return best_u, best_cost, evaluations
+
+
+def _best_clearance(cost: _CubicCost, best_u: Array, best_cost: float) -> float:
+    """The sampled clearance of the member at best_u (+inf without obstacles)."""
+    if not len(cost.field):
+        return math.inf
+    if cost.objective == "max_min_clearance":
+        return -best_cost  # exact: the grid is evaluated without a floor, accepted moves beat theirs
+    return float(cost.clearance(best_u[None, :])[0])
+
+
+def _raise_if_infeasible(cost: _CubicCost, U: Array, best_u: Array, best_cost: float, best_clearance: float,
+                         min_clearance: float, k_range: tuple[float, float]) -> None:
+    """Raise NoCollisionFreePath when the best member found does not clear the obstacles, with the clearance-best
+    member (of the grid U, for the curvature objective) in the message."""
+    clearing = cost.objective == "max_min_clearance"
+    if math.isfinite(best_cost) and not (clearing and best_clearance <= min_clearance):
+        return
+    if not clearing:  # every member collides; report the clearance-best one
+        u_all = cost.clearance(U)
+        best_u = U[int(np.argmax(u_all))]
+        best_clearance = float(np.max(u_all))
+    k_i, k_f = cost.signed_k(best_u)
+    raise NoCollisionFreePath(
+        f"no collision-free member of the cubic family exists for |k_i|, |k_f| in [{k_range[0]:.6g}, {k_range[1]:.6g}] "
+        f"({'backward' if cost.backward else 'forward'}): best clearance found {best_clearance:.6g} m "
+        f"(<= {min_clearance} m) at k_i = {k_i:.6g}, k_f = {k_f:.6g}. Try the other direction, a wider "
+        f"k_range, a via point, or a planner outside this family (chapter 12).",
+        best_clearance, (k_i, k_f))
+
+
+def _optimised(cost: _CubicCost, start: Pose2D, goal: Pose2D, k: tuple[float, float], best_clearance: float,
+               evaluations: int) -> OptimisedCubic:
+    """The chosen member k = (k_i, k_f) as the cubic planner plans it, with its objective, clearance and curvature."""
+    k_i, k_f = k
+    try:
+        cubic = plan_cubic(start, goal, k_i, k_f)
+    except PlanningError as exc:  # e.g. the member reverses its motion an odd number of times (cartesian_polynomial)
+        raise PlanningError(f"the best member of the cubic family, k_i = {k_i:.6g}, k_f = {k_f:.6g}, is refused: {exc}"
+                            ) from exc
+    path = cubic.geometric(cost.family.samples)
+    # max |kappa| = |w~ / v~| (11.46), (11.47) at the samples, as the cubic planner gives them; at a cusp (v~ = 0) or
+    # where the path would need one, from the family's samples instead (inf at a stationary sample)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        max_kappa = float(np.max(np.abs(path.w / path.v)))
+    if cubic.stationary or not math.isfinite(max_kappa):
+        max_kappa = float(cost.family.max_curvature(np.array([k]))[0])
+    half_gap = 0.5 * float(np.hypot(path.x[1:] - path.x[:-1], path.y[1:] - path.y[:-1]).max())
+    value = best_clearance if cost.objective == "max_min_clearance" else max_kappa
+    return OptimisedCubic(k_i, k_f, cost.objective, value, best_clearance, best_clearance - half_gap, max_kappa,
+                          cubic, path, evaluations)
+
+
 def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = (), *,
                    objective: Objective = "max_min_clearance", backward: bool = False,
                    k_range: tuple[float, float] | None = None, grid: int = 9, samples: int = 101,
@@ -622,117 +823,16 @@ def optimise_cubic(start: Pose2D, goal: Pose2D, obstacles: Sequence[Obstacle] = 
     clearance > min_clearance, saying so and giving the best clearance found (and where); PlanningError for bad
     requests (no obstacles to clear, non-finite poses, bad k_range) or when the cubic planner refuses the chosen member.
     """
-    if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
-    if not all(math.isfinite(v) for v in (*start, *goal, min_clearance, robot_radius)) or robot_radius < 0:
-        raise PlanningError(f"non-finite start, goal or min_clearance, or a bad robot_radius: {start}, {goal}, "
-                            f"{min_clearance}, {robot_radius}")
-    field = ObstacleSet(obstacles)
-    if objective == "max_min_clearance" and not len(field):
-        raise PlanningError("max_min_clearance needs at least one obstacle")
-    k_lo, k_hi = default_k_range(start, goal) if k_range is None else k_range
-    if not (math.isfinite(k_lo) and math.isfinite(k_hi) and 0 < k_lo < k_hi):
-        raise PlanningError(f"k_range must be 0 < k_lo < k_hi (magnitudes; use backward=True for k < 0), got {k_range}")
-    if grid < 2:
-        raise ValueError("grid needs at least two values per axis")
-
+    field, k_lo, k_hi = _checked_request(start, goal, obstacles, objective, k_range, grid, min_clearance, robot_radius)
     if len(field):  # a start or goal inside an obstacle rules out the whole family
-        ends = field._rows(np.array([[start.x, goal.x]]), np.array([[start.y, goal.y]])).T - robot_radius
-        for name, row in (("start", ends[0]), ("goal", ends[1])):
-            j = int(np.argmin(row))
-            if row[j] <= min_clearance:
-                raise NoCollisionFreePath(
-                    f"no collision-free member of the cubic family exists: the {name} position is inside or within "
-                    f"{min_clearance} m of obstacle {j} ({field.obstacles[j]}), clearance {row[j]:.6g} m",
-                    float(row[j]), None)
-
-    family = CubicFamily(start, goal, samples)
-    floor = min_clearance + robot_radius  # on the raw signed distance
-
-    def members(u: Array) -> Array:
-        """`CubicFamily.rows` of the members at u = (log|k_i|, log|k_f|)."""
-        rows = np.empty((len(u), 3))
-        rows[:, 0] = 1.0
-        k = np.exp(u, out=rows[:, 1:])
-        if backward:
-            np.negative(k, out=k)
-        return rows
-
-    def clearance_of(u: Array) -> Array:
-        return field.path_clearance_xy(*family._positions(members(u))) - robot_radius
-
-    def cost(u: Array, bound: Array | None = None) -> Array:
-        if objective == "max_min_clearance":
-            # only -clearance < bound matters, i.e. clearance > -bound: prune paths once they are below
-            x, y = family._positions(members(u))
-            return robot_radius - field._clearance(x, y, None if bound is None else robot_radius - bound, True)
-        rows = members(u)
-        kappa = family._max_curvature(rows)
-        if len(field):
-            # collision check (the expensive part) only where the curvature could be accepted
-            check = np.flatnonzero(kappa < bound) if bound is not None else np.arange(len(kappa))
-            if len(check):
-                ok = field._clearance(*family._positions(rows[check]), np.asarray(floor), False) > floor
-                kappa[check[~ok]] = np.inf
-            if bound is not None:
-                kappa[kappa >= bound] = np.inf
-        return kappa
-
+        _check_ends(field, start, goal, min_clearance, robot_radius)
+    cost = _CubicCost(CubicFamily(start, goal, samples), field, objective, backward, robot_radius,
+                      min_clearance + robot_radius)
     lo, hi = math.log(k_lo), math.log(k_hi)
-    axis = np.arange(grid, dtype=np.float64) * ((hi - lo) / (grid - 1))  # np.linspace(lo, hi, grid), operation for
-    axis += lo  # operation, without its overhead
-    axis[-1] = hi
-    cells = np.empty((grid, grid, 2))
-    cells[:, :, 0] = axis[:, None]
-    cells[:, :, 1] = axis[None, :]
-    U = cells.reshape(-1, 2)
+    U = _log_grid(lo, hi, grid)
     with np.errstate(divide="ignore", invalid="ignore"):
-        grid_cost = cost(U)
-        evaluations = len(U)
-        best_u, best_cost = U[int(np.argmin(grid_cost))], float(np.min(grid_cost))
-        if math.isfinite(best_cost):
-            first = _local_minima(grid_cost.reshape(grid, grid), max(1, starts))
-            u, fu, n_eval = pattern_search(cost, U[first], (hi - lo) / (grid - 1), [lo, lo], [hi, hi], tol,
-                                           diagonals=diagonals, bounded=bool(len(field)), extrapolate=True,
-                                           lookahead=2, values0=grid_cost[first])
-            evaluations += n_eval
-            if fu < best_cost:
-                best_u, best_cost = u, fu
-        best = members(best_u[None, :])
-        k_i, k_f = float(best[0, 1]), float(best[0, 2])
-        if not len(field):
-            best_clearance = math.inf
-        elif objective == "max_min_clearance":
-            best_clearance = -best_cost  # exact: the grid is evaluated without a floor, accepted moves beat theirs
-        else:
-            best_clearance = float(clearance_of(best_u[None, :])[0])
-        if (objective == "max_min_clearance" and best_clearance <= min_clearance) or not math.isfinite(best_cost):
-            if objective != "max_min_clearance":  # every member collides; report the clearance-best one
-                u_all = clearance_of(U)
-                best_u = U[int(np.argmax(u_all))]
-                best_clearance = float(np.max(u_all))
-                best = members(best_u[None, :])
-                k_i, k_f = float(best[0, 1]), float(best[0, 2])
-            raise NoCollisionFreePath(
-                f"no collision-free member of the cubic family exists for |k_i|, |k_f| in [{k_lo:.6g}, {k_hi:.6g}] "
-                f"({'backward' if backward else 'forward'}): best clearance found {best_clearance:.6g} m "
-                f"(<= {min_clearance} m) at k_i = {k_i:.6g}, k_f = {k_f:.6g}. Try the other direction, a wider "
-                f"k_range, a via point, or a planner outside this family (chapter 12).",
-                best_clearance, (k_i, k_f))
-
-    try:
-        cubic = plan_cubic(start, goal, k_i, k_f)
-    except PlanningError as exc:  # e.g. the member reverses its motion an odd number of times (cartesian_polynomial)
-        raise PlanningError(f"the best member of the cubic family, k_i = {k_i:.6g}, k_f = {k_f:.6g}, is refused: {exc}"
-                            ) from exc
-    path = cubic.geometric(samples)
-    # max |kappa| = |w~ / v~| (11.46), (11.47) at the samples, as the cubic planner gives them; at a cusp (v~ = 0) or
-    # where the path would need one, from the family's samples instead (inf at a stationary sample)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        max_kappa = float(np.max(np.abs(path.w / path.v)))
-    if cubic.stationary or not math.isfinite(max_kappa):
-        max_kappa = float(family.max_curvature(best[:, 1:])[0])
-    half_gap = 0.5 * float(np.hypot(path.x[1:] - path.x[:-1], path.y[1:] - path.y[:-1]).max())
-    value = best_clearance if objective == "max_min_clearance" else max_kappa
-    return OptimisedCubic(k_i, k_f, objective, value, best_clearance, best_clearance - half_gap, max_kappa,
-                          cubic, path, evaluations)
+        best_u, best_cost, evaluations = _minimise(cost, U, lo, hi, grid, starts, tol, diagonals)
+        best_clearance = _best_clearance(cost, best_u, best_cost)
+        _raise_if_infeasible(cost, U, best_u, best_cost, best_clearance, min_clearance, (k_lo, k_hi))
+        k = cost.signed_k(best_u)
+    return _optimised(cost, start, goal, k, best_clearance, evaluations)

@@ -1,17 +1,8 @@
 """Planner registry: every planner of section 11.5 by name, one request shape, one plan shape.
 
-Each planner turns (start, goal, parameters) into a geometric path q(s) (11.41)(11.42); the timing law of section
-11.5.4 ((11.53)-(11.55), with the wheel-speed bounds mapped through (11.14)) turns it into a trajectory that respects
-the velocity bounds. Reeds-Shepp (section 11.5.5) is already a minimum-time trajectory at |v| = v_max, |w| = w_max on
-arcs; it goes through the same uniform scaling only when the wheel bound is tighter.
-
-- cubic: cubic Cartesian polynomials (section 11.5.3); k_i, k_f (same sign, < 0 backward).
-- chained: cubic in the chained form (section 11.5.3); transform "11.52" | "11.23", singular "via_point" | "full_turn".
-- parameterized: parameterized inputs (11.48)-(11.51); transform, inputs "polynomial" | "sinusoidal" |
-  "piecewise_constant".
-- optimal_cubic: cubic with k_i, k_f optimised (section 11.5.5); objective "min_max_curvature" | "max_min_clearance",
-  obstacles [{circle = [cx, cy, r]} | {polygon = [[x, y], ...]}], backward, robot_radius.
-- reeds_shepp: minimum time, Reeds-Shepp (section 11.5.5); no parameters (radius v_max / w_max).
+cubic, chained, parameterized, optimal_cubic, reeds_shepp: a path q(s) (11.41)(11.42), timed by the timing law
+(11.53)-(11.55) with the wheel bound through (11.14) (Reeds-Shepp only when the wheel bound is the tighter).
+Derivation: docs/planning.md#planners
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """Posture regulation in polar coordinates (11.80)-(11.82).
 
-With the robot pose expressed in the goal frame (the goal is then the origin, as the chapter assumes):
-rho = sqrt(x^2 + y^2), gamma = Atan2(y, x) - theta + pi, delta = gamma + theta, both angles wrapped to (-pi, pi];
-v = k1 rho cos(gamma) (11.81), omega = k2 gamma + k1 (sin(gamma) cos(gamma) / gamma)(gamma + k3 delta) (11.82),
-where sin(gamma)/gamma -> 1 at gamma = 0. The closed loop converges to rho = gamma = delta = 0 for k1, k2 > 0 (and
-k3 > 0 makes V = (rho^2 + gamma^2 + k3 delta^2)/2 a Lyapunov function).
+The pose in the goal frame as (rho, gamma, delta); v (11.81) and omega (11.82) drive all three to zero for k1, k2 > 0
+(k3 > 0 gives a Lyapunov function).
+Derivation: docs/control.md#posture-regulation
 """
 
 from __future__ import annotations

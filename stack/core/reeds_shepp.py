@@ -1,51 +1,8 @@
 """Minimum-time trajectories of the unicycle with bounded inputs: Reeds-Shepp curves (section 11.5.5, Fig. 11.11/11.12).
 
-Problem. Take the unicycle (11.13) from q_i to q_f in minimum time J = t_f - t_i with |v| <= v_max, |w| <= w_max
-(11.53). The chapter states the sufficient family: concatenations of circular arcs covered at v = +-v_max,
-w = +-w_max (radius R = v_max / w_max) and line segments covered at v = +-v_max, w = 0. So time = length / v_max and
-the problem is Reeds and Shepp's shortest path of bounded curvature 1/R, travelled forwards and backwards
-(J. A. Reeds, L. A. Shepp, "Optimal paths for a car that goes both forwards and backwards", Pacific J. Math. 145(2),
-1990). A unicycle, unlike a car, can also turn in place (v = 0); following the chapter, only the sufficient family is
-searched and turning in place is never used. It would not be faster for a pure reorientation either: in place it takes
-|delta theta| / w_max, and the path L+R-L+ (w = +w_max throughout, v changing sign at the cusps) takes just as long,
-which is the least any motion can take (the tests check this).
-
-Notation. In a word such as "L+R-L+", L / R is an arc whose turning centre is on the robot's left / right (Reeds and
-Shepp's convention, as a car's steering wheel) and S a segment; + is forward motion (v = +v_max), - backward
-(v = -v_max). So w = +w_max on L+ and R-, w = -w_max on R+ and L-: the chapter's C_{a,l} / C_{a,r} name the
-sense of rotation, which flips with the direction of motion. `Segment.length` is signed (negative = backward) and in
-units of R: the turning angle of an arc, the distance / R of a segment. A "|" in the chapter's table is a cusp.
-
-The chapter's nine groups (v_max = w_max = 1), the 48 sequences and the closed forms. The goal is first put in the
-start frame and divided by R, giving (x, y, phi). With the turning centres of the start, (0, 1) for L and (0, -1)
-for R, and of the goal, (x - sin phi, y + cos phi) for L and (x + sin phi, y - cos phi) for R, each base word is an
-equation on the vector (xi, eta) = rho (cos theta, sin theta) between two of those centres (u: the middle arcs, e: the
-signed length of the segment, e <= 0 in VI and VII):
-
-| group | sequence | base word | closed form, Reeds-Shepp formula | words |
-|---|---|---|---|---|
-| I | C_a|C_b|C_e | L+R-L+ | rho = 4 sin(|u|/2) (L centres), 8.3 | 4 |
-| II | C_a|C_bC_e | L+R-L- | same equation, last arc backward, 8.4 | 4 |
-| III | C_aC_b|C_e | L-R-L+ | II run backwards (8.4 reversed) | 4 |
-| IV | C_aC_b|C_bC_e | L+R+L-R- | rho = 2 |2 cos u - 1| (R centres, two roots), 8.7 | 4 |
-| V | C_a|C_bC_b|C_e | L+R-L-R+ | rho^2 = 20 - 16 cos u (R centres), 8.8 | 4 |
-| VI | C_a|C_pi/2 S_e C_pi/2|C_b | L+R-S-L-R+ | rho^2 = 4 + (e - 4)^2 (R centres), 8.11 | 4 |
-| VII | C_a|C_pi/2 S_e C_b | L+R-S-L-, L+R-S-R- | rho^2 = 4 + (e - 2)^2 (L), rho = 2 - e (R), 8.9 | 8 |
-| VIII | C_a S_e C_pi/2|C_b | L-S-R-L+, R-S-R-L+ | VII run backwards, 8.10 | 8 |
-| IX | C_a S_e C_b | L+S+L+, L+S+R+ | rho = e (L centres), rho^2 = 4 + e^2 (L to R), 8.1, 8.2 | 8 |
-
-The other words of each group come from the symmetries of the problem, which also act on the goal:
-time flip (x, y, phi) -> (-x, y, -phi) negates every length; reflection (x, y, phi) -> (x, -y, -phi) swaps L and R;
-backwards (x, y, phi) -> (x cos phi + y sin phi, x sin phi - y cos phi, phi) reverses the order of the segments.
-Time flip and reflection give 4 words per base word, backwards turns II into III and VII into VIII: 48 sequences.
-
-Each sequence solver returns, when it exists, the path of its word with the shortest free arcs: a free arc's angle
-is only known modulo 2 pi and is taken in [0, 2 pi) with the word's sign, so the solvers are a superset of the
-chapter's bounds (a, b <= pi/2 ...), which optimal paths satisfy; they never miss a path inside those bounds. So group
-IV keeps both roots of cos u, although u > pi/3 has never come out optimal in the tests. (The chapter prints
-0 <= b <= pi for VIII; as VII run backwards its bound is pi/2, which the tests check on optimal paths.) The shortest
-of all is the optimum. `batch_lengths` evaluates the same closed forms on
-numpy arrays (no Python loop over the queries) and `shortest_length` is the scalar twin used for single queries.
+The chapter's sufficient family for (11.13) under (11.53): the 48 words of its nine groups, solved in closed form with
+the problem's symmetries, the shortest being the optimum; `batch_lengths` and `shortest_length` give lengths only.
+Derivation: docs/planning.md#reeds-shepp
 """
 
 from __future__ import annotations
@@ -462,7 +419,111 @@ def plan_minimum_time(start: Pose2D, goal: Pose2D, v_max: float, w_max: float, d
 
 # ---------------------------------------------------------------------------------------------------------------
 # Lengths only: a scalar fast path and its numpy twin. Both evaluate, on the 8 transformed goals, the same closed forms
-# as the sequence solvers (free arcs with either sign where the family allows it) and keep the minimum.
+# as the sequence solvers (free arcs with either sign where the family allows it) and keep the minimum. A free arc
+# (a + _EPS) % TWO_PI - _EPS is _pos(a) inlined (a function call costs more); math's functions get short module names.
+
+_sqrt, _atan2, _acos, _asin = math.sqrt, math.atan2, math.acos, math.asin
+_EPS = ANGLE_EPS
+_Centres = tuple[float, float, float, float, float]  # (xa, ya, xb, yb, phi) of one transformed goal
+
+
+def _centres(x: float, y: float, phi: float) -> list[_Centres]:
+    """For the 8 transformed goals (time flip, reflection, then the 4 run backwards): the goal's L centre (xa, ya) and
+    R centre (xb, yb) relative to the start's L centre, and the goal heading."""
+    s, c = math.sin(phi), math.cos(phi)
+    rows = ((x, y, phi, s), (-x, y, -phi, -s), (x, -y, -phi, -s), (-x, -y, phi, s))
+    rows += tuple((x0 * c + y0 * s0, x0 * s0 - y0 * c, p, s0) for x0, y0, p, s0 in rows)
+    cm1, cp1 = c - 1.0, -1.0 - c
+    return [(x0 - s0, y0 + cm1, x0 + s0, y0 + cp1, p) for x0, y0, p, s0 in rows]
+
+
+def _csc_units(geo: list[_Centres], turn: float) -> float:
+    """The shortest L+S+L+ and L+S+R+ (group IX) of the first 4 goals: a good first bound for the other families."""
+    best = math.inf
+    for xa, ya, xb, yb, p in geo[:4]:
+        ra = _sqrt(xa * xa + ya * ya)
+        if ra + (p + _EPS) % TWO_PI - _EPS < best:  # L+S+L+: t + v = phi mod 2 pi
+            t = (_atan2(ya, xa) + _EPS) % TWO_PI - _EPS
+            best = min(best, t + ra + (p - t + _EPS) % TWO_PI - _EPS)
+        rb2 = xb * xb + yb * yb
+        if rb2 >= 4.0 - EXIST_TOL:  # L+S+R+: t - v = phi mod 2 pi
+            e = _sqrt(max(rb2 - 4.0, 0.0))
+            if e + turn < best:
+                t = (_atan2(yb, xb) + _atan2(2.0, e) + _EPS) % TWO_PI - _EPS
+                best = min(best, t + e + (t - p + _EPS) % TWO_PI - _EPS)
+    return best
+
+
+def _lrlr_iv_units(xb: float, yb: float, rb: float, p: float, best: float) -> float:
+    """`best` lowered by L+R+L-R- (group IV), both roots: t + |v| = phi + 2u mod 2 pi."""
+    if rb > 6.0 + EXIST_TOL:
+        return best
+    thb = None
+    ca = 0.25 * (2.0 + rb)
+    if ca <= 1.0 + EXIST_TOL:
+        u = _acos(min(ca, 1.0))
+        if 2.0 * u + (p + 2.0 * u + _EPS) % TWO_PI - _EPS < best:
+            thb = _atan2(yb, xb)
+            t = (thb + u + HALF_PI + _EPS) % TWO_PI - _EPS
+            best = min(best, t + 2.0 * u + (2.0 * u + p - t + _EPS) % TWO_PI - _EPS)
+    u = _acos(max(0.25 * (2.0 - rb), -1.0))
+    if 2.0 * u + (p + 2.0 * u + _EPS) % TWO_PI - _EPS < best:
+        thb = _atan2(yb, xb) if thb is None else thb
+        t = (thb + u - HALF_PI + _EPS) % TWO_PI - _EPS
+        best = min(best, t + 2.0 * u + (2.0 * u + p - t + _EPS) % TWO_PI - _EPS)
+    return best
+
+
+def _r_centre_units(xb: float, yb: float, p: float, turn: float, best: float, first_four: bool) -> float:
+    """`best` lowered by the families on the goal's R centre: L+R+L-R- (IV), L+R-L-R+ (V) and L+R-S-L-R+ (VI) for the
+    first 4 goals (`first_four`), L+R-S-R- (VII, VIII run backwards) for all 8."""
+    rb2 = xb * xb + yb * yb
+    rb = _sqrt(rb2)
+    thb = None
+    if first_four:
+        best = _lrlr_iv_units(xb, yb, rb, p, best)
+        cu = (20.0 - rb2) / 16.0  # L+R-L-R+: t - v = phi mod 2 pi
+        if -1.0 - EXIST_TOL <= cu <= 1.0 + EXIST_TOL:
+            cu = min(max(cu, -1.0), 1.0)
+            u = _acos(cu)
+            if 2.0 * u + turn < best:
+                thb = _atan2(yb, xb)
+                t = (thb - _atan2(2.0 * cu - 4.0, -2.0 * _sqrt(1.0 - cu * cu)) + _EPS) % TWO_PI - _EPS
+                best = min(best, t + 2.0 * u + (t - p + _EPS) % TWO_PI - _EPS)
+        if rb2 >= 20.0 - EXIST_TOL:  # L+R-S-L-R+: t - v = phi mod 2 pi
+            r = _sqrt(max(rb2 - 4.0, 16.0))
+            if PI + (r - 4.0) + turn < best:
+                thb = _atan2(yb, xb) if thb is None else thb
+                t = (thb + _atan2(r, -2.0) + _EPS) % TWO_PI - _EPS
+                best = min(best, t + PI + (r - 4.0) + (t - p + _EPS) % TWO_PI - _EPS)
+    if rb >= 2.0 - EXIST_TOL:  # L+R-S-R-: t + |v| = phi - pi/2 mod 2 pi
+        e = max(rb - 2.0, 0.0)
+        if HALF_PI + e + (p - HALF_PI + _EPS) % TWO_PI - _EPS < best:
+            thb = _atan2(yb, xb) if thb is None else thb
+            t = (thb + HALF_PI + _EPS) % TWO_PI - _EPS
+            best = min(best, t + HALF_PI + e + (p - t - HALF_PI + _EPS) % TWO_PI - _EPS)
+    return best
+
+
+def _l_centre_units(xa: float, ya: float, p: float, best: float) -> float:
+    """`best` lowered by the families on the goal's L centre: L+R-L+ / L+R-L- (I, II; III run backwards) and L+R-S-L-
+    (VII, VIII run backwards)."""
+    ra2 = xa * xa + ya * ya
+    tha = None
+    if ra2 <= 16.0 * (1.0 + EXIST_TOL) ** 2:  # L+R-L+ / L+R-L- (backwards L-R-L+): t + v = phi - u mod 2 pi
+        u = 2.0 * _asin(min(0.25 * _sqrt(ra2), 1.0))
+        if u + abs(wrap_angle(p - u)) < best:
+            tha = _atan2(ya, xa)
+            t = (tha - 0.5 * u + PI + _EPS) % TWO_PI - _EPS
+            v = p - t - u
+            best = min(best, t + u + min((v + _EPS) % TWO_PI - _EPS, (_EPS - v) % TWO_PI - _EPS))
+    if ra2 >= 8.0 - EXIST_TOL:  # L+R-S-L-: t - |v| = phi - pi/2 mod 2 pi
+        r = _sqrt(max(ra2 - 4.0, 4.0))
+        if HALF_PI + (r - 2.0) + abs(wrap_angle(p - HALF_PI)) < best:
+            tha = _atan2(ya, xa) if tha is None else tha
+            t = (tha + _atan2(r, -2.0) + _EPS) % TWO_PI - _EPS
+            best = min(best, t + HALF_PI + (r - 2.0) + (t + HALF_PI - p + _EPS) % TWO_PI - _EPS)
+    return best
 
 
 def _length_units(x: float, y: float, phi: float) -> float:
@@ -472,79 +533,12 @@ def _length_units(x: float, y: float, phi: float) -> float:
     the best so far: its straight and fixed-arc parts plus the least its free arcs can add up to while turning the
     heading to phi (e.g. L+S+L+ has t + v = phi mod 2 pi with t, v >= 0). That saves the costly angle computations.
     """
-    sqrt, atan2, acos, asin = math.sqrt, math.atan2, math.acos, math.asin
-    EPS = ANGLE_EPS  # free arcs: (a + EPS) % TWO_PI - EPS is _pos(a), inlined (a function call costs more)
-    s, c = math.sin(phi), math.cos(phi)
     turn = abs(wrap_angle(phi))
-    rows = ((x, y, phi, s), (-x, y, -phi, -s), (x, -y, -phi, -s), (-x, -y, phi, s))
-    rows += tuple((x0 * c + y0 * s0, x0 * s0 - y0 * c, p, s0) for x0, y0, p, s0 in rows)
-    cm1, cp1 = c - 1.0, -1.0 - c
-    # L centres (xa, ya) and R centres (xb, yb) of the goal relative to the start's L centre, for the 8 goals
-    geo = [(x0 - s0, y0 + cm1, x0 + s0, y0 + cp1, p) for x0, y0, p, s0 in rows]
-    best = math.inf
-    for xa, ya, xb, yb, p in geo[:4]:  # CSC first: a good bound for the rest
-        ra = sqrt(xa * xa + ya * ya)
-        if ra + (p + EPS) % TWO_PI - EPS < best:  # L+S+L+: t + v = phi mod 2 pi
-            t = (atan2(ya, xa) + EPS) % TWO_PI - EPS
-            best = min(best, t + ra + (p - t + EPS) % TWO_PI - EPS)
-        rb2 = xb * xb + yb * yb
-        if rb2 >= 4.0 - EXIST_TOL:  # L+S+R+: t - v = phi mod 2 pi
-            e = sqrt(max(rb2 - 4.0, 0.0))
-            if e + turn < best:
-                t = (atan2(yb, xb) + atan2(2.0, e) + EPS) % TWO_PI - EPS
-                best = min(best, t + e + (t - p + EPS) % TWO_PI - EPS)
+    geo = _centres(x, y, phi)
+    best = _csc_units(geo, turn)  # CSC first: a good bound for the rest
     for i, (xa, ya, xb, yb, p) in enumerate(geo):
-        ra2, rb2 = xa * xa + ya * ya, xb * xb + yb * yb
-        rb = sqrt(rb2)
-        thb = None
-        if i < 4:
-            if rb <= 6.0 + EXIST_TOL:  # L+R+L-R-, both roots: t + |v| = phi + 2u mod 2 pi
-                ca = 0.25 * (2.0 + rb)
-                if ca <= 1.0 + EXIST_TOL:
-                    u = acos(min(ca, 1.0))
-                    if 2.0 * u + (p + 2.0 * u + EPS) % TWO_PI - EPS < best:
-                        thb = atan2(yb, xb)
-                        t = (thb + u + HALF_PI + EPS) % TWO_PI - EPS
-                        best = min(best, t + 2.0 * u + (2.0 * u + p - t + EPS) % TWO_PI - EPS)
-                u = acos(max(0.25 * (2.0 - rb), -1.0))
-                if 2.0 * u + (p + 2.0 * u + EPS) % TWO_PI - EPS < best:
-                    thb = atan2(yb, xb) if thb is None else thb
-                    t = (thb + u - HALF_PI + EPS) % TWO_PI - EPS
-                    best = min(best, t + 2.0 * u + (2.0 * u + p - t + EPS) % TWO_PI - EPS)
-            cu = (20.0 - rb2) / 16.0  # L+R-L-R+: t - v = phi mod 2 pi
-            if -1.0 - EXIST_TOL <= cu <= 1.0 + EXIST_TOL:
-                cu = min(max(cu, -1.0), 1.0)
-                u = acos(cu)
-                if 2.0 * u + turn < best:
-                    thb = atan2(yb, xb) if thb is None else thb
-                    t = (thb - atan2(2.0 * cu - 4.0, -2.0 * sqrt(1.0 - cu * cu)) + EPS) % TWO_PI - EPS
-                    best = min(best, t + 2.0 * u + (t - p + EPS) % TWO_PI - EPS)
-            if rb2 >= 20.0 - EXIST_TOL:  # L+R-S-L-R+: t - v = phi mod 2 pi
-                r = sqrt(max(rb2 - 4.0, 16.0))
-                if PI + (r - 4.0) + turn < best:
-                    thb = atan2(yb, xb) if thb is None else thb
-                    t = (thb + atan2(r, -2.0) + EPS) % TWO_PI - EPS
-                    best = min(best, t + PI + (r - 4.0) + (t - p + EPS) % TWO_PI - EPS)
-        if rb >= 2.0 - EXIST_TOL:  # L+R-S-R-: t + |v| = phi - pi/2 mod 2 pi
-            e = max(rb - 2.0, 0.0)
-            if HALF_PI + e + (p - HALF_PI + EPS) % TWO_PI - EPS < best:
-                thb = atan2(yb, xb) if thb is None else thb
-                t = (thb + HALF_PI + EPS) % TWO_PI - EPS
-                best = min(best, t + HALF_PI + e + (p - t - HALF_PI + EPS) % TWO_PI - EPS)
-        tha = None
-        if ra2 <= 16.0 * (1.0 + EXIST_TOL) ** 2:  # L+R-L+ / L+R-L- (backwards L-R-L+): t + v = phi - u mod 2 pi
-            u = 2.0 * asin(min(0.25 * sqrt(ra2), 1.0))
-            if u + abs(wrap_angle(p - u)) < best:
-                tha = atan2(ya, xa)
-                t = (tha - 0.5 * u + PI + EPS) % TWO_PI - EPS
-                v = p - t - u
-                best = min(best, t + u + min((v + EPS) % TWO_PI - EPS, (EPS - v) % TWO_PI - EPS))
-        if ra2 >= 8.0 - EXIST_TOL:  # L+R-S-L-: t - |v| = phi - pi/2 mod 2 pi
-            r = sqrt(max(ra2 - 4.0, 4.0))
-            if HALF_PI + (r - 2.0) + abs(wrap_angle(p - HALF_PI)) < best:
-                tha = atan2(ya, xa) if tha is None else tha
-                t = (tha + atan2(r, -2.0) + EPS) % TWO_PI - EPS
-                best = min(best, t + HALF_PI + (r - 2.0) + (t + HALF_PI - p + EPS) % TWO_PI - EPS)
+        best = _r_centre_units(xb, yb, p, turn, best, i < 4)
+        best = _l_centre_units(xa, ya, p, best)
     return best
 
 

@@ -1,29 +1,8 @@
 """Reference generation for trajectory tracking (section 11.6.1): desired Cartesian trajectories and their flat outputs.
 
-A desired Cartesian trajectory (x_d(t), y_d(t)) is admissible for the unicycle (11.13) when it satisfies (11.57):
-x_d' = v_d cos(theta_d), y_d' = v_d sin(theta_d), theta_d' = w_d (primes are d/dt). Since x and y are flat outputs,
-theta_d, v_d and w_d follow from x_d, y_d and their first two time derivatives:
-
-theta_d(t) = Atan2(y_d'(t), x_d'(t)) + k pi,  k = 0 forward, k = 1 backward                  (11.58)
-v_d(t) = +-sqrt(x_d'(t)^2 + y_d'(t)^2)  (+ forward, - backward)                              (11.59)
-w_d(t) = (y_d''(t) x_d'(t) - x_d''(t) y_d'(t)) / (x_d'(t)^2 + y_d'(t)^2)                     (11.60)
-
-which are (11.45)-(11.47) with s = t: `AnalyticReference` evaluates them with `stack.core.flat_outputs.orientation`
-and `geometric_inputs`. The choice of k (and with it the sign of v_d) is made once per reference, as the chapter
-assumes; the Cartesian motion is the same for both, only the robot's heading along it is flipped by pi.
-
-Every reference answers `sample(t) -> RefSample`: the desired pose q_d = (x_d, y_d, theta_d), the reference inputs
-(v_d, w_d), and the Cartesian velocity (x_d', y_d') that the input/output linearization on point B (11.74)-(11.77)
-needs as feedforward. Built-ins (defaults are the chapter's simulation parameters):
-
-- `circle`: x_d = x_c + R cos(w t), y_d = y_c + R sin(w t), R = 3 m, w = 1/3 rad/s (Fig. 11.14), v_d = R w.
-- `eight`: x_d = x_c + R1 sin(2 w t), y_d = y_c + R2 sin(w t), R1 = R2 = 3 m, w = 1/15 rad/s (Fig. 11.15).
-- `square`: side 4 m (Figs. 11.16, 11.17) at a constant speed (the chapter gives no value: the caller chooses it).
-  Its corners are not differentiable: see `SquareReference`.
-- `line`: from a point along a fixed direction at constant speed (v_d, w_d constant, like the circle).
-- `spin`: a rotation on the spot (v_d = 0, w_d != 0), the Cartesian trajectory that degenerates to a point. Its
-  orientation is not given by (11.58) (x_d' = y_d' = 0), so it is specified directly: theta_d = theta_0 + w_d t.
-- `TrajectoryReference`: any planner output (`Plan.trajectory`, section 11.5), its samples interpolated.
+theta_d, v_d, w_d from (11.58)-(11.60), i.e. (11.45)-(11.47) with s = t, for references admissible by (11.57):
+circle, eight, square, line and spin with the chapter's parameters, and any planner's trajectory.
+Derivation: docs/planning.md#reference
 """
 
 from __future__ import annotations

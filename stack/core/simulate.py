@@ -1,8 +1,8 @@
 """Pure closed-loop simulation of the unicycle (11.13): RK4 at a fine step, the controller sampled at its own rate.
 
-The controller is a function of (t, pose) returning the commanded twist; it is evaluated every `control_dt` (zero-order
-hold, like the real 50 Hz loop) while the plant is integrated with RK4 every `dt` (1 kHz by default). Used by the
-tests and the report's pure-simulation figures; deterministic, no clock, no I/O.
+The controller (t, pose) -> twist is held over each `control_dt` (like the real 50 Hz loop), the plant integrated
+every `dt` (1 kHz by default); deterministic, no clock, no I/O.
+Derivation: docs/control.md#simulate
 """
 
 from __future__ import annotations

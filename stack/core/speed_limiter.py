@@ -1,8 +1,8 @@
 """Velocity saturation that keeps the curvature: one common scale on v and omega.
 
-Bounds: |v| <= v_max, |omega| <= omega_max, and the wheel speeds through the inverse of (11.14) |omega_R|, |omega_L|
-<= omega_wheel_max (a diamond in the (v, omega) plane, chapter problem 11.9). Scaling v and omega by the same factor
-keeps omega / v, i.e. the path the robot follows; only the timing changes.
+Bounds on |v|, |omega| and, through the inverse of (11.14), on the wheel speeds (chapter problem 11.9); one scale keeps
+omega / v, so the robot keeps its path and only the timing changes.
+Derivation: docs/control.md#speed-limiter
 """
 
 from __future__ import annotations

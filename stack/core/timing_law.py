@@ -1,22 +1,8 @@
 """Timing law on a geometric path (section 11.5.4): arc-length parameterisation and uniform time scaling.
 
-A path q(s) with geometric inputs v~(s), w~(s) (11.42) becomes a trajectory by a timing law s = s(t), with
-v(t) = v~(s) s'(t) (11.43) and w(t) = w~(s) s'(t) (11.44). With the normalized time tau = t / T and the uniform law
-s(tau) = s_i + (s_f - s_i) tau,
-
-v(t) = v~(s) (ds/dtau) / T     (11.54)        w(t) = w~(s) (ds/dtau) / T     (11.55)
-
-so the duration T scales v and w uniformly; `uniform_scaling` picks the smallest T for which the bounds (11.53)
-|v| <= v_max, |w| <= w_max hold, and optionally the wheel-speed bounds |w_R|, |w_L| <= wheel_max mapped through (11.14):
-max(|w_R|, |w_L|) = (|v| + |w| d / 2) / r. At least one bound is then tight.
-
-The planners' parameter s is not the arc length (section 11.5.3), so `plan_trajectory` first reparameterises the path
-by arc length, then scales uniformly: the robot covers the path at constant speed. Plain Cartesian arc length does not
-advance during a rotation on the spot (v~ = 0, w~ != 0: Fig. 11.10 right) and would ask for an infinite w there, so
-the arc length used is the one of the configuration space with the angle weighted by a radius rho:
-d sigma = sqrt(v~^2 + rho^2 w~^2) ds, rho = v_max / w_max by default (a turn at w_max counts as much as a straight run
-at v_max). On straight runs |v| is then constant, on the spot |w| is; samples where the path neither moves nor turns
-(v~ = w~ = 0) are passed at rest.
+(11.43)(11.44) with the uniform law (11.54)(11.55): the shortest duration within the bounds (11.53) and the wheel bound
+through (11.14), after reparameterising by an arc length that also counts rotations on the spot.
+Derivation: docs/planning.md#timing-law
 """
 
 from __future__ import annotations

@@ -1,31 +1,8 @@
 """Trajectory tracking controllers of section 11.6.1: approximate linearization and nonlinear control.
 
-Tracking error (the displayed equation before (11.61)): the Cartesian error p_d - p expressed in the robot frame, and
-the heading error,
-
-e1 = cos(theta) (x_d - x) + sin(theta) (y_d - y)
-e2 = -sin(theta) (x_d - x) + cos(theta) (y_d - y)
-e3 = theta_d - theta, wrapped to (-pi, pi] (`wrap_angle`; the chapter's e3 is an angle difference)
-
-with the input transformation (11.62), (11.63), which both controllers share:
-
-v = v_d cos(e3) - u1                                                                           (11.62)
-w = w_d - u2                                                                                   (11.63)
-
-1. Approximate linearization (`ApproximateLinearization`): u1 = -k1 e1 (11.66), u2 = -k2 e2 - k3 e3 (11.67) with
-   k1 = k3 = 2 zeta a, k2 = (a^2 - w_d^2) / v_d (11.69), which places the eigenvalues of the linearized closed loop
-   (11.68) at -2 zeta a and at the roots of lambda^2 + 2 zeta a lambda + a^2. k2 is evaluated at every call with the
-   current (v_d, w_d), signed like v_d as in (11.69) (equivalently sgn(v_d) (a^2 - w_d^2) / |v_d|). k2 diverges as
-   v_d -> 0, so the scheme only applies to persistent references, |v_d(t)| >= v_bar > 0 for all t (which also rules
-   out motion inversions): `control` raises `NonPersistentReferenceError` for a sample with |v_d| < v_bar, and
-   `check_reference` refuses a whole reference up front (sampled over a horizon) before any motion.
-2. Nonlinear control (`NonlinearTracking`): u1 = -k1 e1 (11.71), u2 = -k2 v_d (sin(e3)/e3) e2 - k3 e3 (11.72),
-   sin(e3)/e3 -> 1 at e3 = 0, k1 = k3 = 2 zeta a as in (11.69) (the chapter's choice for Fig. 11.15) and constant
-   k2 > 0. The error converges to zero globally as long as v_d and w_d do not both go to zero (Lyapunov function
-   V = k2 (e1^2 + e2^2) / 2 + e3^2 / 2 and Barbalat's lemma); in particular it tracks a rotation on the spot.
-
-Controllers are pure: `control(t, pose, ref)` maps the measured pose and one reference sample to the commanded twist.
-`closed_loop` pairs a controller with a reference into the (t, pose) -> twist function `stack.core.simulate` runs.
+Both act on the tracking error e1, e2, e3 through the input transformation (11.62), (11.63): (11.66)(11.67) with the
+gains (11.69), for persistent references only; (11.71)(11.72), convergent unless v_d and w_d both vanish.
+Derivation: docs/control.md#tracking
 """
 
 from __future__ import annotations

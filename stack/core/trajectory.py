@@ -1,9 +1,8 @@
 """The two shapes every planner hands out: a geometric path q(s) and a time-stamped trajectory q(t).
 
-A `GeometricPath` is the path of the geometric model (11.41) sampled at increasing values of its parameter s, with
-the geometric inputs v~(s), w~(s) of (11.42): x' = v~ cos(theta), y' = v~ sin(theta), theta' = w~ (primes are d/ds).
-A `Trajectory` adds a timing law s(t) (11.43)(11.44): v(t) = v~(s) s'(t), w(t) = w~(s) s'(t), sampled at increasing
-times, and can be evaluated at any t by linear interpolation of its dense samples (angles unwrapped first).
+`GeometricPath`: samples of (11.41) with the geometric inputs of (11.42); `Trajectory`: with a timing law
+(11.43)(11.44), evaluated at any t by linear interpolation.
+Derivation: docs/planning.md#trajectory
 """
 
 from __future__ import annotations
