@@ -1,12 +1,8 @@
 """Localization process: wheel odometry from encoder tick increments, published as nav_msgs/Odometry.
 
-Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default, spec notes section 11.7). Each
-wheel-ticks message is integrated when it arrives, on Zenoh's receive thread, and the odometry goes out at once: on
-the first ticks of each localization period in message time (`trundle.rate.PhaseLock`; at the default 100 Hz, every
-encoder sample). Poses and twists use the stamps of the tick messages; no clock enters the computation. With no ticks
-there is no odometry: a stalled measurement path shows as silence, which control guards against. Ticks stamped more
-than localization.max_future_stamp ahead of the clock are refused (one would put every later tick out of order).
-A query on the odometry key is answered with the newest odometry (planning takes the start of a plan that way).
+Thin shell over `stack.core.odometry.TickOdometry` (exact integration by default, section 11.7): each ticks message is
+integrated on arrival and the odometry goes out at once, with the ticks' stamps; no clock enters the computation.
+Details: docs/runtime.md#localization
 """
 
 from __future__ import annotations
@@ -45,7 +41,7 @@ def wheel_indices(names: list[str]) -> tuple[int, int] | None:
 class LocalizationCore:
     """Odometry from a stream of wheel-tick messages: `on_ticks` integrates one, `output` is the odometry message of
     the state after the last one. Deterministic in the messages alone (their stamps and counts), which is what lets
-    `tools.resim` re-run it on a log and get the recorded odometry back bit for bit."""
+    `tools.logs.resim` re-run it on a log and get the recorded odometry back bit for bit."""
 
     def __init__(self, cfg: Config, counters: Any) -> None:
         loc = cfg.localization
@@ -60,6 +56,7 @@ class LocalizationCore:
         )
         self.phase = PhaseLock(loc.rate_hz)
         self._odometry = OdometryCdr(ODOM_FRAME, BASE_FRAME)
+        self._stamp_ns: int | None = None  # of the last ticks integrated: the odometry's stamp, exactly
 
     def on_ticks(self, ticks: Ticks) -> bytes | None:
         """Integrate one ticks message; the nav_msgs/Odometry payload (CDR) to publish (None when the ticks are
@@ -88,6 +85,7 @@ class LocalizationCore:
             self.counters.inc("out_of_order")
             log.warning("dropping wheel ticks stamped %.6f, not after %.6f", stamp, self.odometry.stamp)
             return False
+        self._stamp_ns = ticks.stamp_ns
         return True
 
     def output(self) -> bytes | None:
@@ -96,7 +94,7 @@ class LocalizationCore:
         if o.stamp is None:
             return None
         p, tw = o.pose, o.twist
-        return self._odometry.encode(o.stamp, p.x, p.y, p.theta, tw.v, tw.omega)
+        return self._odometry.encode(o.stamp, p.x, p.y, p.theta, tw.v, tw.omega, stamp_ns=self._stamp_ns)
 
 
 def run(cfg: Config, _args: argparse.Namespace) -> int:

@@ -1,13 +1,8 @@
 """CDR of the messages the real-time path sends and reads at 50-100 Hz, straight from and to numbers.
 
-Odometry, JointState, TwistStamped, WheelTicks and control's DiagnosticArray go out of every stage of the loop.
-Building rosbags message objects and walking them costs a stage ~100 us per message in a process that sleeps between
-messages (five times what a warm micro-benchmark shows), a third of what the stage costs in all. Each encoder here
-packs one shape, fixed when it is made (frame ids, joint names, which arrays are filled), into a byte template with
-`struct`; only the stamp and the values change per message. The readers (`wheel_ticks` for localization,
-`planar_odometry` for control, `joint_command` for the bridge) take what their stage needs of any well-formed payload
-into a NamedTuple without building the message. Both ways agree with rosbags exactly (tests compare them over random
-and damaged payloads); every other message stays with rosbags (`trundle.msgs`).
+Encoders pack one fixed shape into a `struct` byte template, readers take what a stage needs into a NamedTuple; both
+agree with rosbags exactly, which every other message stays with (`trundle.msgs`).
+Details: docs/runtime.md#fast_cdr
 """
 
 from __future__ import annotations
@@ -74,9 +69,12 @@ class _Layout:
 class _Encoder:
     __slots__ = ("_stamp_at", "_template")
 
-    def _pack(self, stamp: float) -> bytearray:
+    def _pack(self, stamp: float, stamp_ns: int | None = None) -> bytearray:
+        """The template with its header stamp: `stamp_ns` exactly when given (a float of epoch seconds resolves only
+        ~0.2 us), else `stamp` [s]."""
         out = self._template[:]
-        _STAMP.pack_into(out, self._stamp_at, *msgs.stamp_parts(stamp))
+        parts = msgs.stamp_parts(stamp) if stamp_ns is None else divmod(stamp_ns, 1_000_000_000)
+        _STAMP.pack_into(out, self._stamp_at, *parts)
         return out
 
 
@@ -97,8 +95,9 @@ class OdometryCdr(_Encoder):
         lay.reserve(36, 8)  # twist covariance
         self._template, self._stamp_at = lay.template(), stamp_at
 
-    def encode(self, stamp: float, x: float, y: float, theta: float, v: float, omega: float) -> bytes:
-        out = self._pack(stamp)
+    def encode(self, stamp: float, x: float, y: float, theta: float, v: float, omega: float, *,
+               stamp_ns: int | None = None) -> bytes:
+        out = self._pack(stamp, stamp_ns)
         q = msgs.yaw_quaternion(theta)
         self._POSE.pack_into(out, self._pose_at, x, y, q[0], q[1])
         self._TWIST.pack_into(out, self._twist_at, v, omega)
