@@ -1,12 +1,8 @@
 """Bridge throughput on a saturated bus: at least 9,000 frames/s sustained with zero loss, against bare python-can.
 
-A 1 Mbit/s CAN bus carries at most about 9,000 8-byte frames per second. `bench.canload` sends that, frame by frame
-through python-can's `send`, on the default Zenoh virtual bus: the robot's two ODrive axes at their default rates
-(closed-loop heartbeats, so the bridge arms) on a bus other devices fill up. The same load goes, in turn, to:
-- baseline: a bare python-can receiver on the same bus, counting frames;
-- the bridge (`trundle bridge`, bridge.max_frame_lag = 0: no frame shed), counted on its can/rx mirror: every frame
-  received and mirrored, its own axes' decoded and published.
-Zero loss: as many frames out as went in. The rate is frames over the span from the first to the last one received.
+`bench.canload` fills a 1 Mbit/s virtual bus around the robot's two axes, sent in turn to a bare python-can receiver
+(the baseline) and to the bridge (no frame shed), counted on its can/rx mirror.
+Details: docs/benchmarks.md#bench_bridge
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
-"""A small on-board computer: the robot's own processes (bridge, localization, planning, control) in one CPU cgroup
-capped at a fraction of one core, the emulator (standing for hardware) outside it, running the four hard closed-loop
-cases of the report (eight, parking_behind_k5, reeds_shepp_v, square_b02).
+"""A small on-board computer: the robot's own processes in one CPU cgroup capped at a fraction of one core.
 
-Each case passes when the run succeeds and ends within 5 cm of the pure simulation, as in `make test`. The baseline is
-the same cases uncapped, in the same run; each cap's figure is its worst case's distance from the pure simulation,
-also as a ratio to the baseline's worst. Target: all four pass at half a core; the bench prints the smallest cap
-tried at which they all do. Real-time priority is off for the run (realtime.priority = 0): a capped group has no
-real-time runtime, and SCHED_FIFO is refused inside it.
-
-cgroup v1 (`cpu.cfs_quota_us` under /sys/fs/cgroup/cpu) or v2 (`cpu.max`), as root; elsewhere it says why and skips.
-TRUNDLE_BENCH_CAPS sets the caps [% of one core, descending], default "50,30,20". JSON: runs/bench/cgroup.json.
+The report's four hard closed-loop cases against the pure simulation, each cap against an uncapped baseline; target:
+all pass at half a core. cgroup v1 or v2, as root (else it skips); JSON: runs/bench/cgroup.json.
+Details: docs/benchmarks.md#bench_cgroup
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
-"""The real-time path of the default stack: sensing to actuation, CPU and memory per process, timing; quiet and with
-a busy core. Medians of RUNS runs with their spread, against baselines measured in the same run.
+"""The real-time path of the default stack, quiet and with a busy core: sensing to actuation, CPU, memory, timing.
 
-- Sensing to actuation: each Set_Input_Vel's arrival at the emulator minus the stamp it carries, the instant of the
-  encoder sample it was computed from (`firmware_emu` command_age; matched causally, frame by frame). Baseline: five
-  bare one-way Zenoh hops (bench.hop: emulator -> bridge -> localization -> control -> bridge -> emulator), measured
-  between two processes at the stack's rate right before each quiet run, the ratio taken run by run. Targets: quiet
-  p50 <= 1.5x the hops' summed p50, p99 <= 5 ms; with one busy core p99 <= 10 ms.
-- CPU [% of one core] and RSS per process over a window of steady driving (from /proc). Targets: the five stack
-  processes <= 30 % in total, with recorder, viewer and launcher <= 60 %; each <= 100 MB, the viewer <= 250 MB.
-- Timing: encoder frame interval jitter p99 <= 1 ms (from the emulator's output lateness), zero dropped steps, odometry
-  out <= 1 ms after its ticks came in and wheel commands <= 1 ms after their odometry (p99).
-- Each run also shows the CPU time the hypervisor stole over its window (/proc/stat; 0 on bare metal), so that on
-  a VM a run's outliers in latency and CPU can be read against what the host took away.
-
-`python -m bench realtime` runs it; RUNS and WINDOW can be set in the environment (TRUNDLE_BENCH_RUNS, ..._WINDOW).
-The JSON of every figure goes to runs/bench/realtime.json.
+Medians of RUNS runs with their spread, against baselines measured in the same run (five bare Zenoh hops for the
+latency). `python -m bench realtime`; JSON: runs/bench/realtime.json.
+Details: docs/benchmarks.md#bench_realtime
 """
 
 from __future__ import annotations
@@ -45,8 +33,8 @@ def jitter(lateness: list[float]) -> list[float]:
 
 
 def figures(w: Window) -> dict[str, Any]:
-    s2a = w.latency("firmware_emu", "command_age")
-    lateness = w.stages.get("firmware_emu", {}).get("output_lateness", [])
+    s2a = w.latency("emu", "command_age")
+    lateness = w.stages.get("emu", {}).get("output_lateness", [])
     return {
         "sensing_to_actuation": s2a,
         "cpu": w.cpu, "rss": w.rss,

@@ -1,15 +1,8 @@
 """Log replay and log decoding speed, on a synthetic log with the message mix of a default 13 s run.
 
-(1) `trundle replay --max-speed` through real Zenoh (the replay in its own process, as a user runs it) to a subscriber
-in this process that must receive every message: speed factor = log duration / wall time from the first to the last
-message received. Target >= 50x. The reference is the log's own duration (what a --speed 1 replay takes), so the
-ratio printed is wall time / log duration. Reading the log into memory and process start-up come before the first
-message and are not counted (the replay's own report line gives its publishing time alone).
-(2) Read + CDR decode of every message against raw reading (iter_messages in log-time order, no decoding) of the same
-file in the same run: target decode rate >= 50% of the raw rate. Judged on trundle's column reader
-(tools.log_columns.read_columns: each channel decoded at once with numpy, what `trundle report` reads runs with);
-its message-by-message reader (tools.mcap_log.iter_decoded, rosbags' typestore: the viewer and resim) and mcap_ros2's
-DecoderFactory (iter_decoded_messages) are measured on the same file and printed alongside.
+`trundle replay --max-speed` through real Zenoh (target >= 50x the log's pace), and read + CDR decode against raw
+reading of the same file (target >= 50 % of the raw rate, on the column reader).
+Details: docs/benchmarks.md#bench_replay
 """
 
 from __future__ import annotations
@@ -85,7 +78,7 @@ def _message(topic: topics.Topic, i: int, t: float):
 
 def synthesize(path: Path, duration: float = DURATION) -> int:
     """Write the log; returns its message count. Each topic is spread evenly over `duration`, in log time order."""
-    from tools.mcap_log import McapSink
+    from tools.logs.mcap_log import McapSink
 
     events = []
     for topic, sim, count in MIX:
@@ -149,8 +142,8 @@ def best_rate(fn, repeats: int = 3) -> tuple[float, int]:
 
 def bench_decode(path: Path) -> tuple[float, float, float, float]:
     """(raw read, column reader, message reader, mcap_ros2 decode) rates in messages per second."""
-    from tools.log_columns import read_columns
-    from tools.mcap_log import iter_decoded
+    from tools.logs.log_columns import read_columns
+    from tools.logs.mcap_log import iter_decoded
 
     keys = [topics.sim_key(t, NS) if sim else topics.robot_key(NS, t) for t, sim, _n in MIX]
 
@@ -213,10 +206,11 @@ def main() -> int:
         raw, columns, messages, ros2 = bench_decode(path)
         decode_ok = columns / raw >= DECODE_TARGET
         print(f"decode baseline: raw mcap read (iter_messages, no decoding)   {raw:9.0f} msg/s")
-        print(f"decode trundle column reader (tools.log_columns.read_columns) {columns:9.0f} msg/s  ratio to baseline "
-              f"{columns / raw:.2f}  target >= {DECODE_TARGET:.2f}: {'PASS' if decode_ok else 'FAIL'}")
-        print(f"decode trundle message reader (tools.mcap_log.iter_decoded)   {messages:9.0f} msg/s  ratio to baseline "
-              f"{messages / raw:.2f}  (for comparison)")
+        print(f"decode trundle column reader (tools.logs.log_columns.read_columns) {columns:9.0f} msg/s  "
+              f"ratio to baseline {columns / raw:.2f}  "
+              f"target >= {DECODE_TARGET:.2f}: {'PASS' if decode_ok else 'FAIL'}")
+        print(f"decode trundle message reader (tools.logs.mcap_log.iter_decoded)   {messages:9.0f} msg/s  "
+              f"ratio to baseline {messages / raw:.2f}  (for comparison)")
         print(f"decode mcap_ros2 (DecoderFactory, iter_decoded_messages)      {ros2:9.0f} msg/s  ratio to baseline "
               f"{ros2 / raw:.2f}  (for comparison)")
         shares = decode_shares(path)

@@ -1,14 +1,8 @@
-"""Across `trundle router`: a robot (`trundle run --role robot`) and its base station (planning and the recorder as
-clients of the router, this process sending the goals) on loopback, joined by a router in a process of its own.
+"""Across `trundle router`: a robot and its base station on loopback, joined by a router in a process of its own.
 
-Figures, each against the bare router hop measured in the same run (a peer's put, through the router, to a client):
-- goal to motion: a goal put at the base until the first non-zero wheel command the robot's control computed from
-  it, seen back at the base (so two router crossings, planning and control's wait for its next period);
-- recording loss at the base: what the base's log holds of each robot topic against what the robot's processes say
-  they sent (their diagnostics, as the test of two hosts checks it);
-- the router's CPU and memory at the default rates, with one robot and with two (each with its own base planning and
-  recorder).
-Median of RUNS goals [min .. max]. Figures only: no targets are set for these in the issue beyond being measured.
+Goal to motion, recording loss at the base, and the router's CPU and memory with one robot and with two, each
+against the bare router hop measured in the same run; figures only, no targets.
+Details: docs/benchmarks.md#bench_router
 """
 
 from __future__ import annotations
@@ -28,8 +22,8 @@ import zenoh
 
 from bench import hop
 from bench.stack import CLK_TCK, ROOT, free_port, median_spread, processes
-from tools.launcher import Watch
-from tools.mcap_log import sent_and_recorded
+from tools.logs.mcap_log import sent_and_recorded
+from tools.runtime.launcher import Watch
 from trundle import msgs, topics
 from trundle.acl import ROBOT_PROCESSES
 from trundle.config import ZenohConfig
@@ -65,9 +59,9 @@ class Deployment:
         for ns in namespaces:
             watch = Watch(self.session, ns, Counter())
             deadline = time.monotonic() + START_S
-            while watch.ready({"planning", "recorder", "control"}):
+            while watch.ready({"planning", "record", "control"}):
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"{ns}: not all up: {watch.ready({'planning', 'recorder', 'control'})}")
+                    raise RuntimeError(f"{ns}: not all up: {watch.ready({'planning', 'record', 'control'})}")
                 time.sleep(0.05)  # polling liveliness
             watch.close()
 

@@ -1,19 +1,8 @@
-"""How the real-time path scales with its rate: the encoder stream, odometry and control all at one rate R from 50 Hz
-to 1 kHz (the defaults are 100 Hz encoder and odometry, 50 Hz control), CPU and latency at each. The rates are
-those whose period is a whole number of the emulator's 1 ms steps, so the encoder stream has no grid jitter of its
-own; 1 kHz is the emulator's step rate, the most an encoder stream can be.
+"""How the real-time path scales with its rate: the encoder stream, odometry and control at one rate, 50 Hz to 1 kHz.
 
-At each rate the stack keeps up when, on the median of RUNS runs:
-- odometry comes at R and control computes at R (within 5 %): no input skipped;
-- each stage is done before its next input: ticks -> odometry and odometry -> command p99 below one period 1/R, and
-  the emulator's encoder frames leave less than one period late (p99);
-- sensing to actuation (the encoder sample instant to the emulator receiving the command computed from it) p99 at
-  most 5 ms, the default rates' target.
-The bench prints the figures per rate and the highest rate at which the stack keeps up, with what fails above it.
-Baseline, measured in the same run: the default rates' CPU and latency (the first row), every other row as a ratio.
-
-`python -m bench scaling`; TRUNDLE_BENCH_RUNS (3), TRUNDLE_BENCH_WINDOW (8 s) and TRUNDLE_BENCH_RATES
-(50,100,200,250,500,1000) in the environment. The JSON of every figure goes to runs/bench/scaling.json.
+CPU and latency at each rate against the default rates measured in the same run, and the highest rate at which the
+stack keeps up. `python -m bench scaling`; JSON: runs/bench/scaling.json.
+Details: docs/benchmarks.md#bench_scaling
 """
 
 from __future__ import annotations
@@ -47,9 +36,9 @@ def figures(w: Window) -> dict[str, Any]:
         "control_rate_hz": len(w.stages.get("control", {}).get("odom_to_command", [])) / w.seconds,
         "ticks_to_odom_p99": p99("localization", "ticks_to_odom"),
         "odom_to_command_p99": p99("control", "odom_to_command"),
-        "output_lateness_p99": p99("firmware_emu", "output_lateness"),
-        "s2a_p50": w.latency("firmware_emu", "command_age")["p50"],
-        "s2a_p99": p99("firmware_emu", "command_age"),
+        "output_lateness_p99": p99("emu", "output_lateness"),
+        "s2a_p50": w.latency("emu", "command_age")["p50"],
+        "s2a_p99": p99("emu", "command_age"),
     }
 
 

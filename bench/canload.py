@@ -1,11 +1,8 @@
 """A saturated CAN bus on the Zenoh virtual bus, for the bridge throughput benchmark.
 
-`python -m bench.canload send ENDPOINT RATE SECONDS`: python-can's per-frame `send`, RATE frames/s for SECONDS: the
-robot's two ODrive axes at their default rates (nodes 0 and 1: Get_Encoder_Estimates and Get_Encoder_Count every
-10 ms, a closed-loop Heartbeat every 100 ms) on a bus that other devices (nodes 2-9, encoder estimates) fill up to
-RATE; prints how many it sent, heartbeats apart.
-`python -m bench.canload count ENDPOINT SECONDS`: a bare python-can receiver on the same bus; prints
-"received first_s last_s" once the bus has been quiet for a second (or SECONDS passed).
+`python -m bench.canload send ENDPOINT RATE SECONDS` puts the robot's two axes on a bus other devices fill up to
+RATE frames/s; `python -m bench.canload count ENDPOINT SECONDS` counts what a bare python-can receiver gets.
+Details: docs/benchmarks.md#canload
 """
 
 from __future__ import annotations

@@ -1,51 +1,8 @@
 """`make soak`: one stack driven back and forth between goals for a long time, judged on what a long run exposes.
 
-One `trundle run` (`bench.stack.StackRun`: the launcher and every component on a private Zenoh endpoint, the viewer
-too unless --viewer off) runs for the whole soak; the soak sends it a cycle of goals from its own session (`GOALS`,
-ahead, behind and back to the start, each planned by planning and regulated to by control) and checks each is reached
-(control reports it arrived, settled, and ground truth is within 5 cm and 3 degrees of it). The launcher is given a
-settle time longer than the soak, so it never ends the run by itself; the soak stops it with SIGINT at the end and
-reads its recording. Per process it reports, and judges (`judge`, pure: the unit tests feed it made-up figures):
-
-- RSS (VmRSS of /proc/<pid>/status) at the start of the window and at its end: growth at most `RSS_GROWTH` (5 %).
-  The start is taken after a warm-up: at least `WARMUP_GOALS` goals (out and back) and `WARMUP_MIN_S` of driving.
-  Measured, the first ~20 s of a stack allocate once (planning's first plan +27 MB, most of it the 16 MiB pool of
-  shared memory Zenoh makes for a message above 3 kB, the recorder +21 MB, the viewer +25 MB, the launcher +22 MB),
-  less than 1 MB per 20 s after that in most processes; a window started inside them would judge start-up, not a
-  leak. The shared memory part of RSS (RssShmem: Zenoh's pools, touched page by page) is shown beside it. RSS and fd
-  counts are also sampled every `SERIES_S` (`series` in the JSON), so a buffer that fills and then stays (a
-  plateau) can be told from a leak (a slope to the end).
-- Open file descriptors (/proc/<pid>/fd) at both ends: at most `FD_SLACK` more at the end.
-- Deadline misses: every latency sample the stages took in the window (`trundle.latency`, asked of each component
-  on `<namespace>/_stats/<component>` in turn (`Stats`), so that the rings of 30,000 samples never wrap between two
-  asks; a wrap would be counted as `evicted` and fails the soak as unmeasured) above `MISS_S` (10 ms, the encoder
-  period). A compute stage (ticks_to_odom, odom_to_command, frames_to_ticks, command_forward, output_lateness) must
-  have none. An age (sensing to a stage: frame_age, odom_age, command_age, the last at the emulator being the whole
-  loop's sensing-to-actuation) is not the stage's own deadline: its samples above MISS_S are shown, and its p99 must
-  be at most MISS_S (`AGE_STAGES`). The overruns of each stage's own budget (its
-  period) are shown beside them, and the misses are grouped into bursts (one process late alone, or the whole loop
-  at once: a stall of the computer). The CPU time the hypervisor stole is shown over the window and around each
-  burst (`StealSampler`, every 20 ms), beside how often any stretch of a burst's length lost some. The recorder and
-  the viewer have no latency stages, only a loop whose skipped deadlines (`missed_deadlines` in their diagnostics)
-  are shown; planning and the launcher report nothing (n/a). These are speed targets: the 60 s soak in `make test`
-  shows them and holds every stage's p99 only to `STALL_S`, control's staleness guard, and its worst sample to
-  `OUTAGE_S` (`judge(timing=False)`).
-- Message loss, by the stamps every loop message carries (the encoder instant t_k it comes from):
-  * robot/wheels/cmd: control's own record of what it sent (its `command_age` samples, one per command computed on
-    fresh odometry: t_k = sample time - age) against what the recorder recorded (the MCAP's stamps), and against
-    what reached the motor controller as CAN commands (the emulator's `command_age` samples: one per Set_Input_Vel
-    frame the bridge forwarded stamped t_k, two per command). Both must be 0.
-  * robot/wheels/cmd control periods: every 20 ms period of control's phase lock in the window must hold one
-    recorded command (a gap is a command not sent when due: no odometry reached control in the whole period).
-  * For information (not judged): every CAN frame of the whole run, the bridge's `tx_frames` against the emulator's
-    `rx_frames` from their last diagnostics (the bridge stops first, so nothing is in flight at the end; the few
-    bring-up frames it sends before the emulator's bus subscription has reached it, and sends again until both axes
-    are up, are in the difference), the recorded raw-frame mirror robot/can/tx against `tx_frames`, and gaps in the
-    10 ms grids of robot/wheels/ticks, robot/odom and sim/robot/ground_truth and in robot/cmd_vel's 20 ms periods.
-- No component restarted or died, and no process of the stack is left once it is stopped.
-
-`python -m bench soak --duration 600` (`make soak SOAK_S=600`) prints one table and writes runs/soak/soak.json (and
-the run's logs and summary beside it); it exits 1 if any target fails.
+One `trundle run` for the whole soak, sent a cycle of goals each checked reached; per process memory, open files,
+deadline misses, message loss and restarts after a warm-up, judged by `judge` (pure).
+Details: docs/benchmarks.md#soak
 """
 
 from __future__ import annotations
@@ -71,14 +28,36 @@ from mcap.reader import make_reader
 
 from bench.stack import CLK_TCK, PAGE, StackRun, cpu_steal, processes, steal_ticks
 from stack.core.geometry import Pose2D, wrap_angle
-from tools.launcher import RESEND_AFTER, recordings
-from tools.log_columns import read_columns
-from tools.mcap_log import iter_decoded
+from tools.logs.log_columns import read_columns
+from tools.logs.mcap_log import iter_decoded
+from tools.runtime.launcher import RESEND_AFTER, recordings
 from trundle import msgs, topics
 from trundle.canbus import wire
 from trundle.config import Config
 from trundle.latency import summary, unpack
 from trundle.transport import Counter, Newest, Publisher, stats_key, zenoh_config
+
+DESCRIPTION = """\
+`make soak`: one stack driven back and forth between goals for a long time, judged on what a long run exposes.
+
+One `trundle run` (the launcher and every component on a private Zenoh endpoint, the viewer too unless --viewer
+off) runs for the whole soak; the soak sends it a cycle of goals (ahead, behind and back to the start, each planned
+by planning and regulated to by control) and checks each is reached (control reports it arrived, settled, and
+ground truth is within 5 cm and 3 degrees of it). At the end it stops the run with SIGINT and reads its recording.
+Per process, over the window after a warm-up (at least 2 goals and 20 s of driving), it reports and judges:
+
+- RSS growth from the start of the window to its end: at most 5 %;
+- open file descriptors: at most 4 more at the end;
+- deadline misses (latency samples above 10 ms, the encoder period): none in a compute stage, and an age's p99
+  (sensing to a stage) at most 10 ms;
+- message loss: every wheel command control sent is recorded and reached the motor controller, and every 20 ms
+  control period holds one recorded command;
+- no component restarted or died, and no process of the stack is left once it is stopped.
+
+`python -m bench soak --duration 600` (`make soak SOAK_S=600`) prints one table and writes runs/soak/soak.json (and
+the run's logs and summary beside it); it exits 1 if any target fails.
+Details: docs/benchmarks.md#soak
+"""
 
 DEFAULT_DURATION = 600.0  # [s] of the measuring window
 RSS_GROWTH = 0.05  # at most this growth of RSS over the window
@@ -97,7 +76,7 @@ STALL_S = Config().control.stale_periods / Config().control.rate_hz  # [s]
 OUTAGE_S = Config().odrive.watchdog_timeout  # [s]
 ASK_S = 1.0  # [s] between asks for latency samples, one component at a time: each every 4 s, inside a ring's 5 min
 SERIES_S = 10.0  # [s] between RSS and fd samples of the series
-WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (see the module docstring)
+WARMUP_MIN_S = 20.0  # [s] of driving before the window, at least (docs/benchmarks.md#soak)
 WARMUP_GOALS = 2  # goals driven to before the window, at least: the first plans' allocations stay out of it
 GOAL_TIMEOUT = 60.0  # [s] for one goal
 SETTLE_S = Config().scenario.settle_time  # [s] arrived this long counts as reached, as `trundle run` judges it
@@ -114,10 +93,11 @@ GOALS: tuple[tuple[float, float, float], ...] = (
     (1.0, 0.5, math.pi / 2), (0.0, 0.0, 0.0), (1.0, -0.5, -math.pi / 2), (0.0, 0.0, 0.0), (-0.8, 0.0, 0.0),
     (0.0, 0.0, 0.0),
 )
-# `bench.stack.processes` names a process by its trundle command; the table by its component name.
-NAMES = {"emu": "firmware_emu", "bridge": "bridge", "localization": "localization", "planning": "planning",
-         "control": "control", "record": "recorder", "view": "viewer", "run": "launcher"}
-LOOP_ONLY = ("recorder", "viewer")  # components with a clock loop and no latency stage
+# `bench.stack.processes` names a process by its trundle command, which is its component's name, except the
+# launcher's (`trundle run`): it is the parent of the run, not one of its components.
+NAMES = {**{n: n for n in ("emu", "bridge", "localization", "planning", "control", "record", "view")},
+         "run": "launcher"}
+LOOP_ONLY = ("record", "view")  # components with a clock loop and no latency stage
 CONTROL_PERIOD_NS = round(1e9 / Config().control.rate_hz)
 ENCODER_PERIOD_S = Config().odrive.encoder_period
 
@@ -360,9 +340,9 @@ class StageTally:
                             1000 * s["max"])
 
 
-STAGED = ("firmware_emu", "bridge", "localization", "control")  # the components with latency stages
+STAGED = ("emu", "bridge", "localization", "control")  # the components with latency stages
 # the stages whose stamps the loss figures match: control's commands as sent, the emulator's frames as received
-STAMPED = {("control", "command_age"), ("firmware_emu", "command_age")}
+STAMPED = {("control", "command_age"), ("emu", "command_age")}
 
 
 class Stats:
@@ -549,7 +529,7 @@ def loss_figures(stats: Stats, paths: list[Path], t0: float, t1: float, diag_end
     rec = recorded_stamps(paths, list(keys.values()))
     sent = stats.stamps("control", "command_age")
     sent = sent[(sent >= t0 + EDGE_S) & (sent <= t1 - EDGE_S)]  # the window's, as control sent them
-    at_motors = stats.stamps("firmware_emu", "command_age")
+    at_motors = stats.stamps("emu", "command_age")
     cmd = rec[keys["cmd"]]
     out = [
         Loss(f"{keys['cmd']} control -> recorder", "control's command_age stamps matched to the MCAP's", len(sent),
@@ -561,7 +541,7 @@ def loss_figures(stats: Stats, paths: list[Path], t0: float, t1: float, diag_end
     lo, hi = t0 + EDGE_S, t1 - EDGE_S
     out.append(Loss(f"{keys['cmd']} control periods", "20 ms phase-lock periods of the window holding a recorded "
                     "command", *periods_held(cmd, CONTROL_PERIOD_NS, lo, hi), True))
-    bridge, emu = diag_end.get("bridge", {}), diag_end.get("firmware_emu", {})
+    bridge, emu = diag_end.get("bridge", {}), diag_end.get("emu", {})
     tx, rx = int(bridge.get("tx_frames", 0)), int(emu.get("rx_frames", 0))
     out.append(Loss("CAN bridge -> firmware_emu, whole run", "the bridge's tx_frames against the emulator's rx_frames, "
                     "final diagnostics; bring-up frames sent before the emulator's bus subscription reached the bridge "
@@ -733,7 +713,7 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
             shutil.copytree(run_dir, keep / "run", ignore=shutil.ignore_patterns("*.mcap", "*.rrd"))
             (keep / "run" / "logs" / "launcher.log").write_text("".join(run.lines))
     procs: dict[str, ProcessFigures] = {}
-    expected = [n for n in NAMES.values() if viewer != "off" or n != "viewer"]
+    expected = [n for n in NAMES.values() if viewer != "off" or n != "view"]
     for name in expected:
         if name not in first:
             continue
@@ -851,7 +831,7 @@ def to_json(f: Figures, failures: list[str]) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bench soak", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m bench soak", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=DEFAULT_DURATION, metavar="S",
                         help=f"seconds of the measuring window, after the warm-up (default {DEFAULT_DURATION:.0f})")

@@ -1,17 +1,8 @@
 """Catching up with the bus: which queued CAN frames are still worth decoding when the bridge has fallen behind.
 
-Every frame the bridge decodes carries absolute state: Get_Encoder_Estimates a position and velocity, Get_Encoder_Count
-a count, Heartbeat the axis state and its latched errors. Of several queued frames with one arbitration id the newest
-therefore supersedes the older ones; dropping those loses time resolution, not distance (odometry integrates count
-differences, spec notes 11.7). A bridge that decodes a backlog frame by frame at less than the arrival rate never
-catches up: in an overloaded VM it acted on heartbeats and encoder counts 25 s old. Shedding the superseded frames of
-each drained batch bounds how far behind it can be.
-
-"Behind" is judged on the frame's own receive stamp against the wall clock. Only stamps on the wall clock count:
-SocketCAN, the Zenoh virtual bus and python-can's virtual bus stamp frames so; interfaces that stamp in seconds since
-the adapter started give an implausible lag, and those frames are never shed.
-
-Pure: time is passed in; nothing here touches a bus or a clock.
+Every decoded frame carries absolute state, so of several queued frames with one id the newest supersedes the rest;
+shedding those bounds how far behind the bridge can be. Pure: time is passed in.
+Details: docs/can-bridge.md#backlog
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
 """Health of the CAN link as the bridge sees it (pure: time is passed in, nothing here touches a bus or a clock).
 
-A link is faulted from the first failed send or receive (an interface taken down, a cable pulled: SocketCAN says
-ENETDOWN on both) or when no frame at all has arrived for `silence_timeout` while frames used to arrive (motor
-controllers powered off, a bus-off). It is healthy again at the first frame received after that: frames coming in is
-what proves the controllers can be heard. A frame sent before the fault began (still queued in the socket when the link
-went down) proves nothing, so frames carry their own stamp, compared with the wall-clock stamp of the fault. Each change
-is reported once, so the bridge logs a fault once and not at the command rate. Silence counts only over time the
-monitor was running: a gap between two checks longer than the timeout is the bridge itself not running (stopped,
-starved), not the bus going quiet, and is left out.
+Faulted from a failed send or receive, or a silence while frames used to arrive; healthy again at the first frame
+received after the fault began. Each change is reported once.
+Details: docs/can-bridge.md#bus_health
 """
 
 from __future__ import annotations

@@ -1,24 +1,8 @@
 """The bridge's core: decoding the two ODrive axes' frames, forwarding wheel commands, and arming (pure).
 
-Frames, commands and time go in; the messages to publish, the frames to send and the lines to log come out. The shell
-(`bridge.node`) owns the bus, Zenoh and the threads, and calls this under one lock.
-
-- Frames: Get_Encoder_Count pairs (left, right) become `Ticks`, Get_Encoder_Estimates pairs `WheelState` (units by
-  `bridge.wheel_state`), each Heartbeat an `AxisStatus`. A count faster than the wheel can turn (a controller reboot
-  restarts its counts at 0) is re-based (`bridge.count_guard`), so odometry never integrates it as motion. A batch
-  whose first frame is older than bridge.max_frame_lag (a bridge behind the bus) is shed to the newest frame of
-  each id (`bridge.backlog`).
-- Commands: a wheel command (left, right [rad/s]) is validated, clamped to robot.max_wheel_speed and sent at once as
-  one Set_Input_Vel per axis, stamped with the command's stamp (the encoder sample it was computed from). Once it is
-  older than bridge.command_timeout, zeros go out at bridge.command_rate_hz instead (`due`).
-- Both wheels or neither: while an armed axis reports an error or leaves CLOSED_LOOP_CONTROL (a watchdog trip, an
-  estop, any fault), both axes are commanded zero (a differential drive must never drive one wheel alone): a stall,
-  counted and reported until both are back.
-- Re-arming (bridge.rearm): "watchdog" re-arms an axis whose only error is the watchdog expiry, once fresh commands
-  flow again and the bus is healthy, for up to bridge.startup_timeout; "never" leaves it disarmed (a real robot:
-  someone looks first, then restarts the bridge). An axis with any other error (an estop) is never cleared by the
-  bridge: it stays down until someone sends Clear_Errors, and is then re-armed as after a watchdog trip.
-  A bus fault (`bridge.bus_health`) is one cause of such trips.
+Frames, commands and time go in; the messages to publish, the frames to send and the lines to log come out. Both
+wheels or neither: an axis that drops out stalls both. The shell (`bridge.node`) calls this under one lock.
+Details: docs/can-bridge.md#core
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """Encoder count continuity of one axis (pure): a count the wheel cannot have reached is re-based, not forwarded.
 
-An ODrive's Shadow_Count restarts at 0 when the controller reboots (a Reboot command, a brown-out), and a corrupted
-frame can carry any value. Forwarded as is, localization would integrate the jump as motion: metres in one tick.
-The guard keeps the published count continuous. Between two counts stamped dt apart the shaft can turn at most
-`max_counts_per_s` dt + `slack` counts (the int32 difference, across wrap-around: stack.core.odometry.tick_delta). A
-larger step is a discontinuity: the published count then moves by the previous interval's step scaled to dt (the
-wheel's speed held over the interval it happened in; the motion during it is not on the encoder any more), and every
-later count follows the new raw counts from there.
+A controller reboot restarts Shadow_Count at 0 and a corrupted frame can carry any value; the guard keeps the
+published count continuous, so localization never integrates such a jump as motion.
+Details: docs/can-bridge.md#count_guard
 """
 
 from __future__ import annotations

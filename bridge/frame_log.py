@@ -1,10 +1,8 @@
 """The raw frames the bridge receives and sends, in a CAN tools' log file (besides can/rx and can/tx in the MCAP).
 
-python-can's writers do the formats, chosen by the file's suffix (`can.Logger`): `.log` is a candump log
-(`candump -L` format, which `canplayer -I` replays), `.asc` Vector ASCII and `.blf` Vector binary logging format
-(CANalyzer, CANoe, asammdf, python-can's `can.LogReader`); `.csv` and `.trc` work too. Received frames are marked
-Rx, sent ones Tx, each on the configured channel name. Writing never stops the bridge: the first failure is
-logged, counted, and the log is closed.
+python-can's writers do the format, chosen by the file's suffix (candump .log, .asc, .blf, .csv, .trc); writing never
+stops the bridge.
+Details: docs/can-bridge.md#frame_log
 """
 
 from __future__ import annotations

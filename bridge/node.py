@@ -1,34 +1,8 @@
 """Bridge process: ODrive CAN Simple on the CAN bus <-> ROS 2 messages on Zenoh; the shell around `bridge.core`.
 
-From the bus: per-wheel JointState (rad, rad/s) from Get_Encoder_Estimates, raw WheelTicks from Get_Encoder_Count,
-motor status (DiagnosticArray, the heartbeats of one read of the bus together) from each Heartbeat, and every raw frame
-(can/rx, one CanFrameArray every bridge.mirror_period). To the bus: each `wheels/cmd` as it arrives, one Set_Input_Vel
-per axis (zeros at bridge.command_rate_hz once the newest command is older than bridge.command_timeout), every frame
-also on can/tx. On start it brings both axes to
-velocity control and CLOSED_LOOP_CONTROL and exits non-zero, naming the axis and its errors, if they do not come up.
-On stop it commands zero and puts both axes in IDLE.
-
-Threads: the main thread waits on the bus and handles what arrives in one go (read: every queued frame; publish:
-ticks first, they are the measurement the loop waits for), and does what the clock calls for (stale zeros,
-re-arming, bus-silence checks, the mirror, diagnostics). Wheel commands are forwarded on Zenoh's receive thread, the
-moment they arrive. Both share the core under one lock. On the Zenoh virtual bus, once both axes are up, the frames
-are handled on Zenoh's receive thread too, as they arrive (`set_frames_handler`): one thread hand-off fewer per
-message, which a saturated bus needs (9,000 frames/s at 80 % of a core, against 8,100 frames/s falling behind at
-125 % through the main thread). Not during the bring-up: publishing from that thread while the peers are still
-meshing stalled it for 0.1-0.5 s, and the axes' watchdogs expired in 5 of 8 starts (0 of 15 with the handler set
-once up, 0 of 3 runs with recorders joining mid-run).
-
-When an axis drops out (watchdog expiry, estop, any error) both wheels are commanded zero and the stall is reported on
-diagnostics (level ERROR) until both axes are back; bridge.rearm says whether a watchdog-only trip is re-armed once
-fresh commands flow ("watchdog") or never. A bus fault (the interface going down, failed sends or receives, or
-silence for bridge.bus_silence_timeout; `bridge.bus_health`) is logged once, counted (`bus_faults`) and reported at once
-(level ERROR, "CAN bus fault: ..."); the bridge keeps running and retrying. With bridge.can_log set, every raw frame is
-also written in a CAN tools' format (candump .log, .asc, .blf; `bridge.frame_log`).
-
-A bridge that has fallen behind the bus (a received frame older than bridge.max_frame_lag: an overloaded computer)
-decodes only the newest frame of each id of what is queued (`bridge.backlog`): the superseded ones are counted
-(`shed_frames`), written to the CAN log, not decoded and not published on can/rx. Falling behind and catching up are
-logged once each.
+Publishes wheel state, ticks, motor status and the raw frames, forwards `wheels/cmd` as Set_Input_Vel, arms both axes
+on start (exiting non-zero if they do not come up) and idles them on stop; owns the bus, Zenoh and the threads.
+Details: docs/can-bridge.md#node
 """
 
 from __future__ import annotations

@@ -1,32 +1,8 @@
 """The ODrive axis state machine and velocity controller of one CAN node (pure, deterministic, sim time passed in).
 
-Owns: axis state (IDLE 1 / CLOSED_LOOP_CONTROL 8), axis_error (u32 flags, protocol.AxisError), control and input mode,
-input_vel [motor turns/s], the velocity setpoint, the limits, the watchdog and the velocity PI integrator.
-
-Behaviour (spec notes, ODrive CAN Simple 0.5.x subset), with the choices this emulator makes:
-- Set_Axis_State 8 enters CLOSED_LOOP_CONTROL: resets the PI integrator and the velocity setpoint (ODrive's
-  Controller::reset) and feeds the watchdog. If axis_error is nonzero the axis stays IDLE and INVALID_STATE is added:
-  the request is refused visibly (the host sees it in the next heartbeat) rather than silently, and Clear_Errors is
-  needed first. Requesting 8 while already in closed loop is a no-op.
-- Set_Axis_State 1 goes IDLE. 0 (UNDEFINED) means "no request" and is ignored. Any other state (calibration, ...) is not
-  emulated: INVALID_STATE is set and the axis goes IDLE, as the firmware does for a state it cannot enter.
-- Set_Controller_Mode: only VELOCITY_CONTROL with PASSTHROUGH or VEL_RAMP is accepted; anything else is rejected as a
-  whole (counted, state unchanged).
-- Set_Input_Vel stores input_vel and torque feed-forward and feeds the watchdog. NaN/inf, |input_vel| > 1000 turns/s
-  or |torque_ff| > 100 Nm are rejected and counted, and do not feed the watchdog (a garbled command must not keep a
-  runaway axis alive). Values within the bound but above vel_limit are accepted and clamped to vel_limit.
-  Only Set_Input_Vel feeds the watchdog (the real firmware feeds it on any CAN message to the axis; polling or RTR
-  traffic from a host whose control loop died must not keep the wheels turning).
-- Estop adds ESTOP_REQUESTED and goes IDLE. Clear_Errors clears axis_error, state unchanged (an axis with errors is
-  always IDLE, so it stays IDLE until re-armed). Set_Limits sets vel_limit [turns/s] and current_limit [A] (both must be
-  finite and > 0).
-- In CLOSED_LOOP_CONTROL, when the watchdog expires (no feed for more than watchdog_timeout of sim time), the axis adds
-  WATCHDOG_TIMER_EXPIRED and goes IDLE. With emulator.enable_watchdog = false (an ODrive whose
-  axis.config.enable_watchdog is off) it never expires: the axis holds its last command for as long as nobody sends.
-- Going IDLE for any reason zeroes input_vel and the setpoint, so a re-armed axis never resumes a stale command.
-- Velocity setpoint per step: PASSTHROUGH sp = input_vel; VEL_RAMP sp moves towards input_vel by at most
-  vel_ramp_rate dt; then clamp to +-vel_limit. Current I = PI(2 pi (sp - vel_estimate)) + torque_ff / Kt, clamped to
-  +-current_limit (motor.VelocityPI); I = 0 when IDLE.
+Owns axis state (IDLE 1 / CLOSED_LOOP_CONTROL 8), axis_error, control and input mode, input_vel [motor turns/s], the
+velocity setpoint, the limits, the watchdog and the velocity PI integrator; bad commands are refused visibly, counted.
+Details: docs/emulator.md#axis
 """
 
 from __future__ import annotations

@@ -1,17 +1,8 @@
 """Incremental encoder of one motor and the ODrive-style PLL that estimates its position and speed (pure).
 
-Owns the integer count of the encoder and the PLL state. Equations:
-- counts = floor(theta / (2 pi) * CPR) - counts_at_power_on, kept as an unbounded Python int (exact forever).
-- Shadow_Count is that count as the firmware's int32 register, wrapping modulo 2^32 into [-2^31, 2^31).
-- Count_In_CPR = counts mod CPR, in [0, CPR).
-- PLL (ODrive encoder.cpp), on counts, with pll_kp = 2 bandwidth and pll_ki = pll_kp^2 / 4 (critically damped):
-    pos += h vel;  delta = counts - floor(pos);  pos += h pll_kp delta;  vel += h pll_ki delta;
-    vel snaps to 0 when |vel| < h pll_ki / 2.
-  Pos_Estimate = pos / CPR [turns], Vel_Estimate = vel / CPR [turns/s].
-- The discrete PLL is only stable for pll_kp h < ~1.66 (ODrive itself refuses pll_kp h >= 1). ODrive runs it at 8 kHz;
-  here it is sub-stepped inside each control step so that pll_kp h <= 0.5, with the shaft angle interpolated linearly
-  across the step (at 1 kHz and the default 1000 rad/s bandwidth: 4 sub-steps). The configured bandwidth is honoured.
-The PLL runs on the unwrapped count, so the int32 wrap of Shadow_Count never disturbs the estimates.
+Owns the unbounded integer count (Shadow_Count is its int32 wrap) and the PLL state, sub-stepped so that the discrete
+PLL stays stable at the configured bandwidth.
+Details: docs/emulator.md#encoder
 """
 
 from __future__ import annotations

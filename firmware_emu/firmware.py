@@ -1,22 +1,8 @@
 """The two-axis ODrive controller as a pure object: CAN frames in, CAN frames out, physics advanced in fixed steps.
 
-Owns one `Drive` per wheel (axis state machine + motor + encoder), the vehicle plant, the cyclic transmit schedules and
-the counters. Frames are decoded and encoded through trundle.odrive.protocol (the DBC); this module never touches a
-bus, a clock or the network: the caller passes sim time `now` and the step dt.
-
-Per step (fixed dt), for each axis: axis.update (watchdog, setpoint, PI on the PLL speed) -> current; motor.step ->
-shaft angle; encoder.update -> counts and PLL estimates. Then the plant integrates the pose from the shaft increments
-through (11.14), and the cyclic frames due at this sim time are emitted:
-- Heartbeat every heartbeat_period, Get_Encoder_Estimates and Get_Encoder_Count every encoder_period, per axis.
-  Schedules sit on a fixed grid k * period of sim time (no drift); `now` is the sim time reached by the step.
-  `integrate` runs the steps between output instants without looking at the schedules (the process integrates ten
-  steps per wake-up at the default rates); the cyclic frames are packed by the DBC's compiled layouts, and each
-  distinct heartbeat is encoded once.
-RTR requests for Heartbeat, Get_Encoder_Estimates, Get_Encoder_Count and Get_Bus_Voltage_Current are answered at once.
-Bus current is the motors' electrical power over the bus voltage, I_bus = sum(Kt I omega) / V_bus (no copper losses).
-Reboot is a board command (as on a real ODrive): both axes return to the power-on state and both encoders restart at 0.
-Frames for other node ids are ignored; malformed or unexpected frames never raise, they are counted and reported as
-events, which the process shell logs.
+Owns one `Drive` per wheel (axis + motor + encoder), the vehicle plant (11.14), the cyclic transmit schedules and the
+counters; frames go through trundle.odrive.protocol (the DBC), and the caller passes sim time `now` and the step dt.
+Details: docs/emulator.md#firmware
 """
 
 from __future__ import annotations

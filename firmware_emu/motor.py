@@ -1,22 +1,8 @@
 """One wheel's DC motor and drive train, and the velocity PI loop that drives it (pure, deterministic).
 
-Owns the mechanical state of one motor shaft, speed omega [rad/s] and angle theta [rad], and the state of the velocity
-PI controller (its integrator [A]). Nothing here reads a clock or does I/O; time steps are passed in.
-
-Equations:
-- Effective inertia at the motor shaft (half the robot mass rides on each wheel, reflected through gear ratio N):
-  J_eff = J_rotor + (m / 2) r^2 / N^2.
-- Shaft dynamics: J_eff domega/dt = Kt I - b omega - tau_c sgn(omega), with Coulomb friction set-valued at omega = 0
-  (|tau_f| <= tau_c: the shaft sticks while |Kt I| <= tau_c and breaks away above it).
-- Integration at fixed dt, semi-implicit Euler: the viscous term is implicit,
-  omega_free = (omega_k + dt Kt I / J) / (1 + dt b / J); Coulomb friction is applied as the impulse dt tau_c / J,
-  projected so it can stop the shaft but never reverse it (time-stepping friction, as in Stewart-Trinkle/Karnopp):
-  omega_k+1 = 0 if |omega_free| <= dt tau_c / J, else omega_free - sgn(omega_free) dt tau_c / J.
-  Then theta_k+1 = theta_k + dt omega_k+1. A stopped motor is exactly 0 rad/s: no chatter around zero.
-- Velocity PI (ODrive's velocity loop, gains in A/(rad/s) and A/rad):
-  I_unsat = Kp e + integrator + I_ff, e = omega_sp - omega_est; I = clamp(I_unsat, -I_max, I_max).
-  Anti-windup by conditional integration: the integrator only integrates Ki e dt when the output is not saturated or
-  the error pulls it out of saturation, and is itself kept within +-I_max.
+Owns one shaft's speed omega [rad/s] and angle theta [rad] (semi-implicit Euler, time-stepping Coulomb friction) and
+the velocity PI integrator [A] (anti-windup by conditional integration); time steps are passed in.
+Details: docs/emulator.md#motor
 """
 
 from __future__ import annotations

@@ -1,22 +1,8 @@
 """`trundle emu`: the process shell around the pure Firmware: CAN bus in and out, ground truth out.
 
-The physics runs on a fixed 1 ms grid (emulator.rate_hz) but the process wakes only when something happens: at each
-output instant (a cyclic frame or a ground-truth sample is due) and when a frame arrives. On waking it integrates
-every step up to that instant in one go, so no step is ever dropped and sim time stays locked to wall time:
-sim time is steps * dt and the stamps are wall0 + sim time, wall0 being the wall clock at sim time 0.
-
-- An output instant t_k: the process sleeps to t_k (handling the frames that arrive meanwhile), integrates to t_k
-  and sends every frame of that instant in one bus message, each stamped with t_k, the instant it describes. They
-  leave as late as the steps take to integrate (10 at the default rates, about 0.1 ms): waking one step early to
-  integrate first would cost a second wake-up per output, 100 a second.
-- A received frame is applied on the grid at its arrival: at the first step instant at or after the moment it was
-  taken off the bus, i.e. it acts from the next step on (commands arriving in (t_{j-1}, t_j] drive step j+1).
-  RTR requests are answered at once.
-
-Latency it reports (`trundle.latency`, in diagnostics and on `<namespace>/_stats/firmware_emu`): `output_lateness`,
-how late each output left against its instant, and `command_age`, each Set_Input_Vel's arrival against its stamp.
-On the Zenoh virtual bus a command carries the stamp of the encoder sample it was computed from, so that is the
-whole loop's sensing-to-actuation latency, matched causally; on a kernel CAN bus the stamp is the reception time.
+Wakes at each output instant and frame arrival and integrates the fixed 1 ms physics grid up to it, so no step is
+dropped and sim time stays locked to wall time; reports output lateness and command age (`trundle.latency`).
+Details: docs/emulator.md#node
 """
 
 from __future__ import annotations
@@ -37,9 +23,9 @@ from trundle.fast_cdr import OdometryCdr
 from trundle.log_budget import LogBudget
 from trundle.odrive import protocol
 
-log = logging.getLogger("firmware_emu")
+log = logging.getLogger("emu")
 
-NAME = "firmware_emu"
+NAME = "emu"
 MAX_CATCHUP_STEPS = 5_000  # steps integrated at once at most (5 s at 1 kHz); more only after a suspended process
 STEP_EPS = 1e-6  # [steps] tolerance of the step-grid comparisons (float rounding of t / dt)
 LOG_BUDGET_PER_S = 20  # event and error log lines per second before suppression

@@ -1,15 +1,8 @@
 """The vehicle plant (pure): ground-truth pose and twist of the unicycle driven by the two wheels.
 
-Owns the ground-truth pose (x, y, theta) in frame world and the last body twist (v, omega). Equations:
-- Wheel rotation from the motor through the mount direction and gear ratio N: dphi = direction dtheta_motor / N.
-- Differential drive (11.14): v = r (omega_R + omega_L) / 2, omega = r (omega_R - omega_L) / d.
-- Pose per step: the unicycle (11.13) integrated in closed form for wheel speeds constant over the step (the motor
-  model's semi-implicit step holds each shaft speed constant across it), from ds = r (dphi_R + dphi_L) / 2 and
-  dtheta = r (dphi_R - dphi_L) / d: x += (ds / dtheta)(sin(theta + dtheta) - sin(theta)),
-  y -= (ds / dtheta)(cos(theta + dtheta) - cos(theta)); a straight step (|dtheta| < 1e-6) moves along the mid heading.
-The integrator is written here on purpose, not taken from the stack's odometry: a sign or scale error shared by both
-would cancel out in every odometry-against-ground-truth check. The wheels roll without slip; the robot's mass is in
-each motor's effective inertia (motor.effective_inertia).
+Owns the ground-truth pose (x, y, theta) in frame world and the last body twist (v, omega): (11.14), and the unicycle
+(11.13) integrated in closed form per step, written apart from the stack's odometry on purpose.
+Details: docs/emulator.md#plant
 """
 
 from __future__ import annotations

@@ -1,27 +1,8 @@
 """Control process: the configured controller of section 11.6; tracks the reference or regulates to the goal.
 
-The measurement drives it: each odometry message is handled when it arrives, on Zenoh's receive thread, and the first
-one of each control period in message time (`trundle.rate.PhaseLock`, control.rate_hz = 50 Hz: every other encoder
-sample) is computed on and answered at once, wheel command first. So the rate is fixed by the stamps and
-phase-locked to the encoder stream, and a tick adds only its own compute and one hop. The clock only guards: when no
-odometry has come for control.stale_periods periods, the main thread sends zero commands at the control rate.
-
-`control.controller` picks one of `stack.core.controllers.CONTROLLERS` (gains from `control.params.<controller>`,
-merged over the chapter's). Tracking controllers (approx_linearization, nonlinear, io_linearization) follow the whole
-trajectory served on `planning/trajectory` (asked for by a query while none has come: a late start), sampled at each
-tick's odometry stamp, as ros2_control's trajectory controller samples its trajectory at each update; the sample
-tracked goes out on `control/reference`. Regulation controllers (cartesian, posture) drive to the goal served on
-`planning/goal`. Either way the tick needs nothing from planning in real time.
-
-Publishes the wheel speed command (`wheels/cmd`, sensor_msgs/JointState velocity[] in rad/s) through the inverse of
-(11.14), saturated by one common scale so the curvature is kept (`stack.core.speed_limiter`), the body twist
-(`cmd_vel`, geometry_msgs/TwistStamped) and control/status. Commands zero when it has nothing to act on (no goal, no
-trajectory), when a regulator's goal is reached, when odometry goes stale (none for `control.stale_periods` periods,
-or stamped more than `control.max_odometry_age` ago by the wall clock: the measurement path is behind), and when
-the approximate linearization refuses a non-persistent reference (|v_d| < v_bar, (11.69)); each such event is logged
-once and counted. After its end a trajectory holds its last pose at rest. Outputs carry the stamp of the odometry
-they used, and control/status names the stamps of the odometry, trajectory and goal each tick acted on. The tick
-itself is `ControlCore.step`, which `trundle resim` re-runs on a log.
+Computes on the first odometry of each control period (phase-locked to the encoder stream) and answers at once: the
+wheel command by the inverse of (11.14), speed-limited; zero when there is nothing to act on or (11.69) is not met.
+Details: docs/runtime.md#control
 """
 
 from __future__ import annotations
@@ -115,7 +96,7 @@ class Output(NamedTuple):
 
 class ControlCore:
     """One control tick as a function of its inputs (`Tick`), with the state that carries over between ticks (the
-    goal being regulated to, arrival, the last state for logging once). Deterministic: `tools.resim` runs it on a
+    goal being regulated to, arrival, the last state for logging once). Deterministic: `tools.logs.resim` runs it on a
     log's recorded ticks and gets the recorded commands back bit for bit."""
 
     def __init__(self, cfg: Config, counters: Any) -> None:

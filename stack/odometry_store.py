@@ -1,11 +1,8 @@
 """The newest odometry state (`stack.core.odometry.OdometryState`) in a small memory-mapped file.
 
-A restarted localization reads it and goes on in the same odom frame: the pose it had, and the counts it had
-integrated up to, so the first ticks after the restart integrate the wheels' rotation over the gap (the counts are
-absolute). A fresh one would start a new frame at localization.initial_pose, and a goal or trajectory planned in the
-old frame would be driven to in the wrong place. Written after every ticks message: two slots, each with its sequence
-number at both ends, so a process killed mid-write leaves the other slot whole. The page cache keeps what a killed
-process wrote (a power cut is another matter: this is for process restarts).
+A restarted localization reads it and goes on in the same odom frame; two sequence-numbered slots, so a process
+killed mid-write leaves the other slot whole.
+Details: docs/runtime.md#odometry_store
 """
 
 from __future__ import annotations

@@ -1,25 +1,8 @@
 """Planning process: a goal in, a planned path and the trajectory to track out (section 11.5).
 
-Goals come on `goal_pose` (geometry_msgs/PoseStamped, frame odom) and are planned with the configured planner
-(`planning.planner`, with `planning.params.<planner>`); or as a Zenoh query on `planning/plan` whose payload is the
-goal and whose selector parameters choose the planner and its parameters
-(`planning/plan?planner=reeds_shepp;v_max=0.4`); the query is answered with the nav_msgs/Path, or an error reply that
-says what is wrong. A whole trajectory can also be sent on `reference_path` (nav_msgs/Path, each pose stamped with its
-time on the trajectory; v_d and w_d follow by finite differences, `Trajectory.from_poses`). With `planning.planner =
-"none"` a goal is served as it is, for the regulation controllers, with no path. Whatever is adopted starts at the
-newest odometry stamp (asked of localization by a query on `odom` when a request comes) and becomes the one served:
-
-- `planning/trajectory` (trundle_msgs/Trajectory: every sample, with v_d and w_d, from t0 = its header stamp) when
-  adopted, and as the answer to a query on its key. A tracking controller samples it at each odometry stamp itself,
-  so nothing of planning is on the real-time path (and planning may run on another host);
-- `planning/goal` and `planning/path` (header stamped with t0, each pose with t0 + its time on the trajectory; at
-  most PATH_POSES poses, evenly decimated, as the picture of the plan) when adopted, then again at
-  `planning.rate_hz` (1 Hz) for late joiners.
-
-`PlanningCore` is all of that as a function of the messages; the shell plans on its main thread (a plan can take
-seconds, which must not hold up Zenoh's receive threads), queries included. An infeasible request (bounds that cannot
-be met, degenerate geometry, unknown planner) is logged and counted, never fatal. The thin shell over
-`stack.core.planners`.
+Plans each goal (on `goal_pose`, or a query on `planning/plan`) with the configured planner on its main thread and
+serves the adopted trajectory, goal and path; nothing of planning is on the real-time path.
+Details: docs/runtime.md#planning
 """
 
 from __future__ import annotations

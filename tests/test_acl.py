@@ -12,8 +12,8 @@ import pytest
 import zenoh
 
 from tests.support.procs import free_port
-from tools import certs
-from tools.router import router_config
+from tools.runtime import certs
+from tools.runtime.router import router_config
 from trundle import acl, topics
 from trundle.config import ConfigError, RouterConfig, load_config
 from trundle.transport import zenoh_config
@@ -29,7 +29,7 @@ def test_every_topic_has_an_owner_and_commands_belong_to_control_goals_to_the_ba
     assert "r1/wheels/cmd" in keys["control"] and not [p for p in keys if p != "control" and "r1/wheels/cmd" in keys[p]]
     assert {"r1/wheels/state", "r1/wheels/ticks"} <= keys["bridge"]
     assert not [p for p in keys if p != "bridge" and keys[p] & {"r1/wheels/state", "r1/wheels/ticks"}]
-    assert "r1/odom" in keys["localization"] and keys["firmware_emu"] == {"sim/r1/ground_truth", "r1/diagnostics"}
+    assert "r1/odom" in keys["localization"] and keys["emu"] == {"sim/r1/ground_truth", "r1/diagnostics"}
     assert keys["launcher"] == {"r1/diagnostics"}  # the robot's launcher publishes nothing else
     robot = set().union(*keys.values())
     assert {"r1/goal_pose", "r1/reference_path", "r1/planning/goal", "r1/planning/trajectory",

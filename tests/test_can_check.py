@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from tests.support.procs import free_port
-from tools.can_check import Node, judge
+from tools.preflight.can_check import Node, judge
 from trundle.config import Config
 from trundle.odrive.protocol import AxisError, AxisState
 

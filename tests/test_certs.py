@@ -1,4 +1,4 @@
-"""`trundle certs` (tools.certs): a CA and role certificates that verify, and that Zenoh's mutual TLS accepts: a
+"""`trundle certs` (tools.runtime.certs): a CA and role certificates that verify, and that Zenoh's mutual TLS accepts: a
 client with a role certificate reaches another through a TLS router, a client with none cannot connect."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from tests.support.procs import free_port
-from tools import certs
-from tools.router import router_config
+from tools.runtime import certs
+from tools.runtime.router import router_config
 from trundle.transport import tls_config, zenoh_config
 
 WAIT_S = 20.0  # [s] for a subscription to reach a publisher through the router
@@ -32,7 +32,7 @@ def test_the_ca_signs_one_certificate_per_role_named_by_its_cn_with_private_keys
                        "--host", "base.local"]) == 0
     ca = cert(tmp_path / "ca.crt")
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
-    processes = [f"r1.{p}" for p in ("firmware_emu", "bridge", "localization", "control", "launcher")]
+    processes = [f"r1.{p}" for p in ("emu", "bridge", "localization", "control", "launcher")]
     assert sorted(f.stem for f in tmp_path.glob("*.crt")) == sorted(["ca", "router", "base", "laptop", *processes])
     for role in ("r1.control", "base", "laptop"):
         leaf = cert(tmp_path / f"{role}.crt")

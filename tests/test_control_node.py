@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import contextlib
 import math
-import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -27,96 +25,18 @@ from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, Twist2D
 from stack.core.reference import RefSample
 from stack.core.speed_limiter import SpeedLimits, limit
+from tests.support.nodes import NS, Stream, launched, stamp_key
 from tests.support.procs import free_port
 from trundle import msgs, topics
-from trundle.config import ControlConfig, RobotConfig, ZenohConfig
-from trundle.transport import Counter, Publisher, alive_key, encoding_for, open_session, subscribe
+from trundle.config import ControlConfig, RobotConfig
+from trundle.transport import Publisher, encoding_for
 
 pytestmark = pytest.mark.e2e
-NS = "robot"
 ROBOT = RobotConfig()
 DRIVE = DiffDrive(ROBOT.wheel_radius, ROBOT.wheel_separation)
 CONTROL = ControlConfig()
 TEST_STALE_PERIODS = 25  # 0.5 s at 50 Hz (see the `control` fixture)
 LIMITS = SpeedLimits(ROBOT.max_linear_speed, ROBOT.max_angular_speed, ROBOT.max_wheel_speed)
-
-
-class Stream:
-    """Every message of one topic, in arrival order; `wait_for` blocks until one matches (or a deadline)."""
-
-    def __init__(self, session: Any, topic: topics.Topic) -> None:
-        self.items: list[Any] = []
-        self.cond = threading.Condition()
-        self.sub = subscribe(session, topics.robot_key(NS, topic), topic.type, self._on, Counter())
-
-    def _on(self, msg: Any) -> None:
-        with self.cond:
-            self.items.append(msg)
-            self.cond.notify_all()
-
-    def count(self) -> int:
-        with self.cond:
-            return len(self.items)
-
-    def snapshot(self, start: int = 0) -> list[Any]:
-        with self.cond:
-            return list(self.items[start:])
-
-    def wait_index(self, pred: Callable[[Any], bool], timeout: float = 30.0, start: int = 0) -> int | None:
-        """The index of the first message from `start` on that satisfies `pred`, or None at the deadline."""
-        deadline = time.monotonic() + timeout
-        i = start
-        with self.cond:
-            while True:
-                while i < len(self.items):
-                    if pred(self.items[i]):
-                        return i
-                    i += 1
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self.cond.wait(remaining)
-
-    def wait_for(self, pred: Callable[[Any], bool], timeout: float = 30.0, start: int = 0) -> Any:
-        """The first message from index `start` on that satisfies `pred`, or None at the deadline."""
-        i = self.wait_index(pred, timeout, start)
-        return None if i is None else self.snapshot(i)[0]
-
-    def wait_count(self, n: int, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        with self.cond:
-            return self.cond.wait_for(lambda: len(self.items) >= n, max(0.0, deadline - time.monotonic()))
-
-    def close(self) -> None:
-        self.sub.undeclare()
-
-
-@contextlib.contextmanager
-def launched(component: str, log_file: Path, *overrides: str) -> Iterator[Any]:
-    """`trundle <component>` on a free endpoint, ready (liveliness token seen); SIGINT at the end must exit 0."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(ZenohConfig(endpoint=endpoint))
-    cmd = [sys.executable, "-m", "trundle", component, "--zenoh", endpoint]
-    for override in overrides:
-        cmd += ["--set", override]
-    with open(log_file, "w") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True)
-    ready = threading.Event()
-    token_sub = session.liveliness().declare_subscriber(alive_key(NS, component), lambda _s: ready.set(),
-                                                        history=True)
-    try:
-        assert ready.wait(60), f"{component} did not announce itself:\n{log_file.read_text()}"
-        yield session
-    finally:
-        token_sub.undeclare()
-        proc.send_signal(signal.SIGINT)
-        try:
-            code = proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            code = proc.wait(timeout=10)
-        session.close()
-        assert code == 0, f"{component} exited {code}:\n{log_file.read_text()}"
 
 
 class Feeder:
@@ -204,11 +124,6 @@ def control(tmp_path):
             return rig
 
         yield start
-
-
-def stamp_key(m: Any) -> tuple[int, int]:
-    s = m if hasattr(m, "nanosec") else m.header.stamp
-    return int(s.sec), int(s.nanosec)
 
 
 def since(t: float, horizon: float = 100.0) -> Callable[[Any], bool]:

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 
 from tests.support.logs import read_mcap
 from tests.support.procs import free_port, processes_mentioning
-from tools import viewer
+from tools.runtime import viewer
 from trundle import topics
 
 pytestmark = pytest.mark.e2e
@@ -128,7 +128,7 @@ def test_mcap_metadata_records_revision_host_and_every_components_config(run_res
         metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
     assert metadata["trundle"]["git_revision"] and metadata["trundle"]["host"] and metadata["trundle"]["start_time"]
     launched = json.loads((run_dirs[0] / "config.json").read_text())
-    for name in ("firmware_emu", "bridge", "localization", "planning", "control", "viewer", "recorder"):
+    for name in ("emu", "bridge", "localization", "planning", "control", "view", "record"):
         assert json.loads(metadata[f"config/{name}"]["config"]) == launched, name  # what each process ran with
 
 

@@ -28,58 +28,15 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from tests.test_e2e_stall import Run, running, speeds
-from tools import viewer
-from tools.log_cli import recover
+from tests.support.stack_run import CFG, FAR, Commands, Run, running, speeds, wait_for
+from tools.logs.log_cli import recover
+from tools.runtime import viewer
 from trundle import topics
-from trundle.canbus import wire
-from trundle.config import Config
 from trundle.fast_cdr import joint_command
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd
 
 pytestmark = pytest.mark.e2e
-FAR = (5.0, 0.0, 0.0)  # [m, m, rad]: about 12 s of driving, room for three faults
-CFG = Config()
-
-
-class Commands:
-    """Control's wheel commands as they arrive (wall time), and every Set_Input_Vel the bridge sent (stamp, node,
-    turns/s) from the robot/can/tx mirror."""
-
-    def __init__(self, run: Run) -> None:
-        self.lock = threading.Lock()
-        self.control: list[float] = []
-        self.sent: list[tuple[float, int, float]] = []
-
-        def on_tx(sample: Any) -> None:
-            _stamp, _channel, frames = wire.decode(sample.payload.to_bytes())
-            with self.lock:
-                for f in frames:
-                    node, cmd = protocol.split_id(f.arbitration_id)
-                    if cmd == Cmd.SET_INPUT_VEL:
-                        vel = float(protocol.decode(f.arbitration_id, f.data).signals["Input_Vel"])
-                        self.sent.append((f.stamp, node, vel))
-
-        def on_cmd(_sample: Any) -> None:
-            with self.lock:
-                self.control.append(time.time())
-
-        self.subs = [run.session.declare_subscriber(topics.robot_key("robot", topics.CAN_TX), on_tx),
-                     run.session.declare_subscriber(topics.robot_key("robot", topics.WHEEL_CMD), on_cmd)]
-
-    def zeroed_after(self, t: float) -> float | None:
-        """The stamp by which the bridge had commanded zero on both nodes, after wall time `t`."""
-        with self.lock:
-            first: dict[int, float] = {}
-            for stamp, node, vel in self.sent:
-                if stamp > t and vel == 0.0:
-                    first.setdefault(node, stamp)
-        return max(first.values()) if len(first) == 2 else None
-
-    def last_from_control(self) -> float:
-        with self.lock:
-            return self.control[-1]
 
 
 class Loop:
@@ -116,13 +73,6 @@ class Loop:
                 return None
             zero = next((at for at, is_zero in self.commands if at > last and is_zero), None)
         return None if zero is None else zero - last
-
-
-def wait_for(pred: Any, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.05)  # polling what the subscribers fill
 
 
 def test_control_planning_and_the_recorder_killed_are_restarted_and_the_goal_is_reached(tmp_path):

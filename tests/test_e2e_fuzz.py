@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from firmware_emu.axis import MAX_ABS_INPUT_VEL
-from tests.test_e2e_stall import running
+from tests.support.stack_run import running
 from trundle import msgs, topics
 from trundle.canbus import send_frames
 from trundle.config import Config
@@ -70,8 +70,8 @@ def shortfalls(seen: dict[str, dict[str, str]]) -> list[str]:
 
     wanted = [("bridge", ("other_frames",), 10_000), ("bridge", ("error_frames",), 1000),
               ("bridge", ("bad_frame", "rtr_frames"), 0),
-              ("firmware_emu", ("rx_frames",), FRAMES * 0.9), ("firmware_emu", ("ignored_other_node",), 10_000),
-              ("firmware_emu", ("bad_frames", "error_frames"), 1000),
+              ("emu", ("rx_frames",), FRAMES * 0.9), ("emu", ("ignored_other_node",), 10_000),
+              ("emu", ("bad_frames", "error_frames"), 1000),
               # each counted the garbage on the keys it subscribes to
               *((name, ("bad_payload",), 100) for name in ("bridge", "localization", "control", "planning"))]
     return [f"{name} {'+'.join(keys)} = {n(name, *keys)}, not > {least:g}" for name, keys, least in wanted
@@ -125,7 +125,7 @@ def test_random_frames_and_payloads_crash_nothing_are_counted_and_nothing_runs_a
     assert summary["restarts"] == {}, output[-4000:]  # no process died
     assert "Traceback" not in output
     assert shortfalls(seen) == []
-    bridge, emu = seen["bridge"], seen["firmware_emu"]
+    bridge, emu = seen["bridge"], seen["emu"]
     bad = {name: int(values.get("bad_payload", 0)) for name, values in seen.items()}
     with run.lock:
         wheel_bound = MAX_ABS_INPUT_VEL * 2 * math.pi / CFG.robot.gear_ratio * CFG.robot.wheel_radius  # [m/s]

@@ -20,8 +20,7 @@ import can
 import pytest
 
 from firmware_emu.motor import effective_inertia
-from tests.test_e2e_faults import CFG, FAR, Commands, wait_for
-from tests.test_e2e_stall import Run, running, speeds
+from tests.support.stack_run import CFG, FAR, Commands, Run, running, speeds, wait_for
 from trundle import topics
 from trundle.canbus import wire
 from trundle.odrive import protocol

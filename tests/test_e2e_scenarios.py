@@ -9,7 +9,7 @@ closed loop (`trundle report`'s eight, parking_behind_k5, reeds_shepp_v, square_
   tracked by input/output linearization with b = 0.2 m (Fig. 11.17, two laps);
 - parking by posture regulation from behind (Fig. 11.20).
 Each must meet the report's criterion, ending within 5 cm of the pure simulation (`stack.core.cases.simulate_case`),
-judged from the recorded MCAP. The eight and the posture parking logs are then re-simulated (`tools.resim`):
+judged from the recorded MCAP. The eight and the posture parking logs are then re-simulated (`tools.logs.resim`):
 localization and control re-run on their recorded inputs must give the recorded outputs bit for bit, and a
 calibration change must show in the diff where (11.14) says it does.
 
@@ -39,9 +39,9 @@ from mcap_ros2.decoder import DecoderFactory
 from bench.stack import hogs
 from stack.core.cases import CASES, DEFAULT_DRIVE, simulate_case
 from tests.support.procs import free_port, processes_mentioning
-from tools import resim
-from tools.mcap_log import read_metadata
-from tools.scenarios import load_run
+from tools.analysis.scenarios import load_run
+from tools.logs import resim
+from tools.logs.mcap_log import read_metadata
 from trundle import msgs
 
 pytestmark = pytest.mark.e2e
@@ -170,7 +170,7 @@ def test_parking_arrives_forward_within_1_cm_and_1_degree_after_one_inversion(pa
     assert np.count_nonzero(np.diff(np.sign(moving)) != 0) <= 1  # with at most one motion inversion (Fig. 11.20)
 
 
-# --- re-simulation on the recorded logs (tools.resim): the cores are deterministic and stamp-driven -----------------
+# --- re-simulation on the recorded logs (tools.logs.resim): the cores are deterministic and stamp-driven -----------
 
 @pytest.mark.parametrize("fixture, component", [("eight", "localization"), ("eight", "control"),
                                                 ("parking", "control")])

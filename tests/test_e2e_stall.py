@@ -17,15 +17,10 @@ friction), so ground truth shows a trip as a slowing robot, and a wheel held at 
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,109 +29,14 @@ import pytest
 from mcap.reader import make_reader
 
 from bench.stack import hogs
-from tests.support.procs import free_port, processes_mentioning
+from tests.support.stack_run import running, speeds
 from trundle import msgs, topics
-from trundle.config import Config, ZenohConfig
+from trundle.config import Config
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisState, Cmd
-from trundle.transport import Counter, open_session, subscribe
+from trundle.transport import Counter, subscribe
 
 pytestmark = pytest.mark.e2e
-GOAL = (2.5, 0.0, 0.0)  # [m, m, rad]: about 8 s of driving at the default speed bound
-
-
-class Run:
-    """`trundle run` to GOAL on a private endpoint, with a session on it that watches ground truth and diagnostics."""
-
-    def __init__(self, out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL,
-                 viewer: str = "off") -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.out = out
-        argv = [sys.executable, "-m", "trundle", "run", "--zenoh", self.endpoint, "--out-dir", str(out),
-                "--viewer", viewer, "--goal", ",".join(map(str, goal))]
-        for o in overrides:
-            argv += ["--set", o]
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        self.lock = threading.Lock()
-        self.truth: list[tuple[float, float, float, float]] = []  # (monotonic arrival, x, v, omega)
-        self.truth_stamps: list[float] = []  # the stamp of each, the emulator's sim instant [s since the epoch]
-        self.bridge_status: list[tuple[int, str]] = []
-        self.session: Any = None
-        self.subs: list[Any] = []
-
-    def connect(self) -> None:
-        """Join the stack once the launcher listens on its endpoint."""
-        deadline = time.monotonic() + 60
-        while self.session is None:
-            try:
-                self.session = open_session(ZenohConfig(endpoint=self.endpoint), rendezvous=False)
-            except Exception:
-                if time.monotonic() > deadline or self.proc.poll() is not None:
-                    raise
-                time.sleep(0.2)  # the launcher is still starting (importing): polling for its endpoint
-
-        def on_truth(m: Any) -> None:
-            with self.lock:
-                self.truth.append((time.monotonic(), m.pose.pose.position.x, m.twist.twist.linear.x,
-                                   m.twist.twist.angular.z))
-                self.truth_stamps.append(msgs.to_seconds(m.header.stamp))
-
-        def on_diag(m: Any) -> None:
-            with self.lock:
-                self.bridge_status += [(int(st.level[0]) if isinstance(st.level, bytes) else int(st.level),
-                                        st.message) for st in m.status if st.name == "bridge"]
-
-        self.subs = [subscribe(self.session, topics.sim_key(topics.GROUND_TRUTH, "robot"), msgs.ODOMETRY, on_truth,
-                               Counter()),
-                     subscribe(self.session, topics.robot_key("robot", topics.DIAGNOSTICS), msgs.DIAGNOSTIC_ARRAY,
-                               on_diag, Counter())]
-
-    def wait_truth(self, pred: Callable[[tuple[float, float, float, float]], bool], timeout: float) -> float:
-        """Monotonic time of the first ground-truth sample from now on that satisfies `pred`."""
-        with self.lock:
-            start = len(self.truth)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self.lock:
-                hit = next((s for s in self.truth[start:] if pred(s)), None)
-            if hit is not None:
-                return hit[0]
-            time.sleep(0.02)  # polling the list the subscriber fills
-        raise AssertionError(f"no such ground truth within {timeout} s; last {self.truth[-1:]}")
-
-    def pid(self, component: str) -> int:
-        (pid,) = [p for p in processes_mentioning(f"trundle {component} --zenoh {self.endpoint}")]
-        return pid
-
-    def finish(self, timeout: float = 120, stop: bool = False) -> tuple[int, str, dict[str, Any]]:
-        """Wait for the launcher to end (or, `stop`, end it now with SIGINT: it still writes its summary); its exit
-        code, output and summary."""
-        if stop and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        out, err = self.proc.communicate(timeout=timeout)
-        for sub in self.subs:
-            sub.undeclare()
-        if self.session is not None:
-            self.session.close()
-        (run_dir,) = sorted(self.out.iterdir())
-        summary = json.loads((run_dir / "summary.json").read_text())
-        assert processes_mentioning(self.endpoint) == []
-        return self.proc.returncode, out + err, summary
-
-
-@contextlib.contextmanager
-def running(out: Path, *overrides: str, goal: tuple[float, float, float] = GOAL,
-            viewer: str = "off") -> Iterator[Run]:
-    run = Run(out, *overrides, goal=goal, viewer=viewer)
-    try:
-        run.connect()
-        run.wait_truth(lambda s: s[2] > 0.2, 90)  # driving
-        yield run
-    finally:
-        if run.proc.poll() is None:
-            run.proc.send_signal(signal.SIGINT)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                run.proc.wait(timeout=60)
 
 
 def freeze(pid: int, seconds: float) -> None:
@@ -146,11 +46,6 @@ def freeze(pid: int, seconds: float) -> None:
         time.sleep(seconds)  # the length of the injected fault, not a synchronisation
     finally:
         os.kill(pid, signal.SIGCONT)
-
-
-def speeds(run: Run, after: float, before: float = math.inf) -> list[float]:
-    with run.lock:
-        return [v for at, _x, v, _w in run.truth if after <= at < before]
 
 
 def test_a_frozen_bridge_trips_both_watchdogs_and_the_run_recovers_and_says_so(tmp_path):

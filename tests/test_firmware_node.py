@@ -65,7 +65,7 @@ def test_emulator_process_on_the_virtual_bus_and_clean_sigint() -> None:
     bus = None
     session = None
     try:
-        lines.wait_for("firmware_emu ready", timeout=20)
+        lines.wait_for("emu ready", timeout=20)
         ground_truth: queue.Queue[object] = queue.Queue()
         session = open_session(ZenohConfig(endpoint=endpoint))
         sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH, "robot"),

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from tests.test_control_node import Stream, launched
+from tests.support.nodes import Stream, launched
 from trundle import msgs, topics
 from trundle.config import RobotConfig
 from trundle.transport import Publisher

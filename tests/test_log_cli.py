@@ -17,8 +17,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from tests.support.procs import free_port
-from tools import log_cli
-from tools.mcap_log import FLUSH_PERIOD, McapSink
+from tools.logs import log_cli
+from tools.logs.mcap_log import FLUSH_PERIOD, McapSink
 from trundle import cli, msgs
 from trundle.config import ZenohConfig, load_config
 from trundle.rate import FixedRate
@@ -302,7 +302,7 @@ def test_recover_after_sigkill_of_a_real_recorder(tmp_path, capsys):
         wait_listening(port, proc)  # the recorder owns the endpoint; this test connects to it
         session = open_session(ZenohConfig(endpoint=endpoint), rendezvous=False)
         ready = threading.Event()
-        token_sub = session.liveliness().declare_subscriber(alive_key("robot", "recorder"), lambda _s: ready.set(),
+        token_sub = session.liveliness().declare_subscriber(alive_key("robot", "record"), lambda _s: ready.set(),
                                                             history=True)
         assert ready.wait(30), "the recorder did not announce itself"
         probe = session.declare_publisher(ODOM_KEY)

@@ -1,4 +1,4 @@
-"""Column-wise log reading (tools.log_columns) against rosbags' message-by-message decoding of the same payloads.
+"""Column-wise log reading (tools.logs.log_columns) against rosbags' message-by-message decoding of the same payloads.
 
 Every column must equal, row by row, the field rosbags decodes; messages whose layouts differ (string lengths,
 sequence lengths, the same size with a different layout) must land in their own groups; what cannot be laid out
@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from rosbags.interfaces import Nodetype
 
-from tools.log_columns import LayoutError, decode_columns, read_columns
-from tools.mcap_log import McapSink
-from tools.scenarios import read_run
+from tools.analysis.scenarios import read_run
+from tools.logs.log_columns import LayoutError, decode_columns, read_columns
+from tools.logs.mcap_log import McapSink
 from trundle import msgs, topics
 
 

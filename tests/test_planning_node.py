@@ -8,11 +8,11 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
 from stack.control import planned_from
+from tests.support.nodes import retries
 from tests.support.procs import free_port
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
@@ -40,15 +40,6 @@ def planning():
         code = proc.wait(timeout=20)
         session.close()
         assert code == 0, proc.stdout.read() if proc.stdout else ""
-
-
-def retries(timeout: float = 30.0, pace: float = 0.05):
-    """Attempts until a deadline, `pace` apart: a new peer link takes a moment before samples get through."""
-    deadline = time.monotonic() + timeout
-    pause = threading.Event()
-    while time.monotonic() < deadline:
-        yield
-        pause.wait(pace)
 
 
 def query(session, goal_payload: bytes, params: str) -> tuple[bool, object]:

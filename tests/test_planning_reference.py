@@ -12,8 +12,7 @@ from typing import Any
 import pytest
 
 from stack.control import planned_from
-from tests.test_control_node import Stream, launched, stamp_key
-from tests.test_planning_node import retries
+from tests.support.nodes import Stream, launched, retries, stamp_key
 from trundle import msgs, topics
 from trundle.transport import Publisher, encoding_for
 

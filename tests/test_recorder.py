@@ -27,13 +27,13 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
     out = tmp_path / "run.mcap"
     session = open_session(ZenohConfig(endpoint=endpoint))
     ready, counted = threading.Event(), threading.Event()
-    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "recorder"), lambda _s: ready.set(),
+    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "record"), lambda _s: ready.set(),
                                                         history=True)
     recorded = [0]
 
     def on_diag(msg) -> None:
         for st in msg.status:
-            if st.name == "recorder":
+            if st.name == "record":
                 recorded[0] = int(msgs.diagnostic_values(st).get("messages", 0))
                 if recorded[0] >= N:
                     counted.set()
@@ -75,7 +75,7 @@ def test_a_clean_stop_loses_nothing_and_keeps_publish_and_receive_times(tmp_path
     assert stamps == sorted(stamps) and len(set(stamps)) == N  # each once, in order
     # publish time is the publisher's Zenoh timestamp, log time the recorder's receive time: both real, ordered
     assert all(sent_at - 5 < pub / 1e9 < log / 1e9 + 0.001 for pub, log in times)
-    assert json.loads(metadata["config/recorder"]["config"])["zenoh"]["endpoint"] == endpoint
+    assert json.loads(metadata["config/record"]["config"])["zenoh"]["endpoint"] == endpoint
 
 
 def test_a_component_slow_to_answer_for_its_config_does_not_hold_up_the_writing(tmp_path):
@@ -87,13 +87,13 @@ def test_a_component_slow_to_answer_for_its_config_does_not_hold_up_the_writing(
     out = tmp_path / "run.mcap"
     session = open_session(ZenohConfig(endpoint=endpoint))
     ready = threading.Event()
-    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "recorder"), lambda _s: ready.set(),
+    token_sub = session.liveliness().declare_subscriber(alive_key("robot", "record"), lambda _s: ready.set(),
                                                         history=True)
     counts: list[tuple[float, int]] = []  # (arrival, the recorder's message count)
 
     def on_diag(msg) -> None:
         for st in msg.status:
-            if st.name == "recorder":
+            if st.name == "record":
                 counts.append((time.monotonic(), int(msgs.diagnostic_values(st).get("messages", 0))))
 
     diag_sub = subscribe(session, "robot/diagnostics", msgs.DIAGNOSTIC_ARRAY, on_diag, Counter())
@@ -139,7 +139,7 @@ def test_a_component_slow_to_answer_for_its_config_does_not_hold_up_the_writing(
 
 
 def test_gaps_are_found_per_topic_by_its_rate_and_counted():
-    from tools.recorder import GapTracker
+    from tools.runtime.recorder import GapTracker
 
     gaps = GapTracker("robot")
     ms = 1_000_000

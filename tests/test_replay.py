@@ -22,8 +22,8 @@ import can
 import pytest
 
 from tests.support.procs import free_port
-from tools.recorder import McapSink
-from tools.replay import play
+from tools.logs.replay import play
+from tools.runtime.recorder import McapSink
 from trundle import msgs
 from trundle.config import ZenohConfig
 from trundle.transport import alive_key, open_session

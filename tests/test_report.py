@@ -12,7 +12,7 @@ import pytest
 from stack.core.cases import CASES, REGULATION_TOLERANCE, simulate_case
 from stack.core.diff_drive import DiffDrive
 from stack.planning import received_plan
-from tools import report, scenarios
+from tools.analysis import report, scenarios
 from trundle.config import load_config
 
 DRIVE = DiffDrive(0.05, 0.30)
@@ -94,7 +94,7 @@ def test_report_refuses_an_unknown_case(tmp_path):
     ("control.params.io_linearization.b=0", "b must be non-zero"),
 ])
 def test_run_refuses_unusable_controllers_before_starting_anything(override, message, tmp_path, caplog):
-    from tools import launcher
+    from tools.runtime import launcher
 
     assert launcher.main(["--set", override, "--out-dir", str(tmp_path)]) == 2
     assert message in caplog.text

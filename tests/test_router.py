@@ -1,5 +1,5 @@
-"""`trundle router` (tools.router): a real router-mode Zenoh process that routes between client sessions, listens
-on loopback only unless allowed otherwise, and stops cleanly on SIGTERM."""
+"""`trundle router` (tools.runtime.router): a real router-mode Zenoh process that routes between client sessions,
+listens on loopback only unless allowed otherwise, and stops cleanly on SIGTERM."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.support.procs import Lines, free_port, processes_mentioning
-from tools.router import router_config
+from tests.support.procs import Lines, free_port, listening_addresses, processes_mentioning
+from tools.runtime.router import router_config
 from trundle.config import ConfigError, load_config
 from trundle.transport import zenoh_config
 
@@ -40,19 +40,6 @@ def router(*args: str) -> Iterator[tuple[subprocess.Popen[str], Lines]]:
         if proc.poll() is None:
             proc.kill()
         proc.wait(timeout=10)
-
-
-def listening_addresses(port: int) -> set[str]:
-    """The local addresses of the TCP sockets listening on `port` (/proc/net/tcp and tcp6, hex as the kernel
-    writes them: 0100007F is 127.0.0.1)."""
-    out = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        for line in Path(table).read_text().splitlines()[1:]:
-            local, state = line.split()[1], line.split()[3]
-            addr, hexport = local.rsplit(":", 1)
-            if state == "0A" and int(hexport, 16) == port:  # 0A: LISTEN
-                out.add(addr)
-    return out
 
 
 def test_the_router_routes_between_clients_on_loopback_and_stops_on_sigterm():

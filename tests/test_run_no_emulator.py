@@ -12,23 +12,18 @@ both open, so no process races another for them.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import math
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
-from typing import Any
 
 import can
 import pytest
 
+from tests.support.heartbeats import HeartbeatLog, idle_after
 from tests.support.procs import Lines, free_port, processes_mentioning
-from tests.test_watchdog_proof import HeartbeatLog, idle_after
-from tools.mcap_log import read_decoded
-from trundle import msgs, topics
+from tests.support.stack_run import assert_at, ground_truth_on
+from tools.logs.mcap_log import read_decoded
 from trundle.config import ZenohConfig
 from trundle.odrive import protocol
 from trundle.odrive.protocol import Cmd
@@ -36,36 +31,6 @@ from trundle.transport import open_session
 
 pytestmark = pytest.mark.e2e
 TRUNDLE = [sys.executable, "-m", "trundle"]
-
-
-@contextlib.contextmanager
-def ground_truth_on(endpoint: str) -> Iterator[Callable[[], Any]]:
-    """Listen on `endpoint` (an emulator's own Zenoh) and keep its newest sim/robot/ground_truth; yields a getter."""
-    session = open_session(ZenohConfig(endpoint=endpoint))
-    newest: list[Any] = []
-    lock = threading.Lock()
-
-    def on_truth(sample: Any) -> None:
-        with lock:
-            newest[:] = [msgs.decode(sample.payload.to_bytes(), msgs.ODOMETRY)]
-
-    def get() -> Any:
-        with lock:
-            return newest[0] if newest else None
-
-    sub = session.declare_subscriber(topics.sim_key(topics.GROUND_TRUTH, "robot"), on_truth)
-    try:
-        yield get
-    finally:
-        sub.undeclare()
-        session.close()
-
-
-def assert_at(truth: Any, goal: tuple[float, float, float], tolerance: float = 0.05) -> None:
-    assert truth is not None, "no ground truth from the emulator"
-    x, y, theta = msgs.pose_xytheta(truth.pose.pose)
-    assert math.hypot(x - goal[0], y - goal[1]) < tolerance, (x, y, theta)
-    assert abs(math.remainder(theta - goal[2], math.tau)) < 2 * tolerance, (x, y, theta)
 
 
 def test_no_controllers_on_the_bus_refuses_to_arm_and_starts_no_bridge(tmp_path):
@@ -125,7 +90,7 @@ def test_controllers_without_a_watchdog_pass_the_preflight_but_fail_the_proof_an
                                text=True)
         heard: HeartbeatLog | None = None
         try:
-            Lines(emu).wait_for("firmware_emu ready", 60)
+            Lines(emu).wait_for("emu ready", 60)
             heard = HeartbeatLog(wire)
             heard.wait_for("heartbeat of both nodes", lambda h: {x.node_id for x in h} >= {0, 1}, 30)
             proc = subprocess.run([*TRUNDLE, "run", "--no-emulator", "--viewer", "off", "--zenoh", endpoint,

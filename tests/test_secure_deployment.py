@@ -19,8 +19,8 @@ import pytest
 import zenoh
 
 from tests.support.procs import Lines, free_port, processes_mentioning
-from tools import certs, viewer
-from tools.mcap_log import read_metadata
+from tools.logs.mcap_log import read_metadata
+from tools.runtime import certs, viewer
 from trundle import msgs, topics
 from trundle.transport import zenoh_config
 

@@ -24,15 +24,15 @@ def healthy() -> Figures:
                               cpu_pct=5.0, stages={s: StageFigures(6000, 0, 0, 0, 0.3, 0.6, 4.0) for s in stages})
 
     procs = {
-        "firmware_emu": proc("firmware_emu", 100, 63.0, ("output_lateness", "command_age")),
+        "emu": proc("emu", 100, 63.0, ("output_lateness", "command_age")),
         "bridge": proc("bridge", 101, 63.0, ("frames_to_ticks", "frame_age", "command_forward")),
         "localization": proc("localization", 102, 52.0, ("ticks_to_odom", "odom_age")),
         "planning": proc("planning", 103, 79.0),
         "control": proc("control", 104, 52.0, ("odom_to_command", "command_age")),
-        "recorder": proc("recorder", 105, 77.0),
+        "record": proc("record", 105, 77.0),
         "launcher": proc("launcher", 106, 80.0),
     }
-    procs["recorder"].loop_missed = 3  # shown, not judged: a 20 Hz loop's skipped deadlines
+    procs["record"].loop_missed = 3  # shown, not judged: a 20 Hz loop's skipped deadlines
     loss = [Loss("robot/wheels/cmd control -> recorder", "stamps", 3000, 3000, True),
             Loss("robot/wheels/cmd control -> bridge -> CAN -> firmware_emu", "stamps", 3000, 3000, True),
             Loss("robot/wheels/cmd control periods", "periods", 3000, 3000, True),
@@ -87,10 +87,10 @@ def test_an_age_is_judged_by_its_p99_and_its_samples_above_10_ms_are_shown():
 def test_without_timing_a_missed_deadline_or_one_host_pause_passes_a_stall_or_an_outage_fails():
     def late(f: Figures) -> None:  # fails the timing targets, twice
         f.processes["control"].stages["odom_to_command"] = StageFigures(3000, 1, 0, 0, 0.3, 0.5, 12.9)
-        f.processes["firmware_emu"].stages["command_age"] = StageFigures(6000, 71, 0, 0, 3.4, 10.4, 24.0)
+        f.processes["emu"].stages["command_age"] = StageFigures(6000, 71, 0, 0, 3.4, 10.4, 24.0)
 
     def paused(f: Figures) -> None:  # one sample past the guard: the whole computer paused once
-        f.processes["firmware_emu"].stages["command_age"] = StageFigures(6000, 300, 0, 0, 10.4, 36.6, 70.0)
+        f.processes["emu"].stages["command_age"] = StageFigures(6000, 300, 0, 0, 10.4, 36.6, 70.0)
 
     def stalled(f: Figures) -> None:  # late past the guard in more than 1 % of its samples
         f.processes["localization"].stages["odom_age"] = StageFigures(6000, 90, 0, 0, 2.0, 1000 * soak.STALL_S + 1,
@@ -129,13 +129,13 @@ def test_samples_never_seen_and_a_stage_with_no_samples_fail():
 def test_file_descriptors_may_grow_by_the_slack_not_more():
     def more(n: int):
         def change(f: Figures) -> None:
-            p = f.processes["recorder"]
+            p = f.processes["record"]
             p.fds_end = p.fds_start + n
         return change
 
     assert failing(more(soak.FD_SLACK)) == []
     (line,) = failing(more(soak.FD_SLACK + 1))
-    assert line.startswith(f"recorder: {soak.FD_SLACK + 1} more open file descriptors")
+    assert line.startswith(f"record: {soak.FD_SLACK + 1} more open file descriptors")
 
 
 def test_one_lost_command_fails_but_a_loss_shown_for_information_does_not():
@@ -166,7 +166,7 @@ def test_a_restart_a_missing_process_and_an_orphan_fail():
         f.processes["control"].pid_end = 999  # a new control process by the end
         f.processes["planning"].pid_end = None  # gone
         f.restarts = {"control": 1}
-        f.missing = ["viewer"]
+        f.missing = ["view"]
         f.orphans = [4242]
 
     lines = failing(change)
@@ -174,7 +174,7 @@ def test_a_restart_a_missing_process_and_an_orphan_fail():
     assert any("control: a new process at the end (pid 104 -> 999)" in x for x in lines)
     assert "planning: gone before the end of the window" in lines
     assert "control: restarted 1 time(s) by the launcher" in lines
-    assert "viewer: not running at the start of the window" in lines
+    assert "view: not running at the start of the window" in lines
     assert "processes left after the stack stopped: [4242]" in lines
 
 
@@ -225,11 +225,11 @@ def test_control_periods_are_counted_over_the_whole_window():
 
 def test_bursts_group_misses_close_in_time():
     misses = [("bridge", "frame_age", 10.00, 14.0), ("control", "command_age", 10.02, 12.0),
-              ("firmware_emu", "command_age", 10.05, 20.0), ("firmware_emu", "output_lateness", 30.0, 11.0)]
+              ("emu", "command_age", 10.05, 20.0), ("emu", "output_lateness", 30.0, 11.0)]
     first, second = soak.bursts(misses)
-    assert first["components"] == ["bridge", "control", "firmware_emu"] and first["samples"] == 3
+    assert first["components"] == ["bridge", "control", "emu"] and first["samples"] == 3
     assert first["worst_ms"] == 20.0
-    assert second["where"] == ["firmware_emu.output_lateness"]
+    assert second["where"] == ["emu.output_lateness"]
 
 
 SOAK_S = 60.0

@@ -23,7 +23,7 @@ from stack.core.geometry import Pose2D
 from tests.support import hosts
 from tests.support.logs import read_mcap
 from tests.support.procs import Lines
-from tools.mcap_log import read_metadata, sent_and_recorded
+from tools.logs.mcap_log import read_metadata, sent_and_recorded
 from trundle import msgs, topics
 
 pytestmark = pytest.mark.e2e
@@ -32,7 +32,7 @@ REASON = hosts.unavailable()
 START_S = 60.0  # [s] for a launcher to have its components up (Python starts on a busy 2-core machine)
 RUN_S = 120.0  # [s] for the base's run to end
 LINK_DOWN_S = 3.0  # [s] the fault: the link between the hosts down this long
-ROBOT_LOOP = ("firmware_emu", "bridge", "localization", "control")  # the robot's processes that publish
+ROBOT_LOOP = ("emu", "bridge", "localization", "control")  # the robot's processes that publish
 GOAL = Pose2D(2.5, 0.5, 0.0)  # about 10 s of driving: the link goes down mid-way
 
 # Prints "moved" once the robot's ground truth is 5 cm from where it started and every process of the robot has sent
@@ -52,7 +52,7 @@ def on_truth(s):
     check()
 def on_diag(s):
     for st in msgs.decode(s.payload.to_bytes(), msgs.DIAGNOSTIC_ARRAY).status:
-        if st.name in ("firmware_emu", "bridge", "localization", "control"):
+        if st.name in ("emu", "bridge", "localization", "control"):
             diags[st.name] = diags.get(st.name, 0) + 1
     check()
 with zenoh.open(zenoh_config([], [sys.argv[1]], mode="client")) as s:
@@ -201,7 +201,7 @@ with zenoh.open(zenoh_config([], [sys.argv[1]], mode="client", tls=(sys.argv[2],
 
 
 def test_two_robots_behind_one_router_each_reach_their_goal_and_neither_can_command_the_other(net, tmp_path):
-    from tools import certs
+    from tools.runtime import certs
 
     base, r1, r2 = net.add("base"), net.add("r1"), net.add("r2")
     ip1, _, _, _ = net.link(base, r1, 2)

@@ -1,4 +1,4 @@
-"""The vcan suite (tests/vcan) from `make test`: in the QEMU VM of tools.vcan_vm when this kernel has no vcan.
+"""The vcan suite (tests/vcan) from `make test`: in the QEMU VM of tests.support.vcan_vm when this kernel has no vcan.
 
 With KVM the whole suite runs in the VM. Under software emulation (TCG, this host and CI) Python runs about 12x
 slower and the guest keeps no real time, so its `realtime` tests cannot hold there (tests/vcan/conftest.py). Within
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.vcan_vm import kvm_usable, native_vcan_problem, vm_problem
+from tests.support.vcan_vm import kvm_usable, native_vcan_problem, vm_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 VM_TIMEOUT = 600.0  # [s]
@@ -53,7 +53,7 @@ def test_the_vcan_suite_passes_in_the_vm(tmp_path):
     assert expected, args
     report = tmp_path / "vcan.xml"  # written by the guest, on the host's filesystem
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.vcan_vm", "--mode", "vm", "--timeout", str(VM_TIMEOUT), "--",
+        [sys.executable, "-m", "tests.support.vcan_vm", "--mode", "vm", "--timeout", str(VM_TIMEOUT), "--",
          sys.executable, "-m", "pytest", *args, "-q", *GUEST_PYTEST, f"--junitxml={report}"],
         cwd=ROOT, capture_output=True, text=True, timeout=VM_TIMEOUT + 60)
     output = proc.stdout[-6000:] + proc.stderr[-4000:]

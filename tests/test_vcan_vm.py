@@ -1,5 +1,5 @@
-"""tools.vcan_vm's pure parts: the initramfs archive, module dependency order, vmlinux extraction, the job script,
-and the choice between native vcan and the VM."""
+"""tests.support.vcan_vm's pure parts: the initramfs archive, module dependency order, vmlinux extraction, the job
+script, and the choice between native vcan and the VM."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from tools import vcan_vm
-from tools.vcan_vm import VmError, _cpio, _job_script, extract_vmlinux, module_order
+from tests.support import vcan_vm
+from tests.support.vcan_vm import VmError, _cpio, _job_script, extract_vmlinux, module_order
 
 
 def test_cpio_archive_lists_and_extracts_with_busybox(tmp_path):
@@ -85,7 +85,7 @@ def test_mode_choice_prefers_native_and_says_why(monkeypatch):
 
 
 def vm(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "tools.vcan_vm", "--mode", "vm", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tests.support.vcan_vm", "--mode", "vm", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=Path(__file__).resolve().parents[1])
 
 

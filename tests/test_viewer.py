@@ -1,4 +1,5 @@
-"""tools.viewer: trace downsampling, nearest-stamp pairing, pose error, and the Rerun logging path to a .rrd file."""
+"""tools.runtime.viewer: trace downsampling, nearest-stamp pairing, pose error, and the Rerun logging path to a .rrd
+file."""
 
 from __future__ import annotations
 
@@ -18,9 +19,8 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D
-from tests.support.procs import Lines, free_port
-from tests.test_router import listening_addresses
-from tools import viewer
+from tests.support.procs import Lines, free_port, listening_addresses
+from tools.runtime import viewer
 from trundle import msgs, topics
 from trundle.transport import Counter
 
@@ -368,7 +368,7 @@ def test_odom_origin_maps_the_start_pose_given_to_odometry_onto_the_emulators(em
 
 
 def test_file_mode_logs_a_recorded_mcap_like_live_mode(tmp_path: Path):
-    from tools.mcap_log import McapSink
+    from tools.logs.mcap_log import McapSink
 
     log = tmp_path / "run.mcap"
     sink = McapSink(log, {"config": {"config": '{"emulator": {"initial_pose": [1.0, 2.0, 1.5707963267948966]},'

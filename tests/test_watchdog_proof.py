@@ -10,19 +10,19 @@ import json
 import logging
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import pytest
 
 from firmware_emu.axis import Axis
 from firmware_emu.watchdog import Watchdog
+from tests.support.heartbeats import HeartbeatLog, idle_after
 from tests.support.procs import Lines, free_port
-from tools import watchdog_proof
-from tools.watchdog_proof import (
+from tools.preflight import watchdog_proof
+from tools.preflight.watchdog_proof import (
     CLEAR_PERIODS,
     LISTEN_PERIODS,
     MARGIN_PERIODS,
@@ -33,10 +33,8 @@ from tools.watchdog_proof import (
     Phase,
     Timing,
 )
-from trundle.canbus import open_bus
-from trundle.config import CanConfig, Config, EmulatorConfig, ZenohConfig, load_config
-from trundle.odrive import protocol
-from trundle.odrive.protocol import RATE_TOLERANCE, AxisError, AxisState, Cmd
+from trundle.config import Config, EmulatorConfig, load_config
+from trundle.odrive.protocol import RATE_TOLERANCE, AxisError, AxisState
 
 ROOT = Path(__file__).resolve().parents[1]
 TRUNDLE = [sys.executable, "-m", "trundle"]
@@ -65,7 +63,7 @@ def armed(node_id: int = 0, wheel: str = "left") -> AxisProof:
 def test_the_defaults_give_the_deadlines_the_help_states():
     assert TIMING.expiry_due == pytest.approx(0.5) and TIMING.settle_due == pytest.approx(0.3)
     assert TIMING.listen == pytest.approx(0.5) and Timing.of(Config()) == TIMING
-    doc = watchdog_proof.__doc__ or ""
+    doc = watchdog_proof.DESCRIPTION
     assert f"{LISTEN_PERIODS} heartbeat periods" in doc and f"{MARGIN_PERIODS} heartbeat periods after the last" in doc
     assert f"{CLEAR_PERIODS} heartbeat periods after it" in doc and f"{SILENCE_SLACK:g} s after it" in doc
     assert "0.5 s at the defaults" in doc
@@ -285,7 +283,7 @@ def launcher_preflight(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, codes: d
                        skip: bool = False) -> tuple[bool, list[str]]:
     """Launcher.preflight with `trundle can check` / `prove-watchdog` stubbed to exit with codes[subcommand]; (its
     verdict, the subcommands it ran in order)."""
-    from tools import launcher
+    from tools.runtime import launcher
 
     ran: list[str] = []
 
@@ -317,7 +315,7 @@ def test_the_launcher_proves_the_watchdog_after_the_preflight_and_refuses_when_i
 
 def test_skip_watchdog_proof_runs_only_the_listening_preflight_and_says_it_is_unsafe(tmp_path, monkeypatch, caplog,
                                                                                      capsys):
-    from tools import launcher
+    from tools.runtime import launcher
 
     caplog.set_level(logging.INFO, "launcher")
     assert launcher_preflight(tmp_path, monkeypatch, {"check": 0, "prove-watchdog": 1}, skip=True) == \
@@ -342,56 +340,6 @@ def test_help_says_what_it_does_and_that_it_arms_the_motors():
 
 
 # ---- against a real emulator process --------------------------------------------------------------------------------
-class Heard(NamedTuple):
-    arrival: float  # [s] wall clock
-    node_id: int
-    state: int
-    error: int
-
-
-class HeartbeatLog:
-    """Every Heartbeat on a bus, heard by a listener of the test's own (a second host on the wire)."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.bus = open_bus(CanConfig(), ZenohConfig(endpoint=endpoint), namespace="robot")
-        self.heard: list[Heard] = []
-        self.cond = threading.Condition()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._listen, daemon=True)
-        self.thread.start()
-
-    def _listen(self) -> None:
-        while not self.stop.is_set():
-            msg = self.bus.recv(timeout=0.1)
-            if msg is None or msg.is_remote_frame:
-                continue
-            try:
-                decoded = protocol.decode(msg.arbitration_id, bytes(msg.data), False, msg.is_extended_id)
-            except protocol.ProtocolError:
-                continue
-            if decoded.cmd == Cmd.HEARTBEAT:
-                with self.cond:
-                    self.heard.append(Heard(time.time(), decoded.node_id, int(decoded.signals["Axis_State"]),
-                                            int(decoded.signals["Axis_Error"])))
-                    self.cond.notify_all()
-
-    def wait_for(self, what: str, predicate: Callable[[list[Heard]], bool], timeout: float = 10.0) -> list[Heard]:
-        with self.cond:
-            if not self.cond.wait_for(lambda: predicate(self.heard), timeout):
-                raise AssertionError(f"no {what} within {timeout:g} s; heard {self.heard[-10:]}")
-            return list(self.heard)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
-        self.bus.shutdown()
-
-
-def idle_after(t: float) -> Callable[[list[Heard]], bool]:
-    """Both nodes heard IDLE with no error in a heartbeat that arrived after `t`."""
-    return lambda heard: {h.node_id for h in heard if h.arrival > t and h.state == IDLE and h.error == 0} >= {0, 1}
-
-
 @contextlib.contextmanager
 def emulator(endpoint: str, *settings: str) -> Iterator[HeartbeatLog]:
     """`trundle emu` on `endpoint` (with --set settings), ready and heard; stopped (then killed) at the end."""
@@ -400,7 +348,7 @@ def emulator(endpoint: str, *settings: str) -> Iterator[HeartbeatLog]:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     heard: HeartbeatLog | None = None
     try:
-        Lines(proc).wait_for("firmware_emu ready", 60)
+        Lines(proc).wait_for("emu ready", 60)
         heard = HeartbeatLog(endpoint)
         heard.wait_for("heartbeat of both nodes", lambda h: {x.node_id for x in h} >= {0, 1}, 30)
         yield heard

@@ -1,14 +1,8 @@
 """Zenoh access control for a router between robots and base stations: who may publish what, from the topic table.
 
-Sessions are told apart by their certificate's CN (mutual TLS, `trundle certs`). A robot's processes each have their
-own, `<namespace>.<process>` (robot.control, robot.bridge, ...), a base station's is listed in router.bases. Denied
-unless allowed. Every authenticated session may subscribe, query, reply and hold liveliness tokens on the stack's
-keys; but a put enters the router only from the process that owns the topic (`trundle.topics`, its publisher): a
-robot's control its wheel commands, its bridge the wheel state and ticks, its localization the odometry, its emulator
-the ground truth, every process its diagnostics; a base only goals, reference paths and plans. So no base, no other
-robot and no other process's key can command a robot's wheels through the router, and nothing from the far side is
-acted on but a goal or a plan. The virtual CAN bus (vcan/**) is a robot's own wire and never crosses. What the ACL
-cannot see is a robot's own loopback: its processes meet there directly, never through the router.
+Sessions are told apart by their certificate's CN; denied unless allowed, and a put enters the router only from the
+process that owns the topic (from a base, only goals, reference paths and plans).
+Details: docs/runtime.md#acl
 """
 
 from __future__ import annotations
@@ -17,7 +11,7 @@ from typing import Any
 
 from trundle import topics
 
-ROBOT_PROCESSES = ("firmware_emu", "bridge", "localization", "control", "launcher")  # each its own certificate
+ROBOT_PROCESSES = ("emu", "bridge", "localization", "control", "launcher")  # each its own certificate
 BASE_SIDE = frozenset({"planning", "user / launcher"})
 BOTH = frozenset({"every component"})
 

@@ -10,29 +10,35 @@ import os
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("tools.launcher", "launch the whole stack against the emulator, drive a scenario, record and view it"),
+    "run": ("tools.runtime.launcher",
+            "launch the whole stack against the emulator, drive a scenario, record and view it"),
     "emu": ("firmware_emu.node", "two-axis ODrive motor controller emulator with the vehicle plant"),
     "bridge": ("bridge.node", "CAN <-> Zenoh bridge for the two ODrive axes"),
     "localization": ("stack.localization", "wheel odometry from encoder ticks -> nav_msgs/Odometry"),
     "planning": ("stack.planning", "goal or reference path -> planned trajectory and path (section 11.5)"),
     "control": ("stack.control", "the configured controller of section 11.6 -> wheel speed commands"),
-    "report": ("tools.report", "regenerate the chapter's simulation figures with verdicts, pure and closed loop"),
-    "plan": ("tools.plan_cli", "plan one path offline with any planner of section 11.5, print it, draw it"),
-    "record": ("tools.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
-    "replay": ("tools.replay", "republish a recorded MCAP on Zenoh (or its raw CAN frames onto a bus) at any speed"),
-    "resim": ("tools.resim", "re-run localization or control on a log's recorded inputs and diff the outputs"),
-    "can": ("tools.can_check", "CAN bus preflight (check: nodes heard, axis state, errors, rates; refuses to arm)"),
-    "log": ("tools.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
-    "view": ("tools.viewer", "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
-    "router": ("tools.router", "the Zenoh router that joins hosts (robot and base station), on router.listen"),
-    "certs": ("tools.certs", "a CA and a certificate per role (router, base, each robot process) for mutual TLS"),
+    "report": ("tools.analysis.report",
+               "regenerate the chapter's simulation figures with verdicts, pure and closed loop"),
+    "plan": ("tools.analysis.plan_cli", "plan one path offline with any planner of section 11.5, print it, draw it"),
+    "record": ("tools.runtime.recorder", "record every Zenoh message of the robot and sim namespaces to MCAP"),
+    "replay": ("tools.logs.replay",
+               "republish a recorded MCAP on Zenoh (or its raw CAN frames onto a bus) at any speed"),
+    "resim": ("tools.logs.resim", "re-run localization or control on a log's recorded inputs and diff the outputs"),
+    "can": ("tools.preflight.can_check",
+            "CAN bus preflight (check: nodes heard, axis state, errors, rates; refuses to arm)"),
+    "log": ("tools.logs.log_cli", "inspect a log (info: topics, counts, rates, gaps) or recover a killed recording"),
+    "view": ("tools.runtime.viewer",
+             "the live stack or a recorded MCAP in Rerun (.rrd, optional web viewer on 127.0.0.1)"),
+    "router": ("tools.runtime.router", "the Zenoh router that joins hosts (robot and base station), on router.listen"),
+    "certs": ("tools.runtime.certs",
+              "a CA and a certificate per role (router, base, each robot process) for mutual TLS"),
     "topics": ("trundle.topics_cli", "print the table of topics"),
 }
 
 
 # Set before a command's module is imported (rerun reads RUST_LOG once, on import), unless the user set them.
 ENV_DEFAULTS: dict[str, dict[str, str]] = {
-    # the live viewer's file has no chunk index on purpose (tools.viewer.open_recording): silence rerun's warning
+    # the live viewer's file has no chunk index on purpose (tools.runtime.viewer.open_recording): silence rerun
     "view": {"RUST_LOG": "warn,re_log_encoding::rrd::file_sink=error"},
 }
 

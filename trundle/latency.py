@@ -1,11 +1,8 @@
 """Latency of one stage of a process, as the process itself sees it: samples, percentiles, overruns.
 
-A stage records one sample per input it handles: how long after a reference instant it was done (its own compute
-since the input arrived, or the age of the measurement it acted on). Samples are kept in a bounded ring with the wall
-time they were taken at, so diagnostics can summarise the last second and a benchmark can ask a running process for
-every sample of a window (`Component` serves them on `<namespace>/_stats/<component>` as JSON, the samples packed as
-float64 arrays: `packed`, read back with `unpack`). A sample above the stage's budget (its period, by default) is an
-overrun: the stage finished after its next input was due.
+Samples are kept in a bounded ring with their wall time, summarised in the diagnostics and served to benchmarks; a
+sample above the stage's budget is an overrun.
+Details: docs/runtime.md#latency
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
 """ROS 2 message types in CDR: the one schema of every Zenoh payload and every MCAP channel.
 
-Standard types come from rosbags' ROS 2 Humble type store. Four non-standard types are registered here:
-``can_msgs/msg/Frame`` (as defined by ros2_socketcan's can_msgs, for raw CAN frames), ``trundle_msgs/msg/CanFrameArray``
-(the frames read off or written to the bus together, in one message: a message costs a wake-up at each receiver, a
-frame inside one costs almost nothing), ``trundle_msgs/msg/WheelTicks`` (raw integer encoder counts, kept exactly) and
-``trundle_msgs/msg/Trajectory`` (a planned trajectory with its inputs v_d, w_d, in columns: the standard
-trajectory_msgs/JointTrajectory would carry them too, but as one object per sample, which takes rosbags about 50 ms
-to decode for a minute of trajectory; columns decode in well under 1 ms).
-Their definitions go into every MCAP file, so viewers decode them.
+Standard types from rosbags' ROS 2 Humble type store, and four registered here (can_msgs Frame, trundle_msgs
+CanFrameArray, WheelTicks and Trajectory), whose definitions go into every MCAP file.
+Details: docs/runtime.md#msgs
 """
 
 from __future__ import annotations

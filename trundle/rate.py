@@ -1,14 +1,8 @@
 """Scheduling: in message time (`PhaseLock`) and, where no message drives a loop, on the clock (`FixedRate`).
 
-`PhaseLock` decides which messages of a stream a stage computes on: the first one stamped at or after each boundary
-k T of its period in message time. A stage fed at 100 Hz with T = 20 ms computes on every other message, at a rate
-fixed by the stamps and phase-locked to the encoder stream that produced them; replay at any speed picks the same
-messages. No clock is read.
-
-`FixedRate` keeps a loop on a grid t0 + k T of the monotonic clock. Sleeping to the next grid point (not "T after
-the work finished") keeps the long-run rate exact. When the work overruns one or more deadlines, the missed ones are
-skipped, the loop realigns to the grid, and the overrun is counted. This is the only place that reads the clock for
-scheduling.
+`PhaseLock` picks the first message stamped at or after each boundary k T, reading no clock; `FixedRate` keeps a loop
+on a grid t0 + k T of the monotonic clock, skipping and counting overruns: the only clock read for scheduling.
+Details: docs/runtime.md#rate
 """
 
 from __future__ import annotations

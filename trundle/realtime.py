@@ -1,19 +1,8 @@
 """Real-time scheduling of the processes on the real-time path (config section `realtime`).
 
-The emulator, the bridge, localization and control run under SCHED_FIFO at realtime.priority: a waking handler
-preempts anything at normal priority at once, where the normal scheduler lets a busy process finish its slice first
-(a few milliseconds, per hop). A process takes it when it is ready (`Component.go_realtime`; the bridge when it
-arms the axes, whose watchdogs it feeds from then on), not before: its start-up (code generation, the DBC, the
-first plans) is seconds of CPU that under SCHED_FIFO would hold a CPU away from every
-other process starting beside it. It is set on every thread the process has then (Zenoh's, numpy's), and the
-threads started later inherit it (none of these processes starts another process). Only a process started as one of
-those commands takes it (`trundle.component.run_main` names it), never a test or a tool importing a component. Without
-the privilege (no root, no rtprio limit) the process logs once how to grant it and runs with normal scheduling.
-
-With realtime.cpus set (off by default) the same processes are pinned together to those CPUs (`pin`). The loop is a
-chain whose stages run one after another, so sharing a CPU serialises nothing; each hand-over then wakes the next
-process on the CPU the last one ran on, data in its cache: measured, 10 % less CPU for the same loop. Off by
-default, because the loop then cannot move: on a VM whose hypervisor steals that CPU it stalls whole.
+The emulator, the bridge, localization and control take SCHED_FIFO at realtime.priority once ready, and are pinned
+together to realtime.cpus if set; without the privilege they log once and run with normal scheduling.
+Details: docs/runtime.md#realtime
 """
 
 from __future__ import annotations

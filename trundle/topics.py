@@ -63,7 +63,7 @@ CONTROL_STATUS = Topic("control/status", msgs.DIAGNOSTIC_ARRAY, "50 Hz", "contro
                        "controller state, the error it acts on, saturation scale, stamps of the inputs used")
 DIAGNOSTICS = Topic("diagnostics", msgs.DIAGNOSTIC_ARRAY, "1 Hz per process", "every component",
                     "loop count, overruns, bad-input counters")
-GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "firmware_emu",
+GROUND_TRUTH = Topic("ground_truth", msgs.ODOMETRY, "100 Hz", "emu",
                      "plant pose in frame world (under sim/, never read by the stack)")
 
 ROBOT_TOPICS = (WHEEL_STATE, WHEEL_TICKS, WHEEL_CMD, MOTOR_STATUS, CAN_RX, CAN_TX, ODOM, GOAL_POSE, REFERENCE_PATH,

@@ -1,16 +1,8 @@
 """Zenoh transport: sessions bound to loopback, typed CDR publishers and subscribers, liveliness.
 
-Discovery without multicast: the first process listens on the rendezvous endpoint (default tcp/127.0.0.1:7447), every
-later process listens on an ephemeral loopback port and connects to it; Zenoh's gossip then meshes the peers, so the
-rendezvous process may leave. Multicast scouting is off, so nothing is sent on the LAN.
-
-Every payload is a ROS 2 message in CDR; the Zenoh encoding names its type (``application/cdr;nav_msgs/msg/Odometry``),
-so a recorder joining a running stack knows every schema without a table.
-
-Receiving costs a wake-up per delivery, so there are two ways in: `subscribe` runs the handler directly on Zenoh's
-receive thread (no Python thread in between: the real-time path computes there, in microseconds, and must never block),
-and `Inbox` leaves the samples in Zenoh's own queue until the owner's loop drains them (the tools, which look at many
-topics a few times a second and need no Python to run per sample).
+Discovery through a rendezvous endpoint, no multicast; payloads are ROS 2 messages in CDR typed by the Zenoh encoding;
+handlers run on Zenoh's receive thread (`subscribe`) or drain its queue (`Inbox`).
+Details: docs/runtime.md#transport
 """
 
 from __future__ import annotations

@@ -1,36 +1,24 @@
-"""Processes under test: a free loopback port for a private Zenoh endpoint, the processes still running that
-mention a text (the orphan check every multi-process test ends with), and a process's stderr lines to wait on."""
+"""Processes under test: a free loopback port for a private Zenoh endpoint and the processes still running that
+mention a text (the orphan check every multi-process test ends with), both the benches' own (`bench.stack`); a
+process's stderr lines to wait on; the addresses a port listens on."""
 
 from __future__ import annotations
 
-import os
 import queue
-import socket
 import subprocess
 import threading
 import time
 from pathlib import Path
 from typing import IO
 
+from bench.stack import free_port, processes
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+__all__ = ["Lines", "free_port", "listening_addresses", "processes_mentioning"]
 
 
 def processes_mentioning(text: str) -> list[int]:
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmdline:
-            pids.append(int(entry.name))
-    return pids
+    """The pids of the processes (this one aside) whose command line contains `text`."""
+    return sorted(processes(text))
 
 
 class Lines:
@@ -78,3 +66,16 @@ class Lines:
         """Everything logged, once the process has exited."""
         self._t.join(timeout=5)
         return self.text()
+
+
+def listening_addresses(port: int) -> set[str]:
+    """The local addresses of the TCP sockets listening on `port` (/proc/net/tcp and tcp6, hex as the kernel
+    writes them: 0100007F is 127.0.0.1)."""
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, hexport = local.rsplit(":", 1)
+            if state == "0A" and int(hexport, 16) == port:  # 0A: LISTEN
+                out.add(addr)
+    return out

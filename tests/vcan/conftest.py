@@ -1,8 +1,8 @@
 """The vcan suite: the emulator, the bridge, can-utils and the whole stack on SocketCAN vcan0, each its own process.
 
 These tests need a kernel with vcan and vcan0/vcan1 up: natively (a laptop after `sudo modprobe vcan`) or inside the
-VM of tools.vcan_vm, which tests/test_vcan.py starts from `make test` (`make test-vcan` runs this directory alone,
-natively or in the VM, whichever this host can). Elsewhere every test here is skipped, saying so.
+VM of tests.support.vcan_vm, which tests/test_vcan.py starts from `make test` (`make test-vcan` runs this directory
+alone, natively or in the VM, whichever this host can). Elsewhere every test here is skipped, saying so.
 
 Rates are lowered for the whole suite (VCAN_RATES, a fifth of the default encoder rate) so that a software-emulated
 VM, where Python runs about 12x slower, keeps them; the posture gains are the chapter's. Timeouts allow for its slow
@@ -31,7 +31,7 @@ import pytest
 
 from stack.core.controllers import CONTROLLERS
 from tests.support.procs import Lines, free_port
-from tools.vcan_vm import native_vcan_problem
+from tests.support.vcan_vm import native_vcan_problem
 from trundle import msgs, topics
 from trundle.config import ZenohConfig
 from trundle.transport import open_session
@@ -39,7 +39,7 @@ from trundle.transport import open_session
 ROOT = Path(__file__).resolve().parents[2]
 PROBLEM = native_vcan_problem()
 IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
-# A guest under software emulation (tools.vcan_vm says which): no real time, see the module docstring.
+# A guest under software emulation (tests.support.vcan_vm says which): no real time, see the module docstring.
 EMULATED = IN_VM and os.environ.get("TRUNDLE_VCAN_VM_ACCEL") == "tcg" and os.environ.get("TRUNDLE_VCAN_REALTIME") != "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # Rates: a fifth of the default encoder stream (20 Hz frames per axis, odometry and control at 20 Hz, the emulator's
@@ -82,7 +82,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     here = [item for item in items if Path(str(item.fspath)).parent == Path(__file__).parent]
     if PROBLEM is not None:
         skip = pytest.mark.skip(reason=f"needs vcan0/vcan1: {PROBLEM}. tests/test_vcan.py runs this suite in a VM "
-                                       "(tools.vcan_vm); `make test-vcan` runs it alone")
+                                       "(tests.support.vcan_vm); `make test-vcan` runs it alone")
         for item in here:
             item.add_marker(skip)
     elif EMULATED:
@@ -197,3 +197,18 @@ def link_restored(channel: str) -> Iterator[None]:
         yield
     finally:
         subprocess.run(["ip", "link", "set", channel, "up"], timeout=30)
+
+
+def command(session, left: float, right: float, seconds: float, rate_hz: float = 10.0) -> None:
+    """Publish wheels/cmd [rad/s] at rate_hz for `seconds`, as control would."""
+    key = topics.robot_key("robot", topics.WHEEL_CMD)
+    for _ in range(round(seconds * rate_hz)):
+        msg = msgs.joint_state(time.time(), list(topics.WHEEL_JOINTS), velocity=[left, right])
+        session.put(key, msgs.encode(msg, msgs.JOINT_STATE))
+        time.sleep(1 / rate_hz)  # pacing a publisher, not synchronisation
+
+
+def mean_velocity(states: list) -> tuple[float, float]:
+    n = len(states)
+    assert n > 0, "no wheel state"
+    return sum(s.velocity[0] for s in states) / n, sum(s.velocity[1] for s in states) / n

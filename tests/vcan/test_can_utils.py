@@ -39,7 +39,7 @@ def candump(seconds: float, channel: str = "vcan0") -> list[tuple[float, int, by
 
 
 def test_candump_sees_heartbeats_and_encoder_frames_at_their_rates_and_the_dbc_decodes_them(procs: Procs):
-    procs.start("emu").wait_for("firmware_emu ready", START_TIMEOUT)
+    procs.start("emu").wait_for("emu ready", START_TIMEOUT)
     frames = candump(4.0)
     db = cantools.database.load_file(str(DBC))
     span = frames[-1][0] - frames[0][0]
@@ -55,7 +55,7 @@ def test_candump_sees_heartbeats_and_encoder_frames_at_their_rates_and_the_dbc_d
 
 
 def test_cansend_by_hand_arms_an_axis_and_turns_its_wheel_at_the_commanded_speed(procs: Procs):
-    procs.start("emu").wait_for("firmware_emu ready", START_TIMEOUT)
+    procs.start("emu").wait_for("emu ready", START_TIMEOUT)
     node, turns_s = 0, 2.0
     set_axis_state = f"{(node << 5) | 0x07:03X}#{struct.pack('<I', 8).hex().upper()}"  # CLOSED_LOOP_CONTROL
     set_input_vel = f"{(node << 5) | 0x0D:03X}#{struct.pack('<ff', turns_s, 0.0).hex().upper()}"

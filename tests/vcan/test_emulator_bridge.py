@@ -9,27 +9,12 @@ import time
 import can
 import pytest
 
-from tests.vcan.conftest import ENCODER_PERIOD, START_TIMEOUT, WATCHDOG_TIMEOUT, Latest, Procs
-from trundle import msgs, topics
+from tests.vcan.conftest import ENCODER_PERIOD, START_TIMEOUT, WATCHDOG_TIMEOUT, Latest, Procs, command, mean_velocity
+from trundle import topics
 from trundle.odrive import protocol
 from trundle.odrive.protocol import AxisError, AxisState, Cmd
 
 pytestmark = pytest.mark.timeout(300)
-
-
-def command(session, left: float, right: float, seconds: float, rate_hz: float = 10.0) -> None:
-    """Publish wheels/cmd [rad/s] at rate_hz for `seconds`, as control would."""
-    key = topics.robot_key("robot", topics.WHEEL_CMD)
-    for _ in range(round(seconds * rate_hz)):
-        msg = msgs.joint_state(time.time(), list(topics.WHEEL_JOINTS), velocity=[left, right])
-        session.put(key, msgs.encode(msg, msgs.JOINT_STATE))
-        time.sleep(1 / rate_hz)  # pacing a publisher, not synchronisation
-
-
-def mean_velocity(states: list) -> tuple[float, float]:
-    n = len(states)
-    assert n > 0, "no wheel state"
-    return sum(s.velocity[0] for s in states) / n, sum(s.velocity[1] for s in states) / n
 
 
 @pytest.mark.realtime

@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from tests.support.procs import free_port
-from tests.test_run_no_emulator import assert_at, ground_truth_on
+from tests.support.stack_run import assert_at, ground_truth_on
 from tests.vcan.conftest import ON_VCAN0, ROOT, START_TIMEOUT, Procs, settings
 
 GOAL = (0.6, 0.3, 0.5)
@@ -24,7 +24,7 @@ pytestmark = pytest.mark.timeout(600)
 def test_the_stack_reaches_a_goal_over_vcan0(tmp_path, procs: Procs):
     emu_endpoint = f"tcp/127.0.0.1:{free_port()}"
     with ground_truth_on(emu_endpoint) as truth:
-        procs.start("emu", endpoint=emu_endpoint).wait_for("firmware_emu ready", START_TIMEOUT)
+        procs.start("emu", endpoint=emu_endpoint).wait_for("emu ready", START_TIMEOUT)
         run = subprocess.run(
             [sys.executable, "-m", "trundle", "run", "--no-emulator", *ON_VCAN0, "--zenoh", procs.endpoint,
              "--viewer", "off", "--ready-timeout", "180", "--out-dir", str(tmp_path),

@@ -13,8 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.vcan.conftest import START_TIMEOUT, Latest, Procs, ip_link, link_restored
-from tests.vcan.test_emulator_bridge import command, mean_velocity
+from tests.vcan.conftest import START_TIMEOUT, Latest, Procs, command, ip_link, link_restored, mean_velocity
 from trundle import msgs, topics
 
 pytestmark = [pytest.mark.timeout(300),

@@ -1,11 +1,8 @@
 """trundle_msgs/msg/CanFrameArray in CDR, fast: the Zenoh virtual bus's wire format and the bridge's can/rx mirror.
 
-A saturated bus is 9,000 frames a second; building and walking rosbags message objects for each costs more than the
-rest of the bridge's work per frame. The messages this stack writes all have one shape: frames with an empty
-header.frame_id, so each frame is a fixed 32-byte CDR record after a short header (stamp, channel name, count). That
-shape is packed and unpacked with `struct`; any other (a frame_id set by another writer, big-endian CDR, a damaged
-payload) goes through rosbags' typestore, the decoder of every other message, so the bytes mean the same either way
-(tests compare the two).
+The one shape this stack writes (empty frame_id: fixed 32-byte frame records) is packed with `struct`; any other goes
+through rosbags' typestore, with the same meaning either way.
+Details: docs/can-bridge.md#wire
 """
 
 from __future__ import annotations

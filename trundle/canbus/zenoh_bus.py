@@ -1,29 +1,8 @@
 """A python-can interface plugin (``interface="zenoh"``) that carries CAN frames over Zenoh on loopback.
 
-It is the default virtual bus: separate processes share it with no root, no kernel CAN support and no traffic off the
-machine. Every bus instance publishes on ``vcan/<channel>/<instance id>`` and subscribes to ``vcan/<channel>/*``
-(``vcan/<namespace>/<channel>/...`` with `namespace=`: the stack passes its robot's, so that two robots whose Zenoh
-sessions meet through a router each keep a bus of their own), dropping its own frames, so it behaves like a node on a
-shared CAN segment (no echo unless receive_own_messages).
-Registered through the ``can.interface`` entry point, so ``can.Bus(interface="zenoh", channel="vcan0")`` works
-anywhere python-can does.
-
-On the wire each Zenoh message is a trundle_msgs/msg/CanFrameArray (CDR): `send` puts one frame, `send_batch` the
-frames of one instant in one message. A message costs a wake-up of every receiver; the frames inside it almost
-nothing. Received frames come out of `recv` one by one, as python-can's API has them.
-
-Time on the wire: each frame carries in its header stamp the sender's ``Message.timestamp`` when it sets one, the
-instant the frame's content refers to (the emulator stamps a frame with the simulated instant it sampled the encoder
-at, the bridge a wheel command with the stamp of the encoder sample it was computed from), and the send time
-otherwise. A receiver gets that stamp as the frame's timestamp, the way a kernel CAN stack timestamps a frame at
-reception on a bus with no queueing delay; so an encoder sample's stamp is its measurement instant, not the moment a
-busy process got round to reading it.
-
-`session=` shares the process's Zenoh session (one session per process: a second one doubles its threads and links).
-A bus hears only other sessions (unless receive_own_messages): two buses that share one session do not hear each other,
-so open one bus per session, as a process has one CAN controller.
-`set_frames_handler` hands received frames to a callable on Zenoh's receive thread instead of `recv` (an extension
-for the bridge; python-can's API is unchanged for everyone else).
+The default virtual bus: processes share it with no root, no kernel CAN and no traffic off the machine, each bus a
+node on a shared segment; a frame carries the stamp of the instant its content refers to.
+Details: docs/can-bridge.md#zenoh_bus
 """
 
 from __future__ import annotations

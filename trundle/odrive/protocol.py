@@ -1,15 +1,8 @@
 """ODrive CAN Simple: arbitration ids, enums, and encode/decode through the DBC (cantools).
 
-The DBC (`odrive_can_simple.dbc`) defines each command for node 0 with frame id = cmd_id; on the bus the arbitration
-id is (node_id << 5) | cmd_id, standard 11-bit, little-endian payloads (spec notes). This module is pure: it works on
-(arbitration_id, payload bytes) and knows nothing of python-can buses.
-
-The layout comes from the DBC alone. A message whose signals are all byte-aligned, whole little-endian 8/16/32/64-bit
-fields with no scaling (every cyclic message here but the heartbeat) is also compiled, from cantools' own signal
-definitions, into a `struct` format: the encoder stream and the wheel commands, 500 frames a second, then cost a
-`struct` call each instead of cantools' generic bit packing. A value the compiled form is not sure of (out of the
-signal's range, not an int for an integer signal) goes through cantools, so both give the same bytes and the same
-errors (tests compare them over the whole range).
+Pure: works on (arbitration_id, payload bytes), the id being (node_id << 5) | cmd_id. Byte-aligned messages are also
+compiled to a `struct` format, which gives the same bytes and errors as cantools.
+Details: docs/can-bridge.md#protocol
 """
 
 from __future__ import annotations

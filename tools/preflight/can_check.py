@@ -1,26 +1,8 @@
 """`trundle can check`: preflight of the motor controllers on the configured CAN bus, before anything arms them.
 
-    trundle can check [--duration S] [--json] [--can-interface I --can-channel C --bitrate B] [--set ...]
-    trundle can prove-watchdog [--json] [...]   (arms the motors briefly at zero velocity: tools/watchdog_proof.py)
-
-Listens (never sends) for --duration seconds (default 2 s, at least 10 heartbeat periods) and lists every CAN
-Simple node heard: its axis state and axis error from the last Heartbeat, the motor/encoder/controller error flags,
-and the rates of Heartbeat and Get_Encoder_Estimates, in the frames' own time (`Node.rate`: a listener held up for a
-moment, by a loaded host, receives a burst, which counted by arrival looked 25 % fast). Then it checks what the stack
-needs:
-
-- both wheels' nodes (robot.left.node_id, robot.right.node_id) are heard;
-- each sends Heartbeats at 1 / odrive.heartbeat_period and Get_Encoder_Estimates at 1 / odrive.encoder_period, within
-  RATE_TOLERANCE (a controller configured otherwise makes odometry and the watchdog handling wrong);
-- neither reports an axis error or an error flag, and neither is in a state the bridge cannot arm from (IDLE, or
-  already CLOSED_LOOP_CONTROL, are the ones it can).
-
-Exit 0 when all hold ("ready to arm"), 1 with the list of what is off ("refusing to arm"), 2 when the bus cannot be
-opened or the config is bad. `trundle run --no-emulator` runs this first and starts nothing that arms the motors
-unless it passes. Other nodes on the bus are listed, not judged. The judging is `judge()`, pure.
-
-Listening cannot tell whether a controller's watchdog is on; `trundle can prove-watchdog` (run next by
-`trundle run --no-emulator`) finds out by arming each axis at zero velocity and waiting for the watchdog to idle it.
+Listens, never sends, and judges (`judge()`, pure) what the stack needs: both wheels' nodes heard at the configured
+rates, with no error, in a state the bridge can arm from; `trundle can prove-watchdog` is watchdog_proof.py.
+Details: docs/tools.md#can_check
 """
 
 from __future__ import annotations
@@ -47,6 +29,31 @@ from trundle.odrive.protocol import (
     error_names,
     state_name,
 )
+
+DESCRIPTION = """\
+`trundle can check`: preflight of the motor controllers on the configured CAN bus, before anything arms them.
+
+    trundle can check [--duration S] [--json] [--can-interface I --can-channel C --bitrate B] [--set ...]
+    trundle can prove-watchdog [--json] [...]   (arms the motors briefly at zero velocity)
+
+Listens (never sends) for --duration seconds (default 2 s, at least 10 heartbeat periods) and lists every CAN
+Simple node heard: its axis state and axis error from the last Heartbeat, the motor/encoder/controller error flags,
+and the rates of Heartbeat and Get_Encoder_Estimates, in the frames' own time. Then it checks what the stack needs:
+
+- both wheels' nodes (robot.left.node_id, robot.right.node_id) are heard;
+- each sends Heartbeats at 1 / odrive.heartbeat_period and Get_Encoder_Estimates at 1 / odrive.encoder_period, within
+  +-20 % (a controller configured otherwise makes odometry and the watchdog handling wrong);
+- neither reports an axis error or an error flag, and neither is in a state the bridge cannot arm from (IDLE, or
+  already CLOSED_LOOP_CONTROL, are the ones it can).
+
+Exit 0 when all hold ("ready to arm"), 1 with the list of what is off ("refusing to arm"), 2 when the bus cannot be
+opened or the config is bad. `trundle run --no-emulator` runs this first and starts nothing that arms the motors
+unless it passes. Other nodes on the bus are listed, not judged.
+
+Listening cannot tell whether a controller's watchdog is on; `trundle can prove-watchdog` (run next by
+`trundle run --no-emulator`) finds out by arming each axis at zero velocity and waiting for the watchdog to idle it.
+Details: docs/tools.md#can_check
+"""
 
 log = logging.getLogger("can-check")
 
@@ -190,13 +197,13 @@ def print_report(report: Report, cfg: Config) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tools import watchdog_proof  # here, not at the top: it builds on this module's helpers
+    from tools.preflight import watchdog_proof  # here, not at the top: it builds on this module's helpers
 
-    parser = argparse.ArgumentParser(prog="trundle can", description=__doc__,
+    parser = argparse.ArgumentParser(prog="trundle can", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     chk = sub.add_parser("check", help="preflight: nodes heard, their state, errors and rates; exit 1 if not ready",
-                         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(chk)
     add_can_args(chk)
     chk.add_argument("--duration", type=float, default=2.0, help="listening window [s] (default 2)")
@@ -204,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     chk.set_defaults(run=run_check)
     prove = sub.add_parser("prove-watchdog", help="arm both axes briefly at zero velocity and prove that each "
                            "controller's watchdog idles it when commands stop; exit 1 (axes put IDLE) if not",
-                           description=watchdog_proof.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                           description=watchdog_proof.DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(prove)
     add_can_args(prove)
     watchdog_proof.add_arguments(prove)

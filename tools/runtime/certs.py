@@ -1,27 +1,8 @@
 """`trundle certs DIR`: a certificate authority and one certificate per role, for Zenoh's mutual TLS.
 
-    trundle certs DIR [--robot NS ...] [--role NAME ...] [--host NAME_OR_IP ...] [--days N] [--force]
-
-The roles: router, base, and for each robot namespace NS (--robot, default robot) one per process of the robot,
-NS.firmware_emu, NS.bridge, NS.localization, NS.control and NS.launcher (the access control lets each publish only
-what it owns, `trundle.acl`); --role adds any other name.
-Writes DIR/ca.crt and DIR/ca.key (the CA, CN trundle-ca), and for each role DIR/ROLE.crt and DIR/ROLE.key: an ECDSA
-P-256 key and a certificate signed by the CA with CN = the role (what Zenoh's access control matches, as
-`cert_common_names`), good for TLS server and client alike, with subjectAltNames localhost, 127.0.0.1 and every
---host (the names or addresses the router is reached at: a certificate must name the address used to connect).
-Keys are written 0600 and never overwritten without --force. Keep ca.key off the robot: only the certificates and
-the role's own key go there. The same with the openssl CLI, per role:
-
-    openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 825 -subj /CN=trundle-ca \\
-        -keyout ca.key -out ca.crt
-    openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj /CN=robot.control -keyout robot.control.key \\
-        -out robot.control.csr
-    openssl x509 -req -in robot.control.csr -CA ca.crt -CAkey ca.key -days 825 -out robot.control.crt \\
-        -extfile <(printf "subjectAltName=DNS:localhost,IP:127.0.0.1\\nextendedKeyUsage=serverAuth,clientAuth")
-
-`trundle.transport.tls_config` puts them into a Zenoh config (`transport/link/tls`, mutual TLS on); a session uses
-them with zenoh.certs = DIR and zenoh.identity (the profiles: "{namespace}.{component}" on the robot, "base"), the
-router with router.certs and router.identity.
+One ECDSA P-256 key and CA-signed certificate per role (router, base, each robot process), its CN the role that
+Zenoh's access control matches; `trundle.transport.tls_config` puts them into a session's config.
+Details: docs/tools.md#certs
 """
 
 from __future__ import annotations
@@ -40,6 +21,33 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from trundle import acl
+
+DESCRIPTION = """\
+`trundle certs DIR`: a certificate authority and one certificate per role, for Zenoh's mutual TLS.
+
+    trundle certs DIR [--robot NS ...] [--role NAME ...] [--host NAME_OR_IP ...] [--days N] [--force]
+
+The roles: router, base, and for each robot namespace NS (--robot, default robot) one per process of the robot,
+NS.emu, NS.bridge, NS.localization, NS.control and NS.launcher (the access control lets each publish only
+what it owns, `trundle.acl`); --role adds any other name.
+Writes DIR/ca.crt and DIR/ca.key (the CA, CN trundle-ca), and for each role DIR/ROLE.crt and DIR/ROLE.key: an ECDSA
+P-256 key and a certificate signed by the CA with CN = the role (what Zenoh's access control matches, as
+`cert_common_names`), good for TLS server and client alike, with subjectAltNames localhost, 127.0.0.1 and every
+--host (the names or addresses the router is reached at: a certificate must name the address used to connect).
+Keys are written 0600 and never overwritten without --force. Keep ca.key off the robot: only the certificates and
+the role's own key go there. The same with the openssl CLI, per role:
+
+    openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 825 -subj /CN=trundle-ca \\
+        -keyout ca.key -out ca.crt
+    openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj /CN=robot.control -keyout robot.control.key \\
+        -out robot.control.csr
+    openssl x509 -req -in robot.control.csr -CA ca.crt -CAkey ca.key -days 825 -out robot.control.crt \\
+        -extfile <(printf "subjectAltName=DNS:localhost,IP:127.0.0.1\\nextendedKeyUsage=serverAuth,clientAuth")
+
+A session uses them with zenoh.certs = DIR and zenoh.identity (the profiles: "{namespace}.{component}" on the robot,
+"base"), the router with router.certs and router.identity.
+Details: docs/tools.md#certs
+"""
 
 log = logging.getLogger("certs")
 
@@ -134,7 +142,7 @@ def robot_roles(namespaces: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="trundle certs", description=__doc__,
+    parser = argparse.ArgumentParser(prog="trundle certs", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dir", type=Path, metavar="DIR", help="where to write ca.crt, ca.key, ROLE.crt, ROLE.key")
     parser.add_argument("--robot", action="append", metavar="NS",

@@ -16,7 +16,7 @@ from stack.core.diff_drive import DiffDrive
 from stack.core.flat_outputs import PlanningError
 from stack.core.geometry import Pose2D
 from stack.core.planners import PLANNERS, Limits, plan
-from tools.figures import plot_plan
+from tools.analysis.figures import plot_plan
 from trundle.component import add_common_args, parse_config
 
 log = logging.getLogger("plan")

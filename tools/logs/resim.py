@@ -1,22 +1,8 @@
 """`trundle resim FILE --component localization|control`: re-run a stack component on a log's recorded inputs.
 
-A fresh instance of the component's core (`stack.localization.LocalizationCore`, `stack.control.ControlCore`: the very
-code the process runs every tick) is fed the recorded inputs in stamp order, as fast as the machine goes; no clock is
-read, because every computation takes its time from message stamps. The new outputs go to a new MCAP (`--out`), and a
-diff against the recorded outputs prints, per field, the number of outputs compared, the max and the RMS difference.
-On its own log with unchanged code the diff is exactly zero; after a change to localization or control it shows what
-the change does to yesterday's data.
-
-- localization: input robot/wheels/ticks, output robot/odom. One output per ticks message that opens a localization
-  period in message time (every one at the default rates), as the process publishes; compared with each recorded
-  odometry message at the same stamp (fields x, y, yaw [m, m, rad], v, omega [m/s, rad/s]).
-- control: inputs robot/odom, robot/planning/trajectory, robot/planning/goal. Which of them a tick acted on depends on
-  when messages arrived, so the recorded robot/control/status names them (odom_stamp, trajectory_stamp, goal_stamp,
-  and the state, which says whether odometry was stale); the resim replays that schedule. Outputs robot/cmd_vel and
-  robot/wheels/cmd, compared tick by tick (fields v, omega, left, right, and the state).
-
-The component's configuration is the one recorded in the log (metadata `config/<component>`, else `config`), with
-`--config` / `--set` applied on top: `--set localization.separation_scale=1.01` shows what a calibration change does.
+The component's own core is fed the recorded inputs in stamp order, with the recorded configuration, and its new
+outputs are diffed against the recorded ones: zero on unchanged code, what a change does otherwise.
+Details: docs/tools.md#resim
 """
 
 from __future__ import annotations
@@ -34,13 +20,33 @@ from mcap.exceptions import McapError
 
 from stack.control import ControlCore, Tick, planned_from
 from stack.localization import LocalizationCore
-from tools import mcap_log
-from tools.mcap_log import McapSink
+from tools.logs import mcap_log
+from tools.logs.mcap_log import McapSink
 from trundle import msgs, topics
 from trundle.component import add_common_args, setup_logging
 from trundle.config import Config, ConfigError, load_config
 from trundle.fast_cdr import PlanarOdometry, Ticks
 from trundle.transport import Counter
+
+DESCRIPTION = """\
+`trundle resim FILE --component localization|control`: re-run a stack component on a log's recorded inputs.
+
+A fresh instance of the component's core (the very code the process runs every tick) is fed the recorded inputs in
+stamp order, as fast as the machine goes. The new outputs go to a new MCAP (--out), and a diff against the recorded
+outputs prints, per field, the number of outputs compared, the max and the RMS difference. On its own log with
+unchanged code the diff is exactly zero; after a change to localization or control it shows what the change does to
+yesterday's data. --check exits 1 unless the outputs are identical.
+
+- localization: input robot/wheels/ticks, output robot/odom, compared with each recorded odometry message at the
+  same stamp (fields x, y, yaw [m, m, rad], v, omega [m/s, rad/s]).
+- control: inputs robot/odom, robot/planning/trajectory, robot/planning/goal, in the schedule the recorded
+  robot/control/status names; outputs robot/cmd_vel and robot/wheels/cmd, compared tick by tick (fields v, omega,
+  left, right, and the state).
+
+The component's configuration is the one recorded in the log (metadata `config/<component>`, else `config`), with
+--config / --set applied on top: `--set localization.separation_scale=1.01` shows what a calibration change does.
+Details: docs/tools.md#resim
+"""
 
 log = logging.getLogger("resim")
 
@@ -196,7 +202,7 @@ def print_result(r: Result) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="trundle resim", description=__doc__,
+    parser = argparse.ArgumentParser(prog="trundle resim", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
     parser.add_argument("file", type=Path, help="the MCAP log to re-simulate")

@@ -1,15 +1,8 @@
 """`trundle router`: the Zenoh router that joins hosts, e.g. the robot's on-board computer and its base station.
 
-It is the real Zenoh router, a router-mode session of eclipse-zenoh, in a process of its own: it routes between
-the sessions that connect to it and carries no data of its own. It listens on `router.listen` (loopback by default;
-an address other machines reach needs `router.allow_remote = true`), connects to the routers of `router.connect`,
-and never scouts by multicast. Start it on either host, or on a machine between them. It logs the sessions it has a
-transport with (routers, peers, clients) whenever they change.
-
-With `router.certs` (a folder `trundle certs` wrote) its tls/ endpoints take only sessions whose certificate its CA
-signed, and access control is on (`trundle.acl`): each process of a robot (CN <namespace>.<process>, the namespaces
-in `router.robots`) may publish only the topics it owns, a base (CN in `router.bases`) only goals, reference paths
-and plans, and the rest is denied.
+The real Zenoh router (a router-mode eclipse-zenoh session) in a process of its own, carrying no data of its own;
+with `router.certs` it takes only sessions its CA signed and enforces the access control of `trundle.acl`.
+Details: docs/tools.md#router
 """
 
 from __future__ import annotations
@@ -26,6 +19,22 @@ from trundle import acl
 from trundle.component import run_main, stop_on_signals
 from trundle.config import Config, ConfigError, RouterConfig
 from trundle.transport import zenoh_config
+
+DESCRIPTION = """\
+The Zenoh router that joins hosts, e.g. the robot's on-board computer and its base station.
+
+It is the real Zenoh router, a router-mode session of eclipse-zenoh, in a process of its own: it routes between
+the sessions that connect to it and carries no data of its own. It listens on router.listen (loopback by default;
+an address other machines reach needs router.allow_remote = true), connects to the routers of router.connect,
+and never scouts by multicast. Start it on either host, or on a machine between them. It logs the sessions it has a
+transport with (routers, peers, clients) whenever they change.
+
+With router.certs (a folder `trundle certs` wrote) its tls/ endpoints take only sessions whose certificate its CA
+signed, and access control is on (`trundle.acl`): each process of a robot (CN <namespace>.<process>, the namespaces
+in router.robots) may publish only the topics it owns, a base (CN in router.bases) only goals, reference paths
+and plans, and the rest is denied.
+Details: docs/tools.md#router
+"""
 
 log = logging.getLogger("router")
 
@@ -91,4 +100,4 @@ def main(argv: list[str] | None = None) -> int:
     known, rest = pre.parse_known_args(sys.argv[1:] if argv is None else argv)
     if known.listen:
         rest += ["--set", f"router.listen={json.dumps(known.listen)}"]
-    return run_main("router", run, rest, __doc__ or "", extra_args=add_args)
+    return run_main("router", run, rest, DESCRIPTION, extra_args=add_args)

@@ -1,34 +1,8 @@
 """Replay a recorded MCAP log: republish it on Zenoh, or send its received CAN frames onto a CAN bus.
 
-Zenoh (default): every selected message goes out on its original key (the channel topic without the leading slash),
-encoding ``application/cdr;<type>``, payload bytes exactly as recorded, in log time order and at the recorded pace
-scaled by --speed (--max-speed: as fast as Zenoh takes them). Ground truth (sim/...) is replayed like every other
-topic. Publishers block rather than drop when a local queue is full, so nothing is lost; a message that goes out more
-than 2 ms after its deadline is counted late. Deadlines are absolute, from the first message, so sleeping never
-accumulates drift.
-
---can (hardware-in-the-loop replay): instead of Zenoh topics, the raw frames the bridge RECEIVED (robot/can/rx) are sent
-onto the configured python-can bus (can.interface, can.channel, default the Zenoh virtual bus), with their recorded
-timing: the log stands in for the motor controllers, so a bridge and the stack can run against a recorded motor
-controller. Each frame's timestamp is its recorded stamp moved to the replay clock (the Zenoh virtual bus carries it).
-Frames the bus delivers to the replay (the bridge's commands) are read and discarded.
-
-Before it starts, the selection is read into memory (a default run is a few MB; --start/--end bound it) and one
-publisher is declared per key. --wait-for-subscribers SECONDS then waits, up to that long, until Zenoh's matching
-status reports a subscriber on every key (with --can on the Zenoh virtual bus: a receiver on the bus), so no message is
-published before anyone can hear it; keys still without one after the timeout are named and replayed anyway.
-
-A replay into a running robot: while a bridge is live on the endpoint, the topics the stack acts on (wheels/cmd, ticks,
-odometry, goals, trajectories: `trundle.topics.ACTED_ON`) are left out, with a warning, unless --allow-commands.
-
-Exit status: 0 when done (or stopped by Ctrl-C), 2 for a missing or unreadable file, a file that is not MCAP, or an
-empty selection; 1 if the Zenoh session or the CAN bus cannot be opened.
-
-examples:
-  trundle replay runs/20250101-120000/run.mcap
-  trundle replay run.mcap --speed 4 --topics 'robot/odom' 'sim/*'
-  trundle replay run.mcap --max-speed --start 2.5 --end 8
-  trundle replay run.mcap --can --loop          # then: trundle bridge, trundle localization, ...
+Payloads as recorded, at the recorded pace scaled by --speed on absolute deadlines, nothing dropped; with --can the
+log stands in for the motor controllers. What the stack acts on is left out while a bridge is live.
+Details: docs/tools.md#replay
 """
 
 from __future__ import annotations
@@ -52,12 +26,43 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel
 from tqdm import tqdm
 
-from tools.mcap_log import LogError, check_file
+from tools.logs.mcap_log import LogError, check_file
 from trundle import msgs, topics
 from trundle.canbus import open_bus, send_frames
 from trundle.component import run_main, stop_on_signals
 from trundle.config import Config
 from trundle.transport import alive_key, encoding_for, open_session
+
+DESCRIPTION = """\
+Replay a recorded MCAP log: republish it on Zenoh, or send its received CAN frames onto a CAN bus.
+
+Zenoh (default): every selected message goes out on its original key (the channel topic without the leading slash),
+encoding application/cdr;<type>, payload bytes exactly as recorded, in log time order and at the recorded pace
+scaled by --speed (--max-speed: as fast as Zenoh takes them). Ground truth (sim/...) is replayed like every other
+topic. Nothing is dropped; a message that goes out more than 2 ms after its deadline is counted late.
+
+--can (hardware-in-the-loop replay): instead of Zenoh topics, the raw frames the bridge RECEIVED (robot/can/rx) are sent
+onto the configured python-can bus (can.interface, can.channel, default the Zenoh virtual bus), with their recorded
+timing: the log stands in for the motor controllers, so a bridge and the stack can run against a recorded motor
+controller. Frames the bus delivers to the replay (the bridge's commands) are read and discarded.
+
+The selection is read into memory first (a default run is a few MB; --start/--end bound it). --wait-for-subscribers
+SECONDS waits, up to that long, for a subscriber on every key (with --can on the Zenoh virtual bus: a receiver on
+the bus); keys still without one after the timeout are named and replayed anyway.
+
+A replay into a running robot: while a bridge is live on the endpoint, the topics the stack acts on (wheels/cmd, ticks,
+odometry, goals, trajectories: `trundle.topics.ACTED_ON`) are left out, with a warning, unless --allow-commands.
+
+Exit status: 0 when done (or stopped by Ctrl-C), 2 for a missing or unreadable file, a file that is not MCAP, or an
+empty selection; 1 if the Zenoh session or the CAN bus cannot be opened.
+
+examples:
+  trundle replay runs/20250101-120000/run.mcap
+  trundle replay run.mcap --speed 4 --topics 'robot/odom' 'sim/*'
+  trundle replay run.mcap --max-speed --start 2.5 --end 8
+  trundle replay run.mcap --can --loop          # then: trundle bridge, trundle localization, ...
+Details: docs/tools.md#replay
+"""
 
 log = logging.getLogger("replay")
 
@@ -549,4 +554,4 @@ def checked_run(cfg: Config, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("replay", checked_run, argv, __doc__ or "", add_args)
+    return run_main("replay", checked_run, argv, DESCRIPTION, add_args)

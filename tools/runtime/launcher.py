@@ -1,34 +1,8 @@
 """`trundle run`: launch every component as its own process, drive a scenario, stop cleanly, print a summary.
 
-Order: recorder and viewer first (so they see everything), then emulator, bridge, localization, planning, control. Each
-component announces readiness with a Zenoh liveliness token; the launcher waits for all of them and for odometry to be
-live (stamped within an encoder and a localization period plus 30 ms of now, 50 ms at the default rates: start-up
-backlogs cleared), sends the goal, waits until control reports the goal reached (or the scenario times out), then
-stops the components in reverse data-flow order with SIGINT, escalating to SIGKILL after a grace period. Ctrl-C and
-SIGTERM take the same path. Children get PR_SET_PDEATHSIG, so even a killed launcher leaves no process behind. A
-component that dies mid-run is restarted (`launcher.respawn`, with a doubling backoff and a bound on restarts), each
-restart logged, given its own log file and counted in the summary.
-
-Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
-emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
-with no error), then the watchdog proof (`trundle can prove-watchdog`: each axis armed at zero velocity must be
-idled by its own watchdog once commands stop; --skip-watchdog-proof leaves it out, unsafe); if anything is off it
-says what and starts nothing that would arm the motors (exit 1). An axis that drops out is not re-armed by itself
-then (bridge.rearm = never unless you --set it). There is no ground truth then: the summary reports odometry and
-control's own verdict. --can-log FORMAT also writes the raw frames
-as a candump log, ASC or BLF in the run directory. --viewer off runs no viewer process (a headless robot computer),
---ready-timeout gives slow machines longer to start.
-
-Deployment roles (`--role`, the shipped profiles trundle/profiles/ROLE.toml): `--role robot` starts the emulator
-(with --no-emulator none: the real controllers are checked as above), the bridge, localization and control, joins
-the router of zenoh.connect and serves until stopped, sending no goal; `--role base` starts planning, the recorder
-and the viewer as clients of that router, waits for the robot's loop to be heard through it, sends the goal and ends
-when it is reached. `--role all` (the default) runs everything here.
-
-With --scenario NAME one of the chapter's cases runs instead (`stack.core.cases`, listed below): every process gets the
-case's configuration (`tools.scenarios.overrides`; your own --set still wins), the launcher sends the case's goal or
-reference path, runs for the case's duration in message time, and judges the recorded run against the pure
-simulation of the same case (summary.json, key "scenario").
+Owns a run's processes: start order and readiness, the goal or case, respawns, the stop in reverse data-flow order,
+and, before anything arms real motor controllers, the CAN preflight and the watchdog proof.
+Details: docs/tools.md#launcher
 """
 
 from __future__ import annotations
@@ -59,8 +33,8 @@ from stack.core.cases import CASES, Case, simulate_case
 from stack.core.controllers import ControllerError
 from stack.core.diff_drive import DiffDrive
 from stack.core.geometry import Pose2D, wrap_angle
-from tools import scenarios
-from tools.log_columns import read_columns
+from tools.analysis import scenarios
+from tools.logs.log_columns import read_columns
 from trundle import msgs, topics
 from trundle.component import (
     add_can_args,
@@ -82,6 +56,42 @@ from trundle.transport import (
     direct,
     open_session,
 )
+
+DESCRIPTION = """\
+Launch every component as its own process, drive a scenario, stop cleanly, print a summary.
+
+Starts the recorder and viewer, then emulator, bridge, localization, planning and control; waits until all of them
+are ready and odometry is live, sends the goal, waits until control reports the goal reached (or the scenario times
+out), then stops the components with SIGINT (SIGKILL after a grace period). Ctrl-C and SIGTERM stop the same way. A
+component that dies mid-run is restarted (launcher.respawn), each restart logged and counted in the summary. The run
+directory (under --out-dir, named by the start time) holds run.mcap, run.rrd (unless --viewer off), config.json,
+summary.json and logs/, one file per component.
+
+Against real motor controllers: `trundle run --no-emulator --can-interface socketcan --can-channel can0` starts no
+emulator and first runs the CAN preflight (`trundle can check`: both wheels' nodes heard at the configured rates,
+with no error), then the watchdog proof (`trundle can prove-watchdog`: each axis armed at zero velocity must be
+idled by its own watchdog once commands stop; --skip-watchdog-proof leaves it out, unsafe); if anything is off it
+says what and starts nothing that would arm the motors (exit 1). An axis that drops out is not re-armed by itself
+then (bridge.rearm = never unless you --set it). There is no ground truth then: the summary reports odometry and
+control's own verdict. --can-log FORMAT also writes the raw frames as a candump log, ASC or BLF in the run
+directory. --viewer off runs no viewer process (a headless robot computer), --ready-timeout gives slow machines
+longer to start.
+
+Deployment roles (--role, the shipped profiles trundle/profiles/ROLE.toml): --role robot starts the emulator (with
+--no-emulator none: the real controllers are checked as above), the bridge, localization and control, joins the
+router of zenoh.connect and serves until stopped, sending no goal; --role base starts planning, the recorder and the
+viewer as clients of that router, waits for the robot's loop to be heard through it, sends the goal and ends when it
+is reached. --role all (the default) runs everything here.
+
+With --scenario NAME one of the chapter's cases (listed below) runs instead: every process gets the case's
+configuration (your own --set still wins), the launcher sends the case's goal or reference path, runs for the case's
+duration in message time, and judges the recorded run against the pure simulation of the same case (summary.json,
+key "scenario").
+
+Exit 0 when the goal is reached (--role robot: when it served until stopped), 1 when it is not or the preflight
+refuses, 2 for a bad config or a Zenoh endpoint in use, 130 when stopped by Ctrl-C or SIGTERM.
+Details: docs/tools.md#launcher
+"""
 
 log = logging.getLogger("launcher")
 
@@ -251,8 +261,6 @@ class Launcher:
             names.remove("view")
         self.children = {n: Child(n, component_argv(n, args, cfg, self.run_dir), self.run_dir / "logs" / f"{n}.log")
                          for n in names}
-        # liveliness names of the components (the CLI name differs for record/view/emu)
-        self.alive_name = {"record": "recorder", "view": "viewer", "emu": "firmware_emu"}
         self.session: Any = None
         self._handles: list[Any] = []
         self.restarts: dict[str, int] = {}  # per component, this run
@@ -279,7 +287,7 @@ class Launcher:
         for n in names:
             self.children[n].start()
         deadline = time.monotonic() + self.args.ready_timeout
-        wanted = {self.alive_name.get(n, n) for n in names}
+        wanted = set(names)  # a component's liveliness name is its `trundle` command
         assert self.watch is not None
         while not self.stop.is_set():
             missing = self.watch.ready(wanted)
@@ -741,7 +749,7 @@ def scenario_help() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="trundle run", description=__doc__, epilog=scenario_help(),
+        prog="trundle run", description=DESCRIPTION, epilog=scenario_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(parser)
     parser.add_argument("--out-dir", default="runs", help="parent directory of the run directory (default: runs)")

@@ -1,37 +1,8 @@
 """Viewer process: logs the run into a Rerun recording (.rrd), optionally serving the web viewer on 127.0.0.1 only.
 
-Live, Zenoh queues the samples of each stream (`trundle.transport.Inbox`: nothing runs in Python per message on
-receive); the main loop (20 Hz) takes them one at a time, decodes each and keeps only what it contributes, and does
-every Rerun call, so the SDK is driven from one thread and a backlog is never held decoded. Time is the ``stamp``
-timestamp timeline, taken from the message header stamps (the wall-clock ``log_time``/``log_tick`` timelines are
-switched off).
-
-What is logged (entity paths):
-
-* ``map/...`` (2D view, in the odometry frame ``odom``): the ground-truth and odometry traces as line strips (decimated
-  and bounded; each logged whole now and then, and the points since then to its ``tail`` child at 4 Hz), the current
-  poses as arrows, the planned goal as arrow + point, the planned path as a
-  line strip. Ground truth is in frame ``world``; frame ``odom`` is placed in it by the two start poses
-  (``emulator.initial_pose``, ``localization.initial_pose``: `odom_origin`), so ground truth is shown and compared in
-  ``odom``.
-  Also the reference trajectory being tracked (``map/reference``: trace and current pose) and the robot's footprint
-  at the ground-truth pose (``map/ground_truth/footprint``).
-* ``plots/...`` (time series): wheel speeds measured vs commanded per wheel [rad/s], body twist v [m/s] and omega
-  [rad/s] commanded vs odometry, the odometry pose error against ground truth (position error norm [m], wrapped
-  heading error [rad]), each odometry message paired with the ground truth nearest in stamp, the error the
-  controller acts on (``plots/control/error`` [m], from control/status) and each process's loop overruns
-  (``plots/overruns/<process>``, cumulative, from diagnostics).
-* ``log`` (text): control state changes, and every diagnostics or motor status entry at WARN or ERROR.
-
-Live mode subscribes to the running stack and writes its .rrd without the chunk index, so that its memory stays flat
-however long the run (`open_recording`); file mode (``trundle view FILE.mcap``) feeds a recorded log through the same
-`ViewerLog`, in log order, into an indexed .rrd. Either marks a cleanly closed file with the ``trundle_closed``
-recording property.
-
-Web viewer (``--viewer web``): the recording stream hosts a gRPC server bound to 127.0.0.1 (``rr.RelayServerSink``
-with ``bind_ip``, keeping ``--web-history`` of data for a late viewer). The HTML/Wasm is served by the ``rerun``
-executable bundled with rerun-sdk, as a child process run with ``--serve-web --bind 127.0.0.1`` and pointed at that
-gRPC server, so that its exit is seen and counted (``web_viewer_exited``) while the recording goes on.
+Live from the running stack or from a recorded MCAP, through the same `ViewerLog`: a 2D map in frame odom, time series
+of wheels, twist, odometry error and overruns, and a text log; one thread drives the Rerun SDK.
+Details: docs/tools.md#viewer
 """
 
 from __future__ import annotations
@@ -60,13 +31,37 @@ import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from stack.core.geometry import Pose2D, wrap_angle
-from tools.mcap_log import iter_decoded, read_metadata, recorded_config
+from tools.logs.mcap_log import iter_decoded, read_metadata, recorded_config
 from trundle import msgs, topics
 from trundle.component import Component, run_main, stop_on_signals
 from trundle.config import Config
 from trundle.transport import Counter, Inbox
 
-log = logging.getLogger("viewer")
+DESCRIPTION = """\
+Viewer process: logs the run into a Rerun recording (.rrd), optionally serving the web viewer on 127.0.0.1 only.
+
+Live (no FILE) it subscribes to the running stack; file mode (`trundle view FILE.mcap`) feeds a recorded log, in log
+order, into an indexed .rrd. Either marks a cleanly closed file with the `trundle_closed` recording property. Time
+is the `stamp` timeline, from the message header stamps.
+
+What is logged (entity paths):
+
+* map/... (2D view, in the odometry frame odom): the ground-truth and odometry traces, the current poses as arrows,
+  the planned goal and path, the reference trajectory being tracked (map/reference: trace and current pose) and the
+  robot's footprint at the ground-truth pose (map/ground_truth/footprint). Ground truth (frame world) is placed in
+  odom by the two start poses (emulator.initial_pose, localization.initial_pose).
+* plots/... (time series): wheel speeds measured vs commanded per wheel [rad/s], body twist v [m/s] and omega
+  [rad/s] commanded vs odometry, the odometry pose error against ground truth (position error norm [m], wrapped
+  heading error [rad]), the error the controller acts on (plots/control/error [m], from control/status) and each
+  process's loop overruns (plots/overruns/<process>, cumulative, from diagnostics).
+* log (text): control state changes, and every diagnostics or motor status entry at WARN or ERROR.
+
+Web viewer (--viewer web): served on 127.0.0.1 only (--web-port, reading from the gRPC server on --grpc-port, which
+keeps --web-history of data for a viewer that connects late); the recording goes on if the web viewer exits.
+Details: docs/tools.md#viewer
+"""
+
+log = logging.getLogger("view")
 
 APP_ID = "trundle"
 CLOSED = "trundle_closed"  # recording property sent on a clean close
@@ -766,7 +761,7 @@ def odom_origin(emulator_initial: list[float], localization_initial: list[float]
 
 def recorded_odom_origin(path: Path, cfg: Config) -> Pose2D:
     """`odom_origin` of the recorded run, from the log's config metadata (the given config if it has none)."""
-    recorded = recorded_config(read_metadata(path), "viewer", "firmware_emu")
+    recorded = recorded_config(read_metadata(path), "view", "emu")
     if recorded is not None:
         return odom_origin(recorded["emulator"]["initial_pose"], recorded["localization"]["initial_pose"])
     return odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose)
@@ -782,7 +777,7 @@ def run_file(cfg: Config, args: argparse.Namespace) -> int:
     rec, uri = open_recording(out, args.grpc_port if web else None, web_history=args.web_history)
     stats: dict[str, int] = {}
     stop = threading.Event()
-    stop_on_signals(stop, "viewer")
+    stop_on_signals(stop, "view")
     web_proc: subprocess.Popen[bytes] | None = None
     try:
         if web and uri is not None:
@@ -838,7 +833,7 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
     try:
         if web and uri is not None:
             web_proc = start_web_viewer(args.web_port, uri)
-        comp = Component("viewer", cfg)
+        comp = Component("view", cfg)
         vlog = ViewerLog(rec, comp.counters, odom_origin(cfg.emulator.initial_pose, cfg.localization.initial_pose),
                          wheel_separation=cfg.robot.wheel_separation)
         # Zenoh queues what arrives until the loop takes it: nothing runs in Python per message on receive
@@ -880,4 +875,4 @@ def run(cfg: Config, args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("view", run, argv, __doc__ or "", extra_args=add_args)
+    return run_main("view", run, argv, DESCRIPTION, extra_args=add_args)

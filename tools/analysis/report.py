@@ -1,15 +1,8 @@
 """`trundle report`: the chapter's simulation figures (11.5-11.10, 11.12, 11.14-11.20) regenerated, each with a verdict.
 
-Every case of `stack.core.cases` runs twice:
-- in pure simulation (`simulate_case`: RK4 of (11.13) at 1 kHz, the controller at 50 Hz), in this process;
-- closed loop through the whole stack: `trundle run --scenario NAME` (emulator, bridge, localization, planning and
-  control, each its own process, recorded to MCAP), read back from its log by `tools.scenarios.load_run`.
-Each case writes a PNG laid out like the chapter's (path against the reference on the left, error norm and inputs
-against time on the right). report.csv and report.md hold one row per case and run: final and peak error, time to
-converge within 5 cm, peak |v| and |w|, the chapter's claim checked on the run, and for the closed loop how far it ended
-from the pure simulation (the closed loop must end within 5 cm of it).
-
-`--pure-only` skips the stack (10 s instead of about 10 minutes); `--cases` picks some by name.
+Every case of `stack.core.cases` runs in pure simulation and closed loop through the whole stack; a PNG per case laid
+out like the chapter's, and report.csv and report.md with one row per case and run, the chapter's claim checked.
+Details: docs/tools.md#report
 """
 
 from __future__ import annotations
@@ -35,9 +28,25 @@ from tqdm import tqdm
 
 from stack.core.cases import CASES, Case, CaseRun, simulate_case
 from stack.core.diff_drive import DiffDrive
-from tools import scenarios
+from tools.analysis import scenarios
 from trundle.component import run_main
 from trundle.config import Config
+
+DESCRIPTION = """\
+`trundle report`: the chapter's simulation figures (11.5-11.10, 11.12, 11.14-11.20) regenerated, each with a verdict.
+
+Every case of `stack.core.cases` runs twice:
+- in pure simulation (RK4 of (11.13) at 1 kHz, the controller at 50 Hz), in this process;
+- closed loop through the whole stack: `trundle run --scenario NAME` (emulator, bridge, localization, planning and
+  control, each its own process, recorded to MCAP), read back from its log.
+Each case writes a PNG laid out like the chapter's (path against the reference on the left, error norm and inputs
+against time on the right). report.csv and report.md hold one row per case and run: final and peak error, time to
+converge within 5 cm, peak |v| and |w|, the chapter's claim checked on the run, and for the closed loop how far it ended
+from the pure simulation (the closed loop must end within 5 cm of it). Exit 1 if any run fails its criterion.
+
+--pure-only skips the stack (10 s instead of about 10 minutes); --cases picks some by name.
+Details: docs/tools.md#report
+"""
 
 log = logging.getLogger("report")
 
@@ -245,4 +254,4 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("report", run, argv, __doc__ or "", add_args)
+    return run_main("report", run, argv, DESCRIPTION, add_args)

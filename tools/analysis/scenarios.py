@@ -1,11 +1,8 @@
 """Scenarios: the chapter's cases (`stack.core.cases`) run through the whole stack, and read back from the log.
 
-`overrides` turns a case into the `--set` overrides every process of `trundle run --scenario NAME` gets: start pose
-(emulator and odometry, so frame odom is the emulator's world), controller and gains, planner, velocity bounds and,
-for the chapter's speeds, the emulated drive's velocity and current limits. `reference_path` is the nav_msgs/Path the
-launcher sends for a tracking case (the case's reference sampled every REFERENCE_DT). `load_run` reads a run's MCAP
-back into the `CaseRun` of `stack.core.cases.evaluate` (ground truth and commanded twist, time from the start of the
-case), so a recorded closed loop is judged by the same code as the pure simulation.
+`overrides` configures every process for a case, `reference_path` is what the launcher sends for a tracking case, and
+`load_run` reads a run back, so a recorded closed loop is judged by the same code as the pure simulation.
+Details: docs/tools.md#scenarios
 """
 
 from __future__ import annotations
@@ -20,8 +17,8 @@ import numpy as np
 
 from stack.core.cases import PLAN_HEADROOM, REGULATION_TOLERANCE, Case, CaseRun, evaluate
 from stack.core.diff_drive import DiffDrive
-from tools.log_cli import recover
-from tools.log_columns import Channel, join_channels, read_columns
+from tools.logs.log_cli import recover
+from tools.logs.log_columns import Channel, join_channels, read_columns
 from trundle import msgs, topics
 from trundle.config import Config
 

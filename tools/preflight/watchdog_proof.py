@@ -1,35 +1,8 @@
-"""`trundle can prove-watchdog`: prove, before the stack arms the motors, that each wheel's motor controller idles
-by itself when the host stops commanding it, so that a dead host cannot leave the wheels driving.
+"""`trundle can prove-watchdog`: prove that each wheel's motor controller idles by itself once commands stop.
 
-    trundle can prove-watchdog [--json] [--can-interface I --can-channel C --bitrate B] [--set ...]
-
-It ARMS THE MOTORS BRIEFLY, AT ZERO VELOCITY (put the robot on a stand, or where a wheel holding still is safe).
-For both wheels' nodes (robot.left.node_id, robot.right.node_id):
-
-1. listen for a Heartbeat of each (for at most 5 heartbeat periods): each must be IDLE with no axis error and no
-   error flag, else it refuses and sends nothing at all;
-2. arm both at zero velocity, as the bridge does: Set_Controller_Mode (VELOCITY_CONTROL, bridge.input_mode),
-   Set_Input_Vel 0, Set_Axis_State CLOSED_LOOP_CONTROL;
-3. send them nothing more (on an ODrive 0.5.x any CAN Simple message to an axis feeds its watchdog) and wait for a
-   Heartbeat showing WATCHDOG_TIMER_EXPIRED, and no other error, in IDLE, stamped at most odrive.watchdog_timeout +
-   3 heartbeat periods after the last command (0.5 s at the defaults: 0.2 s and 0.1 s). Heartbeats coming steadily
-   slower than configured (the mean of more than 5 intervals) stretch that deadline as much, up to the preflight's
-   20 % rate tolerance: the watchdog runs on the same clock (an emulator behind wall time idles late by as much);
-4. send Clear_Errors and wait for a Heartbeat, stamped at most 3 heartbeat periods after it, showing no error, in
-   IDLE. The axis is left so: the bridge arms it later, as without the proof. About 0.5 s in all at the defaults.
-
-Exit 0 when both wheels did all of this ("watchdog proven"). Otherwise exit 1 ("refusing to arm"): it names the node
-and what to set on it (axis.config.enable_watchdog = True, axis.config.watchdog_timeout = odrive.watchdog_timeout),
-and puts every axis it armed and that did not prove itself IDLE (Set_Axis_State 1), confirmed by its next Heartbeat.
-Exit 2 when the bus cannot be opened, fails, or the config is bad. `trundle run --no-emulator` runs this after the
-listening preflight (`trundle can check`) has passed, and starts nothing that arms the motors unless it passes
-(`--skip-watchdog-proof` leaves it out: unsafe).
-
-Time is read from the Heartbeats' stamps (the frame's timestamp: on SocketCAN the kernel's reception time, on the
-virtual bus the instant the emulator sampled the axis) against the wall-clock instants the commands left; a wait ends
-at the first Heartbeat stamped past its deadline or, should Heartbeats stop coming, 0.5 s after it by the clock.
-The judging is `AxisProof`, a pure state machine over decoded Heartbeats; the rest of this module is the shell that
-sends the frames and feeds it what the bus brings.
+Run before the stack arms the motors, so that a dead host cannot leave the wheels driving. The judging is
+`AxisProof`, a pure state machine over decoded Heartbeats; the rest is the shell that sends the frames.
+Details: docs/tools.md#watchdog_proof
 """
 
 from __future__ import annotations
@@ -60,6 +33,38 @@ from trundle.odrive.protocol import (
     error_names,
     state_name,
 )
+
+DESCRIPTION = """\
+`trundle can prove-watchdog`: prove, before the stack arms the motors, that each wheel's motor controller idles
+by itself when the host stops commanding it, so that a dead host cannot leave the wheels driving.
+
+    trundle can prove-watchdog [--json] [--can-interface I --can-channel C --bitrate B] [--set ...]
+
+It ARMS THE MOTORS BRIEFLY, AT ZERO VELOCITY (put the robot on a stand, or where a wheel holding still is safe).
+For both wheels' nodes (robot.left.node_id, robot.right.node_id):
+
+1. listen for a Heartbeat of each (for at most 5 heartbeat periods): each must be IDLE with no axis error and no
+   error flag, else it refuses and sends nothing at all;
+2. arm both at zero velocity, as the bridge does: Set_Controller_Mode (VELOCITY_CONTROL, bridge.input_mode),
+   Set_Input_Vel 0, Set_Axis_State CLOSED_LOOP_CONTROL;
+3. send them nothing more (on an ODrive 0.5.x any CAN Simple message to an axis feeds its watchdog) and wait for a
+   Heartbeat showing WATCHDOG_TIMER_EXPIRED, and no other error, in IDLE, stamped at most odrive.watchdog_timeout +
+   3 heartbeat periods after the last command (0.5 s at the defaults: 0.2 s and 0.1 s). Heartbeats coming steadily
+   slower than configured stretch that deadline as much, up to the preflight's 20 % rate tolerance;
+4. send Clear_Errors and wait for a Heartbeat, stamped at most 3 heartbeat periods after it, showing no error, in
+   IDLE. The axis is left so: the bridge arms it later, as without the proof. About 0.5 s in all at the defaults.
+
+A wait ends at the first Heartbeat stamped past its deadline or, should Heartbeats stop coming, 0.5 s after it by
+the clock.
+
+Exit 0 when both wheels did all of this ("watchdog proven"). Otherwise exit 1 ("refusing to arm"): it names the node
+and what to set on it (axis.config.enable_watchdog = True, axis.config.watchdog_timeout = odrive.watchdog_timeout),
+and puts every axis it armed and that did not prove itself IDLE (Set_Axis_State 1), confirmed by its next Heartbeat.
+Exit 2 when the bus cannot be opened, fails, or the config is bad. `trundle run --no-emulator` runs this after the
+listening preflight (`trundle can check`) has passed, and starts nothing that arms the motors unless it passes
+(--skip-watchdog-proof leaves it out: unsafe).
+Details: docs/tools.md#watchdog_proof
+"""
 
 log = logging.getLogger("watchdog-proof")
 

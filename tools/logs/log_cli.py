@@ -1,33 +1,8 @@
 """`trundle log`: inspect a recorded MCAP (`info`) or recover one whose recorder was killed (`recover`).
 
-info FILE [--json]
-  Duration, start and end (UTC), message count and file size; per topic its type, count, mean rate [Hz] (over the
-  topic's own span, its first to its last message: a component that starts after the recorder is not slow), the
-  nominal rate [Hz] of the topic table, the longest gap between consecutive messages
-  [s] and where it starts [s since the log's first message]. All times are log times (when the recorder received a
-  message). A FLAG line is printed for a topic with a nominal rate whose mean rate is below 90 % of it, and for one
-  whose longest gap exceeds 5 nominal periods; topics without a nominal rate (on demand, varying) are never flagged.
-  Then the metadata records: git revision, host and start time of the recording, the config as a one-line summary
-  (all of it with --json). Exit 0 when the file reads, 2 when it is not an MCAP file or is unfinished.
-
-recover IN [--out OUT]
-  How the recorder writes (tools.recorder): the MCAP magic, the header and the metadata records, then every
-  FLUSH_PERIOD (1 s) the chunk in progress (zstd, holding the messages and the schemas and channels first used in it)
-  followed by its message indexes. Only a clean stop (SIGINT, SIGTERM) writes the data end, the summary (schemas,
-  channels, statistics, chunk indexes) and the footer. A SIGKILL, an out-of-memory kill or a power cut leaves a file
-  without them, possibly ending in a partly written chunk or, after a crash, in zeros; readers that start at the
-  footer refuse it, and `trundle log info` says to run this.
-
-  The procedure: read IN from the start, one record at a time, with the mcap library's StreamReader. A record counts
-  only if it reads whole and parses; a chunk only if it also decompresses with a matching CRC, and then all of its
-  schemas, channels and messages count. Every schema, channel, metadata record, attachment and message that
-  counts is copied, in order, into a new file written by the same writer as the recorder's (zstd chunks, message
-  indexes, summary, footer), first as OUT.part, renamed to OUT when it is complete. Reading stops cleanly at the
-  first record that is incomplete or corrupt (or at the data end of a file that was finished after all); everything
-  after it is dropped, and where and why is printed. A hard kill of the recorder loses at most the messages received
-  since its last flush: the last flush period, 1 s (a power cut also what the OS had not yet written to the disk).
-  How long the recorder ran after its last flush is not in the file: the last recovered log time is printed, the
-  recording ended some time after it. Default OUT: IN with the suffix .recovered.mcap.
+`info` summarises a log per topic (rates against the topic table, longest gaps) and its metadata; `recover` copies
+every complete record of an unfinished file, in order, into a finished one.
+Details: docs/tools.md#log_cli
 """
 
 from __future__ import annotations
@@ -62,8 +37,33 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from tools.mcap_log import FLUSH_PERIOD, MAGIC, RECOVER_HINT, LogError, check_file, check_magic, recorded_config
+from tools.logs.mcap_log import FLUSH_PERIOD, MAGIC, RECOVER_HINT, LogError, check_file, check_magic, recorded_config
 from trundle import topics
+
+DESCRIPTION = """\
+`trundle log`: inspect a recorded MCAP (`info`) or recover one whose recorder was killed (`recover`).
+
+info FILE [--json]
+  Duration, start and end (UTC), message count and file size; per topic its type, count, mean rate [Hz] (over the
+  topic's own span, its first to its last message: a component that starts after the recorder is not slow), the
+  nominal rate [Hz] of the topic table, the longest gap between consecutive messages [s] and where it starts
+  [s since the log's first message]. All times are log times (when the recorder received a message). A FLAG line is
+  printed for a topic with a nominal rate whose mean rate is below 90 % of it, and for one whose longest gap exceeds
+  5 nominal periods; topics without a nominal rate (on demand, varying) are never flagged. Then the metadata
+  records: git revision, host and start time of the recording, the config as a one-line summary (all of it with
+  --json). Exit 0 when the file reads, 2 when it is not an MCAP file or is unfinished.
+
+recover IN [--out OUT]
+  For a log without its summary and footer (the recorder was killed: SIGKILL, out of memory, power cut), which
+  readers refuse and `trundle log info` says to recover. Reads IN from the start, one record at a time, and copies
+  every schema, channel, metadata record, attachment and message that reads whole (a chunk only if it also
+  decompresses with a matching CRC), in order, into a finished file: first OUT.part, renamed to OUT when complete.
+  It stops at the first record that is incomplete or corrupt and prints where and why; a hard kill of the recorder
+  loses at most the messages of its last flush period, 1 s. It prints the last recovered log time: the recording
+  ended some time after it. Default OUT: IN with the suffix .recovered.mcap. Exit 0 when OUT was written, 2 when IN
+  is not an MCAP file.
+Details: docs/tools.md#log_cli
+"""
 
 RECORD_HEAD = 9  # opcode (1 byte) and length (8 bytes) in front of every record
 RATE_FRACTION = 0.9  # a mean rate below this fraction of the nominal rate is flagged
@@ -279,7 +279,7 @@ def default_out(source: Path) -> Path:
 
 
 def recover(source: Path, out: Path) -> Recovery:
-    """Copy every complete record of `source` into a finished MCAP at `out` (see the module docstring)."""
+    """Copy every complete record of `source` into a finished MCAP at `out` (docs/tools.md#log_cli)."""
     try:
         size = source.stat().st_size
         src = open(source, "rb")  # noqa: SIM115 - closed below
@@ -367,14 +367,14 @@ def print_recovery(r: Recovery) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="trundle log", description=__doc__,
+    parser = argparse.ArgumentParser(prog="trundle log", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="{info,recover}")
     info = sub.add_parser(
         "info", help="duration, topics, counts, rates [Hz], longest gaps [s]; FLAGs slow or gappy topics",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Summarise a finished MCAP log. Times are log (receive) times; rates in Hz, gaps in s, positions "
-                    "in s since the first message.\nFLAG: mean rate < 90 %% of the topic table's nominal rate, or a "
+                    "in s since the first message.\nFLAG: mean rate < 90 % of the topic table's nominal rate, or a "
                     "gap > 5 nominal periods (topics without a nominal rate are not flagged).\nExit 0 when the file "
                     "reads, 2 when it is not MCAP or unfinished (then run `trundle log recover`).")
     info.add_argument("file", type=Path, metavar="FILE", help="MCAP file written by `trundle record`")

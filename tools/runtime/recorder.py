@@ -1,15 +1,8 @@
 """Recorder process: every Zenoh message of the robot and sim namespaces into one MCAP file.
 
-Channels are ROS 2 topics (``/robot/odom``) with ros2msg schemas and CDR payloads, so Foxglove, Rerun, ros2 bag and
-the mcap library's ROS 2 decoder open the file with no ROS installed. The type of each key is read from the sample's
-Zenoh encoding (``application/cdr;<type>``), so the recorder can join any running stack. Log time is the receive
-time (taken on Zenoh's receive thread, where a sample is only queued), publish time the publisher's Zenoh timestamp;
-the main loop writes what is queued at 20 Hz. Chunks are zstd-compressed and flushed every second, so a hard
-kill loses at most the last second (`trundle log recover` rebuilds a finished file from the rest).
-
-Metadata: `trundle` (git revision, host, start time, recorded key expressions), `config` (the recorder's own) and,
-for every component that announces itself while recording, `config/<component>`: the configuration it runs with,
-asked of it over Zenoh (`<namespace>/_config/<component>`). `trundle resim` re-runs a component with that config.
+ROS 2 channels (ros2msg schemas, CDR payloads) that Foxglove, Rerun and ros2 bag open with no ROS installed, in
+receive time, flushed every second, with each component's configuration as metadata for `trundle resim`.
+Details: docs/tools.md#recorder
 """
 
 from __future__ import annotations
@@ -28,13 +21,28 @@ from typing import Any, NamedTuple
 
 import zenoh
 
-from tools.mcap_log import McapSink
+from tools.logs.mcap_log import McapSink
 from trundle import topics
 from trundle.component import Component, run_main
 from trundle.config import Config
 from trundle.transport import ALIVE_PREFIX, config_key, direct, publish_time_ns, typename_of
 
-log = logging.getLogger("recorder")
+DESCRIPTION = """\
+Recorder process: every Zenoh message of the robot and sim namespaces into one MCAP file.
+
+Channels are ROS 2 topics (/robot/odom) with ros2msg schemas and CDR payloads, so Foxglove, Rerun, ros2 bag and the
+mcap library's ROS 2 decoder open the file with no ROS installed. Each key's type comes with its samples, so the
+recorder can join any running stack. Log time is the receive time, publish time the publisher's Zenoh timestamp.
+The file is flushed every second: a hard kill loses at most the last second (`trundle log recover` rebuilds a
+finished file from the rest).
+
+Metadata: `trundle` (git revision, host, start time, recorded key expressions), `config` (the recorder's own) and,
+for every component that announces itself while recording, `config/<component>`: the configuration it runs with.
+`trundle resim` re-runs a component with that config.
+Details: docs/tools.md#recorder
+"""
+
+log = logging.getLogger("record")
 
 CONFIG_QUERY_TIMEOUT = 2.0  # [s] for a component to answer with its configuration
 
@@ -130,7 +138,7 @@ class ReceiveQueue:
 
 def run(cfg: Config, args: argparse.Namespace) -> int:
     out = Path(args.out)
-    comp = Component("recorder", cfg)
+    comp = Component("record", cfg)
     keys = args.topics or [f"{cfg.robot.namespace}/**", f"{topics.SIM_NAMESPACE}/{cfg.robot.namespace}/**"]
     metadata = {
         "trundle": {"git_revision": git_revision(), "host": platform.node(),
@@ -247,4 +255,4 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main("record", run, argv, __doc__ or "", add_args)
+    return run_main("record", run, argv, DESCRIPTION, add_args)

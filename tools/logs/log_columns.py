@@ -1,20 +1,8 @@
 """Column-wise reading of a log: all the messages of a channel decoded at once into numpy columns.
 
-CDR as ROS 2 writes it (XCDR1, little endian) puts each primitive at an offset aligned to its size (at most 8),
-counted from the end of the 4-byte encapsulation header; a string is a uint32 length (NUL included) and the bytes, a
-sequence a uint32 count and the items. So the messages of a channel whose strings and sequences have the same lengths
-share one byte layout, and one numpy structured dtype decodes all of them in a single `frombuffer`. A layout is
-walked once, from the first message of a group, over the type's field definitions in rosbags' typestore (the schema
-the processes encode with); the length fields of every other message of the same size are then compared with it in
-one vectorised test, and a message that differs starts a group of its own. What this cannot lay out is decoded
-message by message with rosbags instead: a sequence inside a sequence (diagnostic_msgs/DiagnosticArray), big-endian
-CDR, a payload that does not walk (it is then logged and skipped, as `tools.mcap_log.iter_decoded` does).
-
-Columns are named by dotted field paths (`pose.pose.position.x`, `header.stamp.sec`). A field inside a sequence or an
-array of messages gives one column per path, stacked along axis 1 (`poses.pose.position.x` of a nav_msgs/Path is
-(messages, poses)); so does a sequence of primitives (`velocity` of a sensor_msgs/JointState). Where the messages of
-a channel differ in those lengths the column is an object array holding one array per message. Strings come as
-numpy unicode arrays.
+Messages that share one CDR byte layout are decoded by one numpy structured dtype in a single `frombuffer`, the rest
+message by message with rosbags; columns are named by dotted field paths (`pose.pose.position.x`).
+Details: docs/tools.md#log_columns
 """
 
 from __future__ import annotations
@@ -31,7 +19,7 @@ import numpy as np
 from mcap.reader import make_reader
 from rosbags.interfaces import Nodetype
 
-from tools.mcap_log import MessageDecoder
+from tools.logs.mcap_log import MessageDecoder
 from trundle import msgs
 
 log = logging.getLogger("log")
@@ -296,7 +284,7 @@ def _nested_sequence(store: Any, typename: str, in_seq: bool) -> bool:
 
 
 def read_columns(path: Path, keys: Iterable[str]) -> dict[str, Channel]:
-    """Every message of the given keys in a log, decoded by channel (see the module docstring); keys the log does
+    """Every message of the given keys in a log, decoded by channel (docs/tools.md#log_columns); keys the log does
     not hold are absent. A message that decodes neither way is logged and left out, with its times."""
     wanted = {f"/{k}": k for k in keys}
     raw: dict[str, tuple[Any, Any, list[bytes], list[int], list[int]]] = {}

@@ -1,8 +1,8 @@
 """Run a command where SocketCAN has vcan0 and vcan1: natively when this kernel has vcan, else in a small QEMU VM.
 
-    python -m tools.vcan_vm [--timeout S] [--mode auto|native|vm] -- COMMAND [ARG ...]
-    python -m tools.vcan_vm --check          # say which mode would run, and why
-    python -m tools.vcan_vm --build          # fetch and build the VM only (cached; with --mode auto, the
+    python -m tests.support.vcan_vm [--timeout S] [--mode auto|native|vm] -- COMMAND [ARG ...]
+    python -m tests.support.vcan_vm --check          # say which mode would run, and why
+    python -m tests.support.vcan_vm --build          # fetch and build the VM only (cached; with --mode auto, the
                                              # default, not where the kernel has vcan)
 
 The VM exists because CI's kernel, and this machine's, has no CAN at all (`socket(AF_CAN)` fails with
@@ -315,7 +315,8 @@ def _host_khz() -> int:
 
 
 def _job_script(command: list[str], cwd: Path, env: dict[str, str]) -> str:
-    lines = ["#!/bin/sh", "# written by tools.vcan_vm: the caller's environment and directory, vcan up, the command"]
+    lines = ["#!/bin/sh", "# written by tests.support.vcan_vm: the caller's environment and directory, vcan up, "
+                          "the command"]
     lines += [f"export {k}={shlex.quote(v)}" for k, v in sorted(env.items())
               if k.isidentifier() and k not in ("PWD", "OLDPWD", "SHLVL", "_")]
     lines.append("export TRUNDLE_VCAN_VM=1")
@@ -428,7 +429,7 @@ def run(command: list[str], timeout: float, mode: str = "auto") -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tools.vcan_vm", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tests.support.vcan_vm", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timeout", type=float, default=900.0, help="power the VM off after this many seconds "
                         "(default 900); exit 124")
