@@ -712,8 +712,24 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
             shutil.rmtree(keep / "run", ignore_errors=True)
             shutil.copytree(run_dir, keep / "run", ignore=shutil.ignore_patterns("*.mcap", "*.rrd"))
             (keep / "run" / "logs" / "launcher.log").write_text("".join(run.lines))
-    procs: dict[str, ProcessFigures] = {}
     expected = [n for n in NAMES.values() if viewer != "off" or n != "view"]
+    procs = process_figures(expected, first, last, stats, (diag0, diag1), t1 - t0)
+    misses = sorted((c, s, at, 1000 * lat) for c, stages in stats.tallies.items() for s, t in stages.items()
+                    for at, lat in t.misses)
+    info["asks_at"] = [(round(t - t0, 2), c) for t, c in stats.asks]
+    stack_ticks = sum(b.ticks - first[n].ticks for n, b in last.items() if n in first and b.pid == first[n].pid)
+    info["machine"] = machine_figures(m0, m1, stack_ticks, own1 - own0, t1 - t0, series)
+    info.update(burst_figures(misses, steal, t0, t1))
+    return Figures(t1 - t0, warmup_s, procs, loss, goals, warmup, launcher_summary.get("restarts", {}), orphans,
+                   [n for n in expected if n not in first], [(c, s, round(at - t0, 3), ms) for c, s, at, ms in misses],
+                   info, series)
+
+
+def process_figures(expected: list[str], first: dict[str, Any], last: dict[str, Any], stats: Stats,
+                    diags: tuple[dict[str, Any], dict[str, Any]], window_s: float) -> dict[str, ProcessFigures]:
+    """Per process at both ends of the window: pids, RSS, shared memory, fds, CPU, its stages' latency figures and,
+    for the loop-only components, the deadlines their clock loop skipped."""
+    procs: dict[str, ProcessFigures] = {}
     for name in expected:
         if name not in first:
             continue
@@ -721,27 +737,36 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
         p = ProcessFigures(name, a.pid, b.pid if b else None, a.rss, b.rss if b else 0, a.shmem, b.shmem if b else 0,
                            a.fds, b.fds if b else 0)
         if b is not None and b.pid == a.pid:
-            p.cpu_pct = 100.0 * (b.ticks - a.ticks) / CLK_TCK / (t1 - t0)
+            p.cpu_pct = 100.0 * (b.ticks - a.ticks) / CLK_TCK / window_s
         p.stages = {stage: t.figures() for stage, t in stats.tallies.get(name, {}).items()}
         if name in LOOP_ONLY:
-            p.loop_missed = delta(diag0, diag1, name, "missed_deadlines")
+            p.loop_missed = delta(*diags, name, "missed_deadlines")
         procs[name] = p
-    misses = sorted((c, s, at, 1000 * lat) for c, stages in stats.tallies.items() for s, t in stages.items()
-                    for at, lat in t.misses)
-    info["asks_at"] = [(round(t - t0, 2), c) for t, c in stats.asks]
-    stack_ticks = sum(b.ticks - first[n].ticks for n, b in last.items() if n in first and b.pid == first[n].pid)
-    cores = (m1[1] - m0[1]) / CLK_TCK / (t1 - t0)  # all CPUs' time per second of the window
-    info["machine"] = {
+    return procs
+
+
+def machine_figures(m0: tuple[int, int, list[int]], m1: tuple[int, int, list[int]], stack_ticks: int,
+                    own_ticks_used: int, window_s: float, series: list[dict[str, Any]]) -> dict[str, Any]:
+    """The whole computer over the window: its CPUs, how busy, the stack's share, the rest's and the soak's own."""
+    cores = (m1[1] - m0[1]) / CLK_TCK / window_s  # all CPUs' time per second of the window
+    return {
         "cpus": round(cores, 2),
         "busy_pct": round(100.0 * (m1[0] - m0[0]) / (m1[1] - m0[1]), 1),  # [% of all CPUs], steal included
-        "stack_pct": round(100.0 * stack_ticks / CLK_TCK / (t1 - t0), 1),  # [% of one core]
+        "stack_pct": round(100.0 * stack_ticks / CLK_TCK / window_s, 1),  # [% of one core]
         # [% of one core] the rest of the computer: /proc/stat samples ticks, /proc/<pid>/stat accounts exactly, so
         # near 0 this can come out a few points negative
-        "others_pct": round(100.0 * (m1[0] - m0[0] - stack_ticks - (own1 - own0)) / CLK_TCK / (t1 - t0), 1),
-        "soak_pct": round(100.0 * (own1 - own0) / CLK_TCK / (t1 - t0), 1),
+        "others_pct": round(100.0 * (m1[0] - m0[0] - stack_ticks - own_ticks_used) / CLK_TCK / window_s, 1),
+        "soak_pct": round(100.0 * own_ticks_used / CLK_TCK / window_s, 1),
         "other_rt_processes": sorted({pid for row in series for pid in row.get("other_rt", [])}),
     }
-    grouped = bursts([(c, s, at, ms) for c, s, at, ms in misses])
+
+
+def burst_figures(misses: list[tuple[str, str, float, float]], steal: StealSampler, t0: float,
+                  t1: float) -> dict[str, Any]:
+    """The misses grouped in bursts, each with the steal over its span, and how often any stretch of the median
+    burst's length lost CPU time to the hypervisor (the baseline to judge a burst's steal against)."""
+    out: dict[str, Any] = {}
+    grouped = bursts(misses)
     spans = []
     for b in grouped:  # a burst spans from the start of its worst delay to its last late sample
         began = b["t"] - b["worst_ms"] / 1000
@@ -750,12 +775,10 @@ def soak(duration: float, viewer: str = "none", overrides: tuple[str, ...] = (),
     spans.sort()
     if spans:
         span = spans[len(spans) // 2]
-        info["steal_baseline"] = {"span_s": round(span, 4),
-                                  "fraction": steal_baseline(steal.times, steal.ticks, span, t0, t1)}
-    info["miss_bursts"] = [{**b, "t": round(b["t"] - t0, 3), "end": round(b["end"] - t0, 3)} for b in grouped]
-    return Figures(t1 - t0, warmup_s, procs, loss, goals, warmup, launcher_summary.get("restarts", {}), orphans,
-                   [n for n in expected if n not in first], [(c, s, round(at - t0, 3), ms) for c, s, at, ms in misses],
-                   info, series)
+        out["steal_baseline"] = {"span_s": round(span, 4),
+                                 "fraction": steal_baseline(steal.times, steal.ticks, span, t0, t1)}
+    out["miss_bursts"] = [{**b, "t": round(b["t"] - t0, 3), "end": round(b["end"] - t0, 3)} for b in grouped]
+    return out
 
 
 # ---- the report ----------------------------------------------------------------------------------------------------

@@ -74,5 +74,8 @@ class Plant:
 
     @property
     def twist(self) -> Twist2D:
-        """Body twist (v, omega) at the end of the last step, (11.14)."""
-        return self.drive.twist(self.wheels)
+        """Body twist (v, omega) at the end of the last step, (11.14), written here rather than taken from
+        `DiffDrive.twist`, which localization uses: an error shared by both would cancel in every check."""
+        w = self.wheels
+        r, d = self.drive.wheel_radius, self.drive.wheel_separation
+        return Twist2D(0.5 * r * (w.right + w.left), r * (w.right - w.left) / d)

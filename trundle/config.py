@@ -432,6 +432,19 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 
 
 def validate(cfg: Config) -> None:
+    """Raise ConfigError, saying what to set, for the first setting that cannot work."""
+    _validate_network(cfg)
+    _validate_tls(cfg)
+    _validate_ranges(cfg)
+    _validate_timing(cfg)
+    _validate_launcher(cfg)
+    _validate_robot(cfg)
+    _validate_choices(cfg)
+    _validate_poses(cfg)
+
+
+def _validate_network(cfg: Config) -> None:
+    """Zenoh and the router: a mode that can work, and loopback unless remote access is meant."""
     if cfg.zenoh.mode not in ("peer", "client"):
         raise ConfigError(f"zenoh.mode must be peer or client, got '{cfg.zenoh.mode}'")
     if cfg.zenoh.mode == "client" and not cfg.zenoh.connect:
@@ -446,7 +459,10 @@ def validate(cfg: Config) -> None:
         if not cfg.router.allow_remote and not is_loopback_endpoint(endpoint):
             raise ConfigError(f"router.listen '{endpoint}' is not on loopback: the router would accept sessions from "
                               "other machines; set router.allow_remote = true if that is meant")
-    _validate_tls(cfg)
+
+
+def _validate_ranges(cfg: Config) -> None:
+    """Every quantity that must be positive, or at least zero where 0 turns a check off."""
     positive = {
         "robot.wheel_radius": cfg.robot.wheel_radius,
         "robot.wheel_separation": cfg.robot.wheel_separation,
@@ -488,6 +504,10 @@ def validate(cfg: Config) -> None:
                         ("zenoh.await_subscribers", cfg.zenoh.await_subscribers)):
         if not value >= 0:
             raise ConfigError(f"config '{name}' must be >= 0 (0 turns it off), got {value}")
+
+
+def _validate_timing(cfg: Config) -> None:
+    """The timeouts that must nest for the watchdogs and the pairing of frames to work."""
     if not cfg.bridge.command_timeout < cfg.odrive.watchdog_timeout:
         raise ConfigError(f"bridge.command_timeout ({cfg.bridge.command_timeout} s) must be below "
                           f"odrive.watchdog_timeout ({cfg.odrive.watchdog_timeout} s): the bridge keeps feeding the "
@@ -495,6 +515,10 @@ def validate(cfg: Config) -> None:
     if not cfg.bridge.pair_window < cfg.odrive.encoder_period:
         raise ConfigError(f"bridge.pair_window ({cfg.bridge.pair_window} s) must be below odrive.encoder_period "
                           f"({cfg.odrive.encoder_period} s): frames of two samples would pair as one")
+
+
+def _validate_launcher(cfg: Config) -> None:
+    """The components `trundle run` starts and restarts."""
     comps = cfg.launcher.components
     if not comps or len(set(comps)) != len(comps) or any(n not in LAUNCHED for n in comps):
         raise ConfigError(f"launcher.components {comps}: a non-empty list of distinct names from "
@@ -508,6 +532,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"launcher.respawn names {unknown}: the components are {', '.join(LAUNCHED)}")
     if cfg.launcher.max_respawns < 0:
         raise ConfigError(f"launcher.max_respawns must be >= 0 (0: never restart), got {cfg.launcher.max_respawns}")
+
+
+def _validate_robot(cfg: Config) -> None:
+    """The two axes' CAN node ids and mount directions."""
     if cfg.robot.left.node_id == cfg.robot.right.node_id:
         raise ConfigError("robot.left.node_id and robot.right.node_id must differ")
     for side in (cfg.robot.left, cfg.robot.right):
@@ -515,6 +543,10 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"CAN node id {side.node_id} out of range 0..63")
         if side.direction not in (1, -1):
             raise ConfigError(f"wheel direction must be 1 or -1, got {side.direction}")
+
+
+def _validate_choices(cfg: Config) -> None:
+    """Settings that name one of a few choices, or a bounded integer."""
     if cfg.localization.method not in ("euler", "rk2", "exact"):
         raise ConfigError(f"localization.method must be euler, rk2 or exact, got '{cfg.localization.method}'")
     if not all(type(c) is int for c in cfg.realtime.cpus):
@@ -531,6 +563,10 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"planning.headroom must be in (0, 1], got {cfg.planning.headroom}")
     if not cfg.planning.dt > 0:
         raise ConfigError("planning.dt must be > 0")
+
+
+def _validate_poses(cfg: Config) -> None:
+    """The configured poses: [x, y, theta] in m, m, rad, finite."""
     for name, pose in (("scenario.goal", cfg.scenario.goal), ("emulator.initial_pose", cfg.emulator.initial_pose),
                        ("localization.initial_pose", cfg.localization.initial_pose)):
         if len(pose) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in pose):
