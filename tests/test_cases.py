@@ -1,15 +1,8 @@
 """The chapter's case catalogue (`stack.core.cases`) in pure simulation: every case runs and meets its figure's verdict.
 
-`simulate_case` runs a case through the registry controller, saturated by the speed limiter, on the exact unicycle
-(11.13); `evaluate` and `CaseRun.metrics` turn the run into the table row. Checked here: the metrics against the arrays
-they summarise, the velocity bounds, and per family the verdicts of the figures:
-- planning cases (Figs. 11.5-11.10, 11.12): the tracked plan ends at its goal, the plan respects the bounds
-  (11.53)-(11.55), and Fig. 11.12's cases are the Reeds-Shepp groups they are named after;
-- tracking cases: circle (Fig. 11.14, (11.66)(11.67)) and eight (Fig. 11.15, (11.71)(11.72)) below 1 cm within 20 s;
-  the squares (Figs. 11.16, 11.17, (11.74)-(11.77)) with point B within 5 cm after the transient, b = 0.2 paying
-  with a higher |w| at the corners;
-- regulation cases (Figs. 11.19, 11.20, (11.78)-(11.82)): at the goal, forward final approach, at most one inversion.
-Each case is simulated once (cached by name).
+The metrics against the arrays they summarise, the velocity bounds, and per family (planning, tracking, regulation)
+the verdicts of the chapter's figures: the cases the report and the end-to-end scenarios are judged against.
+Details: docs/testing.md#test_cases
 """
 
 from __future__ import annotations

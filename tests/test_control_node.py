@@ -1,10 +1,7 @@
 """The control process over real Zenoh: tracking, refusal, staleness, saturation and a bad controller name.
 
-The test plays localization (`odom`) and planning (`planning/trajectory`, `planning/goal`) from a feeder thread at
-100 Hz, stamping odometry 10 ms apart as a real encoder stream would (control computes on the first odometry of each
-20 ms in message time), and reads `cmd_vel`, `wheels/cmd`, `control/status`, `control/reference` and `diagnostics`.
-A control output carries the stamp of the odometry it used, so each output is told apart by the stamp of the inputs
-that produced it.
+The test plays localization and planning from a feeder thread and tells each output apart by its inputs' stamps.
+Details: docs/testing.md#test_control_node
 """
 
 from __future__ import annotations

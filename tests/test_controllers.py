@@ -1,11 +1,8 @@
 """The controller registry of section 11.6 (`stack.core.controllers`), and the two reference helpers it relies on.
 
-Each registry controller is compared with the core law it wraps, built with the same gains: approximate linearization
-(11.62)(11.63)(11.66)(11.67)(11.69), nonlinear tracking (11.71)(11.72), input/output linearization on point B
-(11.74)-(11.77), Cartesian regulation (11.78)(11.79) and posture regulation (11.80)-(11.82). Then the registry's own
-behaviour: gains from params, the ControllerError refusals, the error each Command reports and the regulators' arrival
-with its hysteresis. Last, `reference.advance` (bringing a sample to a pose's stamp, exact for constant (v_d, w_d) of
-(11.57)) and `Trajectory.from_poses` (a received path back into a trajectory by finite differences).
+Each registry controller against the core law it wraps, then the registry's own behaviour (gains, refusals, errors,
+arrival), `reference.advance` and `Trajectory.from_poses`.
+Details: docs/testing.md#test_controllers
 """
 
 from __future__ import annotations

@@ -1,17 +1,8 @@
 """Processes killed mid-run (SIGKILL), on the default bus: what the robot does, and how the launcher restarts them.
 
-- Control killed: the bridge commands zero on both axes within bridge.command_timeout of control's last command
-  (read off the bus mirror, robot/can/tx), the drive brakes to rest under velocity control within 0.5 s (ground
-  truth), the launcher restarts control (launcher.respawn) and the goal is reached.
-- Planning killed: a regulator keeps driving to the goal it has (the goal is a point, not a stream: it does not go
-  stale), so the robot does not stop; the launcher restarts planning.
-- The recorder killed: restarted into run.1.mcap; run.mcap keeps what was written before the kill.
-- The viewer killed: restarted into run.1.rrd; the robot drives on (nothing on the real-time path waits for it).
-- The bridge killed: both axes' watchdogs expire (WATCHDOG_TIMER_EXPIRED, IDLE in their heartbeats, read on the bus)
-  within odrive.watchdog_timeout and a heartbeat, the wheels coast, the restarted bridge re-arms them, and odometry
-  has no jump across the gap (it still agrees with ground truth at the end).
-- Localization killed: control commands zero within control.stale_periods of the last odometry; the restarted one
-  resumes the odom frame from its state file (`stack.odometry_store`), so the goal is still reached where it was.
+Control, planning, the recorder, the viewer, the bridge and localization in turn: the robot stops or drives on safely,
+the launcher restarts the process, and the run picks up again: the log kept, the axes re-armed, the odom frame resumed.
+Details: docs/testing.md#test_e2e_faults
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
-"""Garbage into the running stack, on the default bus: 100,000 random CAN frames (random ids, the robot's own among
-them, DLC 0-8, RTR and error frames) into the bridge and the emulator, and 10,000 random, truncated and oversized
-payloads on every key the stack subscribes to. No process dies (the launcher restarts nothing), every rejection is
-counted on robot/diagnostics, and the wheels never turn faster than the motor controllers' own bound.
+"""Garbage into the running stack, on the default bus: random CAN frames into the bridge and the emulator, and random,
+truncated and oversized payloads on every key the stack subscribes to.
 
-Random frames to the robot's own node ids include Estop, Reboot and Set_Axis_State, which a real ODrive obeys from any
-sender: the robot may well stop and not reach its goal. What is tested is that nothing crashes and nothing runs away.
+No process dies, every rejection is counted, and the wheels never turn faster than the motor controllers' own bound.
+Details: docs/testing.md#test_e2e_fuzz
 """
 
 from __future__ import annotations

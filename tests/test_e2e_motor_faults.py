@@ -1,12 +1,8 @@
 """The motor controllers misbehave mid-run, on the default bus: an Estop, then a Reboot, as frames on the CAN bus.
 
-- Estop on the left axis: its heartbeat shows ESTOP_REQUESTED and IDLE, the bridge commands zero on both axes (a
-  differential drive never drives one wheel alone), the robot comes to rest, and nothing re-arms the axis: the
-  bridge neither clears the estop nor arms it for as long as nobody asks. Then someone clears it (Clear_Errors on the
-  bus, as an operator would with odrivetool), the bridge re-arms, and the goal is reached.
-- Reboot of the board: both axes come back IDLE with their encoder counts restarted at 0. The heartbeats show it,
-  the bridge reports the count jump and re-bases the counts (`bridge.count_guard`), re-arms (a reboot leaves no
-  error), and odometry still agrees with ground truth at the end: the restart was not integrated as motion.
+The bridge must stop both wheels, re-arm only once the estop is cleared, and re-base the rebooted counts so that the
+restart is not integrated as motion; the goal is still reached.
+Details: docs/testing.md#test_e2e_motor_faults
 """
 
 from __future__ import annotations

@@ -1,26 +1,8 @@
-"""Closed loop through the whole stack (`trundle run --scenario NAME`) against the pure simulation of the same case,
-with a CPU hog (`python -c "while True: pass"`, default priority) busy on one of the machine's cores throughout: a
-result that holds only on a quiet machine does not hold.
+"""Closed loop through the whole stack (`trundle run --scenario NAME`) against the pure simulation of the same case.
 
-Five of the chapter's cases, run as real processes over Zenoh and the virtual CAN bus: the four hardest for the
-closed loop (`trundle report`'s eight, parking_behind_k5, reeds_shepp_v, square_b02) and parking by posture regulation:
-- the figure of eight with nonlinear tracking (Fig. 11.15): one whole eight, 94 s;
-- a cubic path into a bay behind (Fig. 11.5, k = 5), a Reeds-Shepp path with two cusps (Fig. 11.12), the square
-  tracked by input/output linearization with b = 0.2 m (Fig. 11.17, two laps);
-- parking by posture regulation from behind (Fig. 11.20).
-Each must meet the report's criterion, ending within 5 cm of the pure simulation (`stack.core.cases.simulate_case`),
-judged from the recorded MCAP. The eight and the posture parking logs are then re-simulated (`tools.logs.resim`):
-localization and control re-run on their recorded inputs must give the recorded outputs bit for bit, and a
-calibration change must show in the diff where (11.14) says it does.
-
-The eight also bounds the odometry's drift with integer ticks. The emulator stamps each encoder frame with the
-instant it sampled it, so odometry and ground truth share stamps and are compared sample by sample. Exact
-integration telescopes: the heading is (r / d) (n_R - n_L) times the count size, so its error is only the
-quantisation of the current counts, at most 2 counts x (r / d) x 2 pi / 81920 = 2.6e-5 rad, with no accumulation
-(bound: 3e-5 rad). Position error accumulates that heading error along the path: at worst, every sample's error
-aligned, L x 2.6e-5 = 0.8 mm over the eight's L = 29 m; treating the wheel speeds as constant over each 10 ms tick
-interval adds O(v T^2 dw/dt) per sample, under a micrometre over the run. Bound: 1 mm all along the run (measured:
-5 um and 1.3e-5 rad, the quantisation errors being zero-mean rather than aligned).
+The eight, posture parking and the report's hardest cases, with a CPU hog busy on one core, must end within 5 cm of
+the pure simulation; their logs re-simulate bit for bit, and the eight bounds the odometry's drift with integer ticks.
+Details: docs/testing.md#test_e2e_scenarios
 """
 
 from __future__ import annotations

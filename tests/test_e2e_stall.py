@@ -1,17 +1,8 @@
 """A watchdog trip never silently ends a run: the whole stack driving to a goal, with an axis knocked out mid-run.
 
-An idle ODrive axis drives no current: its wheel coasts (down in about 4 s from full speed, on the emulated
-friction), so ground truth shows a trip as a slowing robot, and a wheel held at zero as a wheel braked to rest.
-
-- The bridge frozen (SIGSTOP) for longer than the controllers' watchdog: both axes expire and idle. The bridge,
-  running again, sees it, holds both wheels at zero, reports the stall (robot/diagnostics ERROR, the launcher's
-  summary), and with bridge.rearm = watchdog re-arms once control's commands flow: the goal is still reached.
-  With bridge.rearm = never the robot comes to rest and stays there, and the run says why.
-- One axis idled by another node on the bus (Set_Axis_State IDLE to the right wheel): the left wheel is not driven
-  alone: it is commanded zero and brakes to rest, while the idle right one coasts.
-- Both cores busy with other work (two hogs, the stack without real-time priority) and the measurement path frozen
-  for a second (localization SIGSTOPped): control commands zero on the late inputs, both wheels brake to rest, the
-  backlog of old odometry that follows moves nothing, the log and the summary say so, and the goal is still reached.
+The bridge frozen past the watchdog, one axis idled by another node, the measurement path frozen on a busy machine:
+each time the wheels are held or braked at zero, the run says why, and where the stack may re-arm the goal is reached.
+Details: docs/testing.md#test_e2e_stall
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """Input/output linearization (11.74)-(11.77) and the square of Figs. 11.16/11.17, in pure simulation.
 
-The chapter's case: a square of side 4 m traced at constant speed by point B, k1 = k2 = 2, b = 0.75 m and b = 0.2 m.
-The chapter gives neither the speed nor the start; here v_d = 1 m/s (the speed of the chapter's other tracking
-example, the circle of Fig. 11.14, R omega_d = 1 m/s): one lap takes 16 s and the corners fall every 4 s, on a
-control sample of the 50 Hz loop. The square runs counter-clockwise from its corner (0, 0) along +x; the robot starts
-off the reference at (-0.5, -1.0, 0), so there is a visible initial transient.
+The chapter's square (side 4 m, k1 = k2 = 2, b = 0.75 m and b = 0.2 m) traced by point B, at a speed and from a start
+chosen here.
+Details: docs/testing.md#test_io_linearization
 """
 
 from __future__ import annotations
@@ -29,7 +27,7 @@ from stack.core.io_linearization import (
 from stack.core.simulate import SimResult, simulate
 
 SIDE = 4.0  # [m]
-SPEED = 1.0  # [m/s], see the module docstring
+SPEED = 1.0  # [m/s], see docs/testing.md#test_io_linearization
 CORNERS = ((0.0, 0.0), (SIDE, 0.0), (SIDE, SIDE), (0.0, SIDE))
 DIRECTIONS = ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))
 GAINS = IOLinearizationGains(2.0, 2.0)

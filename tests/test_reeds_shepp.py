@@ -1,11 +1,8 @@
 """Minimum-time Reeds-Shepp paths (section 11.5.5): the 48 sequence solvers, the optimum and its independent checks.
 
-The independent checks never call the closed forms to judge them:
-- the 48 words are rebuilt here from the chapter's table of nine groups;
-- a brute force over those 48 words solves the three boundary equations of each word numerically (Gauss-Newton on
-  the forward kinematics, from many initial guesses) and keeps the shortest solution found;
-- paths built by hand (random words of the table inside the chapter's bounds, and random arc/segment chains of any
-  shape) are integrated forward, and give upper bounds the optimum must not exceed.
+The checks never call the closed forms to judge them: the words rebuilt from the chapter's table, a numerical brute
+force over them, and paths built by hand as upper bounds on the optimum.
+Details: docs/testing.md#test_reeds_shepp
 """
 
 from __future__ import annotations

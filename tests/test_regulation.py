@@ -1,13 +1,8 @@
 """Cartesian regulation (11.78)(11.79), posture regulation (11.80)-(11.82): the parking manoeuvres of Figs. 11.19/11.20.
 
-The chapter gives the gains (Cartesian k1 = 1, k2 = 3; posture k1 = 1, k2 = 2.5, k3 = 3) and the goal (the origin,
-heading 0 for posture regulation), but not the two initial configurations. These are chosen here, the same for both
-regulators:
-- START_AHEAD = (-2.0, 1.5, 0): the goal is ahead of the robot (37 degrees to its right), the whole approach is forward;
-- START_AWAY = (-2.0, -1.5, pi): behind the goal and facing away from it (the goal is 143 degrees off the heading), so
-  the robot first backs up while turning, then inverts its motion once and drives in forward, as in the chapter's
-  second manoeuvre.
-Pure simulation (stack.core.simulate: RK4 at 1 kHz, controller at 50 Hz), 30 s per run.
+Both regulators with the chapter's gains, in pure simulation, from two starts chosen here: the goal ahead, and the
+goal behind a robot facing away, which must back up, invert its motion once and drive in forward.
+Details: docs/testing.md#test_regulation
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
 """`trundle run --no-emulator`: the stack against motor controllers it did not start, after the CAN preflight and the
 watchdog proof.
 
-On this machine the "real" controllers are an emulator started on its own (as a robot's ODrives are powered on their
-own), on a private virtual bus; the launcher must find them through the preflight, prove their watchdogs, arm them,
-reach the goal, and write the raw frames as a candump log. With nothing on the bus, or with controllers whose
-watchdog is off, it must refuse to arm and start nothing that would.
-The emulator meets the stack on the CAN bus only: the virtual bus is a Zenoh endpoint of its own (the wire), the
-emulator's session another (a robot's controllers have none), where the test reads its ground truth; the test holds
-both open, so no process races another for them.
+It must find them, prove their watchdogs, arm them and reach the goal, and refuse to arm with none or watchdogs off.
+Details: docs/testing.md#test_run_no_emulator
 """
 
 from __future__ import annotations

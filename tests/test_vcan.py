@@ -1,15 +1,8 @@
 """The vcan suite (tests/vcan) from `make test`: in the QEMU VM of tests.support.vcan_vm when this kernel has no vcan.
 
-With KVM the whole suite runs in the VM. Under software emulation (TCG, this host and CI) Python runs about 12x
-slower and the guest keeps no real time, so its `realtime` tests cannot hold there (tests/vcan/conftest.py). Within
-the suite's time budget `make test` then runs the one test that no test on the default bus can stand in for: a vcan0
-link taken down and up under the emulator and the bridge on SocketCAN (the kernel's ENETDOWN reported and survived,
-the watchdog-idled axes re-armed, commands moving the wheels again). Measured under TCG on this 2-core
-host: about 70 s with the VM's boot; the whole suite 204-616 s, its closed loop alone 250-285 s and failing 1 of 2
-runs on a busy host, the other emulator-and-bridge test 36 s, the can-utils tests 90 s. `make test-vcan` runs the
-whole suite.
-Where this kernel has vcan the suite has already run natively in this same session and this test skips; where neither
-native vcan nor the VM can run, it skips saying why. The VM is powered off after VM_TIMEOUT whatever happens.
+The whole suite under KVM; under software emulation only the vcan0 link-fault test, which no test on the default bus
+can stand in for. It skips where the suite ran natively, or where no VM can run.
+Details: docs/testing.md#test_vcan
 """
 
 from __future__ import annotations
@@ -26,7 +19,7 @@ from tests.support.vcan_vm import kvm_usable, native_vcan_problem, vm_problem
 ROOT = Path(__file__).resolve().parents[1]
 VM_TIMEOUT = 600.0  # [s]
 SUITE = ROOT / "tests" / "vcan"
-# What holds under software emulation and nothing else in `make test` covers (the module docstring).
+# What holds under software emulation and nothing else in `make test` covers (docs/testing.md#test_vcan).
 UNDER_EMULATION = [str(SUITE / "test_link_fault.py"), "-m", "not realtime"]
 # No hypothesis plugin in the guest (tests/vcan use none): its import alone took 90 s of the VM's start under TCG.
 GUEST_PYTEST = ["-p", "no:cacheprovider", "-p", "no:hypothesispytest"]

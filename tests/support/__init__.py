@@ -1,2 +1,3 @@
-"""Helpers the tests share: processes (`procs`), logs (`logs`) and network-namespace hosts (`hosts`), so that a test
-module need not import them from another test module."""
+"""Helpers the tests share, so that no test module imports another: processes (`procs`), one process under test
+(`nodes`), a whole `trundle run` under test (`stack_run`), ODrive heartbeats on a bus (`heartbeats`), logs (`logs`),
+network-namespace hosts (`hosts`) and the VM the SocketCAN tests run in (`vcan_vm`)."""

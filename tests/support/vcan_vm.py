@@ -1,32 +1,7 @@
 """Run a command where SocketCAN has vcan0 and vcan1: natively when this kernel has vcan, else in a small QEMU VM.
 
-    python -m tests.support.vcan_vm [--timeout S] [--mode auto|native|vm] -- COMMAND [ARG ...]
-    python -m tests.support.vcan_vm --check          # say which mode would run, and why
-    python -m tests.support.vcan_vm --build          # fetch and build the VM only (cached; with --mode auto, the
-                                             # default, not where the kernel has vcan)
-
-The VM exists because CI's kernel, and this machine's, has no CAN at all (`socket(AF_CAN)` fails with
-EAFNOSUPPORT). It is built from Debian packages, fetched once and cached under $TRUNDLE_VM_CACHE (default
-~/.cache/trundle/vcan-vm), rebuilt only when the kernel package changes:
-
-- QEMU, a static busybox and can-utils come from apt (`apt-get install`, as root; otherwise the command to run is
-  printed). can-utils is needed on the host because the guest runs the host's own filesystem.
-- The kernel is the image behind Debian's `linux-image-amd64`, unpacked with `dpkg -x`. The ELF vmlinux is taken
-  out of the bzImage, so QEMU boots it directly (PVH entry: no decompression in the guest, a few seconds saved
-  under software emulation). The modules for virtio, 9p and CAN (vcan, raw, bcm, gw) go into a busybox
-  initramfs in dependency order (read from each module's own `depends=`).
-- The initramfs's /init mounts the host's / over virtio-9p, mounts proc/sys/dev/devpts/shm/run inside it, raises
-  the socket receive buffers to 4 MiB (a slow receiver otherwise drops frames), chroots and runs the job script:
-  the caller's environment and working directory (plus TRUNDLE_VCAN_VM=1 and TRUNDLE_VCAN_VM_ACCEL, kvm or tcg),
-  vcan0 and vcan1 created and up, then the command. Its exit code goes back through the share; its stdout and
-  stderr through two virtio consoles; then `poweroff -f`.
-
-The command runs as root in the guest, on the host's files: what it writes is on the host. QEMU uses KVM when the
-CPU offers real hardware virtualisation (vmx/svm and a usable /dev/kvm), software emulation (TCG) otherwise, where
-Python runs about 12x slower: give tests rates the VM can keep. The VM is always powered off, at the latest by the
-timeout (exit code 124), and killed with us on SIGINT/SIGTERM.
-
-Exit code: the command's, 124 on timeout, 125 when the VM could not run it (the reason is printed).
+The test infrastructure behind tests/test_vcan.py and `make test-vcan`: CI's kernel, and this machine's, has no CAN.
+Details: docs/testing.md#vcan_vm
 """
 
 from __future__ import annotations
@@ -47,6 +22,23 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+DESCRIPTION = """\
+Run a command where SocketCAN has vcan0 and vcan1: natively when this kernel has vcan, else in a small QEMU VM.
+
+    python -m tests.support.vcan_vm [--timeout S] [--mode auto|native|vm] -- COMMAND [ARG ...]
+    python -m tests.support.vcan_vm --check          # say which mode would run, and why
+    python -m tests.support.vcan_vm --build          # fetch and build the VM only (cached; with --mode auto, the
+                                             # default, not where the kernel has vcan)
+
+The command runs as root in the guest, on the host's files: what it writes is on the host. QEMU uses KVM when the
+CPU offers real hardware virtualisation (vmx/svm and a usable /dev/kvm), software emulation (TCG) otherwise, where
+Python runs about 12x slower: give tests rates the VM can keep. The VM is always powered off, at the latest by the
+timeout (exit code 124), and killed with us on SIGINT/SIGTERM.
+
+Exit code: the command's, 124 on timeout, 125 when the VM could not run it (the reason is printed).
+Details: docs/testing.md#vcan_vm
+"""
 
 HOST_PACKAGES = {"qemu-system-x86_64": "qemu-system-x86", "busybox": "busybox-static", "candump": "can-utils"}
 KERNEL_META = "linux-image-amd64"
@@ -429,7 +421,7 @@ def run(command: list[str], timeout: float, mode: str = "auto") -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tests.support.vcan_vm", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m tests.support.vcan_vm", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--timeout", type=float, default=900.0, help="power the VM off after this many seconds "
                         "(default 900); exit 124")

@@ -1,17 +1,8 @@
 """The vcan suite: the emulator, the bridge, can-utils and the whole stack on SocketCAN vcan0, each its own process.
 
-These tests need a kernel with vcan and vcan0/vcan1 up: natively (a laptop after `sudo modprobe vcan`) or inside the
-VM of tests.support.vcan_vm, which tests/test_vcan.py starts from `make test` (`make test-vcan` runs this directory
-alone, natively or in the VM, whichever this host can). Elsewhere every test here is skipped, saying so.
-
-Rates are lowered for the whole suite (VCAN_RATES, a fifth of the default encoder rate) so that a software-emulated
-VM, where Python runs about 12x slower, keeps them; the posture gains are the chapter's. Timeouts allow for its slow
-process start (about 10 s for `import can, zenoh, numpy`).
-
-Tests marked `realtime` (the whole closed loop, the stream rates) hold only where the kernel keeps real time: natively
-or in a KVM VM. Under software emulation (TCG) they are skipped, saying so, unless TRUNDLE_VCAN_REALTIME=1: measured
-on this 2-core host, the closed loop to a goal took 250-285 s there and failed 1 of 2 runs on a busy host (odometry
-160 ms old), and the wheel states came unpaired at 42 Hz where 20 Hz was due.
+It needs vcan0/vcan1 up, natively or in the VM of tests.support.vcan_vm, and is skipped elsewhere; its rates are
+lowered so a software-emulated VM keeps them, and its `realtime` tests skip where the kernel keeps no real time.
+Details: docs/testing.md#vcan_conftest
 """
 
 from __future__ import annotations
@@ -39,7 +30,7 @@ from trundle.transport import open_session
 ROOT = Path(__file__).resolve().parents[2]
 PROBLEM = native_vcan_problem()
 IN_VM = os.environ.get("TRUNDLE_VCAN_VM") == "1"
-# A guest under software emulation (tests.support.vcan_vm says which): no real time, see the module docstring.
+# A guest under software emulation (tests.support.vcan_vm says which): no real time, see docs/testing.md#vcan_conftest.
 EMULATED = IN_VM and os.environ.get("TRUNDLE_VCAN_VM_ACCEL") == "tcg" and os.environ.get("TRUNDLE_VCAN_REALTIME") != "1"
 START_TIMEOUT = 90.0  # [s] for a process to come up in the VM
 # Rates: a fifth of the default encoder stream (20 Hz frames per axis, odometry and control at 20 Hz, the emulator's
