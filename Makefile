@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/trundle run $(ARGS)
 
-# The VM the SocketCAN tests run in on a kernel without vcan (tests/support/vcan_vm.py: QEMU from apt and a Debian kernel,
-# cached) is fetched and built in the background while the venv installs: on a clean machine both are downloads.
+# The VM the SocketCAN tests run in on a kernel without vcan (tests/support/vcan_vm.py: QEMU from apt and a Debian
+# kernel, cached) is fetched and built in the background while the venv installs: on a clean machine both are downloads.
 # tests/test_vcan.py waits for that build (a lock in the cache) instead of starting its own.
 # Two workers, one module to a worker at a time (tests/conftest.py orders them): the end-to-end tests spend much of
 # their time waiting on a real-time robot, so a second one beside it uses the core it leaves idle.
@@ -26,8 +26,8 @@ test:
 	$(MAKE) --no-print-directory $(STAMP) && $(VENV)/bin/ruff check . && $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadscope $(PYTEST_ARGS); \
 	rc=$$?; wait $$vm; exit $$rc
 
-# The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tests/support/vcan_vm.py says which);
-# under software emulation its realtime tests skip, saying why. No hypothesis plugin: slow to import in a VM.
+# The SocketCAN suite alone: natively when this kernel has vcan, else in a QEMU VM (tests/support/vcan_vm.py says
+# which); under software emulation its realtime tests skip, saying why. No hypothesis plugin: slow to import in a VM.
 test-vcan: $(STAMP)
 	$(PY) -m tests.support.vcan_vm --timeout 900 -- $(abspath $(PY)) -m pytest tests/vcan -p no:cacheprovider -p no:hypothesispytest $(PYTEST_ARGS)
 
