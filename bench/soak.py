@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 from mcap.reader import make_reader
 
-from bench.stack import CLK_TCK, PAGE, StackRun, cpu_steal, processes, steal_ticks
+from bench.stack import CLK_TCK, PAGE, STACK, StackRun, cpu_steal, processes, steal_ticks
 from stack.core.geometry import Pose2D, wrap_angle
 from tools.logs.log_columns import read_columns
 from tools.logs.mcap_log import iter_decoded
@@ -95,9 +95,8 @@ GOALS: tuple[tuple[float, float, float], ...] = (
 )
 # `bench.stack.processes` names a process by its trundle command, which is its component's name, except the
 # launcher's (`trundle run`): it is the parent of the run, not one of its components.
-NAMES = {**{n: n for n in ("emu", "bridge", "localization", "planning", "control", "record", "view")},
-         "run": "launcher"}
 LOOP_ONLY = ("record", "view")  # components with a clock loop and no latency stage
+NAMES = {**{n: n for n in (*STACK, *LOOP_ONLY)}, "run": "launcher"}
 CONTROL_PERIOD_NS = round(1e9 / Config().control.rate_hz)
 ENCODER_PERIOD_S = Config().odrive.encoder_period
 

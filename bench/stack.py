@@ -167,7 +167,7 @@ class StackRun:
             for reply in self.session.get(f"robot/{STATS_PREFIX}/*?since={since}", timeout=10.0):
                 if reply.ok is not None:
                     out[str(reply.ok.key_expr).rsplit("/", 1)[-1]] = json.loads(reply.ok.payload.to_string())
-            if {"emu", "bridge", "localization", "planning", "control"} <= set(out):
+            if set(STACK) <= set(out):  # a component answers under its command name
                 break
             pause.wait(0.2)
         return out
