@@ -30,7 +30,7 @@ def test_a_control_tick_on_any_finite_input_commands_finite_bounded_wheel_speeds
     """The whole finite float range, 1e308 included, as pose, goal and trajectory: never an exception, never NaN."""
     cfg = load_config(None, [f"control.controller={name}"])
     core = ControlCore(cfg, Counter())
-    odom = PlanarOdometry.from_msg(msgs.odometry(1000.0, "odom", "base_link", x, y, th, 0.0, 0.0))
+    odom = odom_at(1000.0, x, y, th)
     goal = msgs.pose_stamped(1000.0, "odom", gx, gy, gth)
     traj = Trajectory(np.array([0.0, 1.0]), np.array([gx, gx]), np.array([gy, gy]), np.array([gth, gth]),
                       np.array([x, x]), np.array([y, y]))  # v_d, w_d anything finite too
